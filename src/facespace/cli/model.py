@@ -1,0 +1,143 @@
+"""``facespace model ...``: build, evaluate and show statistical models."""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ..errors import FacespaceError
+from ._common import console, out, progress_bar, write_json
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("model", help="build, evaluate and show face models")
+    s = p.add_subparsers(dest="model_command", required=True, metavar="COMMAND")
+    b = s.add_parser("build", help="learn a model from a registered database",
+                     description="Learn a multilinear (Tucker2, thesis eq. 3.15) or PCA "
+                     "(eq. 3.3) model. Truncate by component counts or by kept variance.")
+    b.add_argument("database")
+    b.add_argument("--kind", choices=["multilinear", "pca"], default="multilinear")
+    b.add_argument("--identity-components", type=int, help="m2 (multilinear)")
+    b.add_argument("--expression-components", type=int, help="m3 (multilinear)")
+    b.add_argument("--identity-variance", type=float,
+                   help="keep this fraction of identity variance instead (0..1]")
+    b.add_argument("--expression-variance", type=float,
+                   help="keep this fraction of expression variance instead (0..1]")
+    b.add_argument("--components", type=int, help="PCA components")
+    b.add_argument("--variance", type=float, help="PCA: kept variance fraction")
+    b.add_argument("--method", choices=["hosvd", "hooi"], default="hosvd")
+    b.add_argument("--out", required=True, help="output model file (.npz)")
+    b.set_defaults(func=run_build)
+
+    e = s.add_parser("evaluate", help="compactness, generalization, specificity (Fig. 4.5)")
+    e.add_argument("model")
+    e.add_argument("database")
+    e.add_argument("--json", required=True, help="output JSON report")
+    e.add_argument("--plots", help="folder for PNG plots")
+    e.add_argument("--specificity-samples", type=int, default=10000,
+                   help="Gaussian samples for specificity (default 10000)")
+    e.add_argument("--curve-samples", type=int, default=1000,
+                   help="samples per point of the specificity curves (default 1000)")
+    e.add_argument("--curve-points", type=int, default=12,
+                   help="component counts per curve (default 12)")
+    e.add_argument("--candidates", type=int, default=8,
+                   help="training shapes compared exactly per specificity sample, nearest by "
+                   "RMS distance first (default 8; 0 = all, brute force)")
+    e.add_argument("--seed", type=int, default=0)
+    e.set_defaults(func=run_evaluate)
+
+    w = s.add_parser("show", help="render ±3σ variations of the first components (Fig. 3.4)")
+    w.add_argument("model")
+    w.add_argument("--out", required=True, help="output folder for PNGs")
+    w.add_argument("--components", type=int, default=3)
+    w.add_argument("--sigma", type=float, default=3.0)
+    w.set_defaults(func=run_show)
+
+
+def run_build(a: argparse.Namespace) -> int:
+    from ..data.database import FaceDatabase
+    from ..models import MultilinearModel, PCAModel
+
+    db = FaceDatabase.load(a.database)
+    t0 = time.perf_counter()
+    if a.kind == "pca":
+        x = db.shapes[db.present]
+        m = PCAModel.from_shapes(x, db.template, a.components, a.variance)
+        m.save(a.out)
+        console.print(f"wrote {a.out}: PCA model, {m.n_components} components from {len(x)} "
+                      f"shapes ({time.perf_counter() - t0:.2f} s)")
+        return 0
+    m = MultilinearModel.from_database(db, a.identity_components, a.expression_components,
+                                       identity_variance=a.identity_variance,
+                                       expression_variance=a.expression_variance,
+                                       method=a.method)
+    m.save(a.out)
+    console.print(f"wrote {a.out}: multilinear model ({m.method}), "
+                  f"{m.n_identity_components} identity × {m.n_expression_components} expression "
+                  f"components from {db.n_identities} × {db.n_expressions} shapes "
+                  f"({time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
+def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=10000,
+             curve_samples=1000, curve_points=12, candidates=8, seed=0) -> dict:
+    """Evaluate a model file on a database file; write JSON (and plots); return the report."""
+    from ..data.database import FaceDatabase
+    from ..models import MultilinearModel, load_model
+    from ..models.quality import evaluate_multilinear
+    from ..viz.plots import plot_quality
+
+    model = load_model(model_path)
+    if not isinstance(model, MultilinearModel):
+        raise FacespaceError("model evaluate needs a multilinear model", model_path)
+    db = FaceDatabase.load(db_path)
+    if not model.template.same_topology(db.template):
+        raise FacespaceError("database topology differs from the model's (mismatched "
+                             "topologies)", db_path)
+    t0 = time.perf_counter()
+    with progress_bar() as update:
+        report = evaluate_multilinear(model, db, specificity_samples=specificity_samples,
+                                      curve_samples=curve_samples, curve_points=curve_points,
+                                      seed=seed, candidates=candidates or None, progress=update)
+    report["seconds"] = time.perf_counter() - t0
+    report["model_file"], report["database_file"] = str(model_path), str(db_path)
+    write_json(json_path, report)
+    if plots:
+        report["plots"] = [str(plot_quality(report, Path(plots) / "quality.png"))]
+        write_json(json_path, report)
+    return report
+
+
+def run_evaluate(a: argparse.Namespace) -> int:
+    r = evaluate(a.model, a.database, a.json, a.plots, a.specificity_samples, a.curve_samples,
+                 a.curve_points, a.candidates, a.seed)
+    print_quality(r)
+    console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else ""))
+    return 0
+
+
+def print_quality(r: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title="model quality (mm)")
+    for c in ("mode", "components", "compactness", "generalization", "specificity"):
+        t.add_column(c, justify="right")
+    for mode in ("identity", "expression"):
+        q = r[mode]
+        g, s = q["generalization_mm"], q["specificity_mm"]
+        k = r["model"][f"{mode}_components"]
+        t.add_row(mode, str(k), f"{100 * q['compactness'][k - 1]:.1f} %",
+                  f"{g['mean']:.3f} ± {g['std']:.3f}", f"{s['mean']:.3f} ± {s['std']:.3f}")
+    out.print(t)
+
+
+def run_show(a: argparse.Namespace) -> int:
+    from ..models import MultilinearModel, load_model
+    from ..viz.variations import render_multilinear_variations, render_pca_variations
+
+    m = load_model(a.model)
+    render = (render_multilinear_variations if isinstance(m, MultilinearModel)
+              else render_pca_variations)
+    for p in render(m, a.out, a.components, a.sigma):
+        console.print(f"wrote {p}")
+    return 0

@@ -1,0 +1,106 @@
+"""Exchange of registered databases with mesh files (see :mod:`facespace.io.collections`)."""
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import FacespaceError
+from ..io.atomic import write_text
+from ..io.collections import MANIFEST_COLUMNS, collection_rows
+from ..io.meshes import MESH_SUFFIXES, read_mesh, write_mesh
+from .database import FaceDatabase, expression_label
+from .template import Template
+
+Progress = Callable[[int, int], None] | None
+
+
+def import_database(source: str | os.PathLike, template: Template | None = None,
+                    progress: Progress = None) -> FaceDatabase:
+    """Read registered meshes into a :class:`FaceDatabase`.
+
+    Parameters
+    ----------
+    source : path
+        A folder (with ``manifest.csv``, ``FileCollection.txt`` or ``Id_i_Expj`` meshes), a
+        manifest ``.csv`` or a file collection ``.txt``.
+    template : Template, optional
+        Topology the meshes must have (default: the embedded kit's template).
+    """
+    source = Path(source)
+    if not source.exists():
+        raise FacespaceError("no such file or folder", source)
+    if template is None:
+        from .kit import default_template
+        template = default_template()
+    rows = collection_rows(source)
+    ids, exps = [], []
+    for ident, name, inten, _ in rows:
+        if ident not in ids:
+            ids.append(ident)
+        if (name, inten) not in exps:
+            exps.append((name, inten))
+    n = template.n_vertices
+    shapes = np.full((len(ids), len(exps), n, 3), np.nan, dtype=np.float32)
+    present = np.zeros((len(ids), len(exps)), bool)
+    for k, (ident, name, inten, p) in enumerate(rows):
+        i, j = ids.index(ident), exps.index((name, inten))
+        if present[i, j]:
+            raise FacespaceError(f"{ident} / {expression_label(name, inten)} is listed twice",
+                                 source)
+        if p.exists():
+            m = read_mesh(p)
+            if len(m.vertices) != n:
+                raise FacespaceError(f"has {len(m.vertices)} vertices, the template has {n} "
+                                     "(wrong vertex count for the template)", p)
+            if m.triangles is not None and not np.array_equal(m.triangles, template.triangles):
+                raise FacespaceError("triangles differ from the template's (mismatched "
+                                     "topology)", p)
+            shapes[i, j] = m.vertices
+            present[i, j] = True
+        if progress:
+            progress(k + 1, len(rows))
+    if not present.any():
+        raise FacespaceError("none of the listed mesh files exists", source)
+    return FaceDatabase(shapes, present, ids, [e[0] for e in exps], [e[1] for e in exps],
+                        template)
+
+
+def export_database(db: FaceDatabase, out: str | os.PathLike, fmt: str = "off",
+                    progress: Progress = None) -> Path:
+    """Write each present shape as ``Id_<i>_Exp<j>.<fmt>`` plus ``manifest.csv`` and the
+    author's ``FileCollection.txt`` (missing shapes are listed there but not written).
+
+    Returns the manifest path.
+    """
+    out = Path(out)
+    fmt = fmt.lower().lstrip(".")
+    if f".{fmt}" not in MESH_SUFFIXES:
+        raise FacespaceError(f"unknown mesh format {fmt!r} (off, obj or ply)")
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(MANIFEST_COLUMNS)
+    names = []
+    total = int(db.present.sum())
+    done = 0
+    for j in range(db.n_expressions):
+        for i in range(db.n_identities):
+            name = f"Id_{i + 1}_Exp{j + 1}.{fmt}"
+            names.append(name)
+            if not db.present[i, j]:
+                continue
+            write_mesh(out / name, db.shapes[i, j], db.template.triangles)
+            w.writerow([db.identity_ids[i], db.expression_names[j],
+                        int(db.expression_intensities[j]), name])
+            done += 1
+            if progress:
+                progress(done, total)
+    write_text(out / "FileCollection.txt",
+               f"{db.n_expressions} #Expressions\n{db.n_identities} #Identities\n"
+               + "\n".join(names) + "\n")
+    return write_text(out / "manifest.csv", buf.getvalue())

@@ -1,0 +1,95 @@
+"""Registered databases as mesh files: manifests and the author's file collections.
+
+* ``manifest.csv`` with columns ``identity,expression,intensity,path`` (path relative to the
+  manifest) — written by :func:`export_database` and read by :func:`import_database`;
+* the author's ``FileCollection.txt``: line 1 the number of expressions E, line 2 the number of
+  identities I (``#`` comments allowed), then E·I file names, **identity fastest**;
+* a folder of ``Id_<i>_Exp<j>.<ext>`` files (the same naming; i, j from 1).
+
+A listed file that does not exist is a *missing* shape (``present`` False), as in the author's
+robust-learning tool.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import os
+import re
+from pathlib import Path
+
+from ..errors import FacespaceError
+from .meshes import MESH_SUFFIXES
+
+MANIFEST_COLUMNS = ("identity", "expression", "intensity", "path")
+_ID_EXP = re.compile(r"^Id_(\d+)_Exp(\d+)$")
+
+
+def read_manifest(path: str | os.PathLike) -> list[tuple[str, str, int, Path]]:
+    """Rows ``(identity, expression, intensity, absolute path)`` of a manifest."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise FacespaceError(f"cannot read manifest ({e.strerror})", path) from None
+    reader = csv.DictReader(io.StringIO(text))
+    if reader.fieldnames is None or not set(MANIFEST_COLUMNS) <= set(reader.fieldnames):
+        raise FacespaceError(f"manifest must have columns {','.join(MANIFEST_COLUMNS)}", path)
+    rows = []
+    for i, r in enumerate(reader, 2):
+        try:
+            intensity = int(r["intensity"] or 0)
+        except ValueError:
+            raise FacespaceError(f"line {i}: intensity {r['intensity']!r} is not an integer",
+                                 path) from None
+        if not r["identity"] or not r["expression"] or not r["path"]:
+            raise FacespaceError(f"line {i}: empty identity, expression or path", path)
+        rows.append((r["identity"], r["expression"], intensity, path.parent / r["path"]))
+    if not rows:
+        raise FacespaceError("manifest lists no shapes", path)
+    return rows
+
+
+def read_file_collection(path: str | os.PathLike) -> tuple[int, int, list[Path]]:
+    """``(E, I, files)`` of the author's FileCollection.txt (identity fastest)."""
+    path = Path(path)
+    toks = [ln.split("#", 1)[0].strip() for ln in path.read_text().splitlines()]
+    toks = [t for t in toks if t]
+    try:
+        n_exp, n_id = int(toks[0]), int(toks[1])
+    except (ValueError, IndexError):
+        raise FacespaceError("file collection must start with the expression and identity "
+                             "counts", path) from None
+    files = [path.parent / t for t in toks[2:]]
+    if len(files) != n_exp * n_id:
+        raise FacespaceError(f"file collection lists {len(files)} files, expected "
+                             f"{n_exp} × {n_id}", path)
+    return n_exp, n_id, files
+
+
+def collection_rows(source: Path) -> list[tuple[str, str, int, Path]]:
+    """Rows ``(identity, expression, intensity, path)`` of a folder, manifest or collection."""
+    if source.is_dir():
+        if (source / "manifest.csv").exists():
+            return read_manifest(source / "manifest.csv")
+        if (source / "FileCollection.txt").exists():
+            source = source / "FileCollection.txt"
+        else:
+            files = [p for p in sorted(source.iterdir())
+                     if p.suffix.lower() in MESH_SUFFIXES and _ID_EXP.match(p.stem)]
+            if not files:
+                raise FacespaceError("folder has no manifest.csv, FileCollection.txt or "
+                                     "Id_<i>_Exp<j> meshes", source)
+            rows = []
+            for p in files:
+                i, j = map(int, _ID_EXP.match(p.stem).groups())
+                rows.append((f"Id_{i}", f"Exp{j}", 0, p, (j, i)))
+            rows.sort(key=lambda r: r[4])
+            return [r[:4] for r in rows]
+    if source.suffix.lower() == ".csv":
+        return read_manifest(source)
+    n_exp, n_id, files = read_file_collection(source)
+    rows = []
+    for k, p in enumerate(files):
+        j, i = divmod(k, n_id)
+        rows.append((f"Id_{i + 1}", f"Exp{j + 1}", 0, p))
+    return rows

@@ -1,0 +1,195 @@
+"""Reading and writing meshes and point clouds (OFF, OBJ, PLY) without reordering vertices.
+
+OFF is parsed here because the author's legacy files need it: ``OFF`` and ``COFF`` headers
+(counts on the header line or the next), ``#`` comments, a trailing comma after vertex
+coordinates, and polygon faces (fan-triangulated, vertex order untouched). OBJ and PLY go through
+trimesh with ``process=False`` (and ``maintain_order=True``), so vertex ``i`` of the file is
+vertex ``i`` of the result. Every problem raises :class:`~facespace.errors.MeshFormatError`
+naming the file.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MeshFormatError
+from .atomic import atomic_path
+
+MESH_SUFFIXES = (".off", ".obj", ".ply")
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """Vertices (n, 3) in file units (mm expected) and triangles (t, 3) or None for points."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray | None = None
+    colors: np.ndarray | None = None
+
+    @property
+    def is_point_cloud(self) -> bool:
+        return self.triangles is None or len(self.triangles) == 0
+
+
+def _check(path, vertices, triangles, allow_empty=False) -> Mesh:
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MeshFormatError(f"vertices must have 3 coordinates, got shape {v.shape}", path)
+    if len(v) == 0 and not allow_empty:
+        raise MeshFormatError("file has no vertices (empty mesh)", path)
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v).all(1)).sum())
+        raise MeshFormatError(f"{bad} vertices have NaN or infinite coordinates", path)
+    t = None
+    if triangles is not None and len(triangles):
+        t = np.asarray(triangles, dtype=np.int64)
+        if t.min() < 0 or t.max() >= len(v):
+            raise MeshFormatError(f"face index out of range (vertices 0..{len(v) - 1}, "
+                                  f"got {int(t.min())}..{int(t.max())})", path)
+        t = t.astype(np.int32)
+    return Mesh(v, t)
+
+
+def _fan(face: list[int]) -> list[tuple[int, int, int]]:
+    return [(face[0], face[k], face[k + 1]) for k in range(1, len(face) - 1)]
+
+
+def read_off(path: str | os.PathLike) -> Mesh:
+    """Read an OFF / COFF file (legacy trailing commas and comments tolerated)."""
+    path = Path(path)
+    try:
+        text = path.read_text(errors="replace")
+    except OSError as e:
+        raise MeshFormatError(f"cannot read file ({e.strerror})", path) from None
+    rows = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].replace(",", " ").strip()
+        if line:
+            rows.append(line.split())
+    if not rows:
+        raise MeshFormatError("empty file", path)
+    head = rows[0]
+    if not head[0].upper().endswith("OFF"):
+        raise MeshFormatError(f"not an OFF file (header {head[0]!r})", path)
+    colored = head[0].upper().startswith("C")
+    rest = head[1:]
+    r = 1
+    if not rest:
+        if len(rows) < 2:
+            raise MeshFormatError("truncated file: no vertex/face counts", path)
+        rest, r = rows[1], 2
+    try:
+        nv, nf = int(rest[0]), int(rest[1])
+    except (ValueError, IndexError):
+        raise MeshFormatError("malformed counts line (expected 'vertices faces edges')",
+                              path) from None
+    if nv < 0 or nf < 0:
+        raise MeshFormatError("negative vertex or face count", path)
+    if len(rows) < r + nv + nf:
+        got_v = max(0, min(nv, len(rows) - r))
+        raise MeshFormatError(f"truncated file: header promises {nv} vertices and {nf} faces, "
+                              f"file ends after {got_v} vertices and "
+                              f"{max(0, len(rows) - r - nv)} faces", path)
+    try:
+        vrows = rows[r:r + nv]
+        verts = np.array([[float(x) for x in row[:3]] for row in vrows], dtype=np.float64)
+        if nv and (verts.ndim != 2 or verts.shape[1] != 3):
+            raise ValueError
+        colors = None
+        if colored and nv and all(len(row) >= 6 for row in vrows):
+            colors = np.array([[float(x) for x in row[3:7]] for row in vrows])
+    except ValueError:
+        raise MeshFormatError("malformed vertex line (expected three numbers)", path) from None
+    tris: list[tuple[int, int, int]] = []
+    try:
+        for row in rows[r + nv:r + nv + nf]:
+            k = int(row[0])
+            if k < 3 or len(row) < 1 + k:
+                raise ValueError
+            tris.extend(_fan([int(x) for x in row[1:1 + k]]))
+    except ValueError:
+        raise MeshFormatError("malformed face line (expected 'k i1 .. ik' with k >= 3)",
+                              path) from None
+    m = _check(path, verts.reshape(-1, 3), np.array(tris).reshape(-1, 3))
+    return Mesh(m.vertices, m.triangles, colors)
+
+
+def write_off(path: str | os.PathLike, vertices: np.ndarray,
+              triangles: np.ndarray | None = None) -> Path:
+    """Write OFF with 10 significant digits (tokens stay under the legacy 20-character limit)."""
+    v = np.asarray(vertices, float)
+    t = np.zeros((0, 3), int) if triangles is None else np.asarray(triangles)
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write(f"OFF\n{len(v)} {len(t)} 0\n")
+        np.savetxt(fh, v, fmt="%.10g")
+        if len(t):
+            np.savetxt(fh, np.column_stack([np.full(len(t), 3), t]), fmt="%d")
+    return Path(path)
+
+
+def read_mesh(path: str | os.PathLike) -> Mesh:
+    """Read a mesh or point cloud (``.off``, ``.obj``, ``.ply``), keeping vertex order.
+
+    Raises
+    ------
+    MeshFormatError
+        Missing, empty, truncated or malformed files, NaN/inf coordinates, face indices out of
+        range, unknown suffixes.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise MeshFormatError("no such file", path)
+    if path.is_dir():
+        raise MeshFormatError("is a folder, expected a mesh file", path)
+    suffix = path.suffix.lower()
+    if suffix == ".off":
+        return read_off(path)
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFormatError(f"unknown mesh format {suffix!r} (use .off, .obj or .ply)", path)
+    if path.stat().st_size == 0:
+        raise MeshFormatError("empty file", path)
+    import trimesh
+
+    try:
+        obj = trimesh.load(path, process=False, maintain_order=True, force=None)
+    except Exception as e:  # trimesh raises many kinds for broken files
+        raise MeshFormatError(f"cannot parse {suffix[1:].upper()} file ({e})", path) from None
+    if isinstance(obj, trimesh.Scene):
+        geoms = list(obj.geometry.values())
+        if len(geoms) != 1:
+            raise MeshFormatError(f"file holds {len(geoms)} geometries, expected one", path)
+        obj = geoms[0]
+    faces = getattr(obj, "faces", None)
+    verts = getattr(obj, "vertices", None)
+    if verts is None:
+        raise MeshFormatError("file has no vertices", path)
+    return _check(path, np.asarray(verts), None if faces is None else np.asarray(faces))
+
+
+def write_mesh(path: str | os.PathLike, vertices: np.ndarray,
+               triangles: np.ndarray | None = None) -> Path:
+    """Write a mesh (or point cloud when ``triangles`` is None) by suffix, atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".off":
+        return write_off(path, vertices, triangles)
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFormatError(f"unknown mesh format {suffix!r} (use .off, .obj or .ply)", path)
+    v = np.asarray(vertices, float)
+    has_faces = triangles is not None and len(triangles) > 0
+    with atomic_path(path) as tmp:
+        if suffix == ".obj":  # own writer: trimesh's keeps only 8 decimals
+            with open(tmp, "w") as fh:
+                np.savetxt(fh, v, fmt="v %.10g %.10g %.10g")
+                if has_faces:
+                    np.savetxt(fh, np.asarray(triangles) + 1, fmt="f %d %d %d")
+        else:
+            import trimesh
+
+            geom = (trimesh.Trimesh(v, np.asarray(triangles), process=False) if has_faces
+                    else trimesh.PointCloud(v))
+            geom.export(tmp, file_type="ply")
+    return path

@@ -1,0 +1,307 @@
+"""The multilinear (Tucker2) face model of identity and expression (thesis eqs. 3.15-3.16)."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..data.database import FaceDatabase
+from ..data.template import Template
+from ..errors import FacespaceError
+from ..io.atomic import save_npz
+from ..tensor.tucker import Tucker2, hooi, hosvd, ranks_for_variance
+from ._file import read_model_arrays
+
+FORMAT = "facespace-multilinear-model"
+VERSION = 1
+
+
+def _ro(a, dtype=np.float64):
+    a = np.array(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class MultilinearModel:
+    """``f(w2, w3) = x̄ + M ×2 w2ᵀ ×3 w3ᵀ`` (thesis eq. 3.16), shapes in mm.
+
+    Build with :meth:`from_database`; immutable; :meth:`save` / :meth:`load` one ``.npz``.
+
+    Attributes
+    ----------
+    mean : ndarray, shape (n, 3)
+        Mean of all training faces ``x̄``.
+    tensor : ndarray, shape (m2, m3, 3n)
+        The multilinear model ``M`` (core tensor times the identity in mode 1).
+    identity_coefficients : ndarray, shape (d2, m2)
+        Rows of ``U2``: the training identities in identity space.
+    expression_coefficients : ndarray, shape (d3, m3)
+        Rows of ``U3``: the training expressions in expression space.
+    identity_mean, expression_mean : ndarray, shapes (m2,), (m3,)
+        ``w̄2``, ``w̄3``: row means of ``U2``, ``U3`` (thesis section 4.2.1).
+    neutral_expression : ndarray, shape (m3,)
+        Row of ``U3`` of the neutral expression (``w̄3`` if the data has none).
+    identity_eigenvalues, expression_eigenvalues : ndarray, shapes (d2,), (d3,)
+        All eigenvalues of ``X_(2)X_(2)ᵀ/d3`` and ``X_(3)X_(3)ᵀ/d2`` (compactness).
+    method : str
+        ``hosvd`` or ``hooi``.
+    template : Template
+    expression_labels, identity_ids : tuple of str
+        Training labels of the rows of ``U3`` and ``U2``.
+    """
+
+    mean: np.ndarray
+    tensor: np.ndarray
+    identity_coefficients: np.ndarray
+    expression_coefficients: np.ndarray
+    identity_mean: np.ndarray
+    expression_mean: np.ndarray
+    neutral_expression: np.ndarray
+    identity_eigenvalues: np.ndarray
+    expression_eigenvalues: np.ndarray
+    method: str
+    template: Template
+    expression_labels: tuple[str, ...] = ()
+    identity_ids: tuple[str, ...] = ()
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        s = object.__setattr__
+        for k in ("mean", "tensor", "identity_coefficients", "expression_coefficients",
+                  "identity_mean", "expression_mean", "neutral_expression",
+                  "identity_eigenvalues", "expression_eigenvalues"):
+            s(self, k, _ro(getattr(self, k)))
+        s(self, "mean", self.mean.reshape(-1, 3))
+        s(self, "expression_labels", tuple(map(str, self.expression_labels)))
+        s(self, "identity_ids", tuple(map(str, self.identity_ids)))
+        m2, m3, p = self.tensor.shape
+        if p != 3 * len(self.mean) or self.identity_coefficients.shape[1] != m2 \
+                or self.expression_coefficients.shape[1] != m3:
+            raise FacespaceError("inconsistent multilinear model arrays")
+        if len(self.mean) != self.template.n_vertices:
+            raise FacespaceError("model and template vertex counts differ")
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_database(cls, db: FaceDatabase, identity_components: int | None = None,
+                      expression_components: int | None = None, *,
+                      identity_variance: float | None = None,
+                      expression_variance: float | None = None,
+                      method: str = "hosvd", max_iter: int = 50,
+                      tol: float = 1e-10) -> "MultilinearModel":
+        """Learn the model from a complete registered database.
+
+        Parameters
+        ----------
+        db : FaceDatabase
+            ``d2`` identities × ``d3`` expressions, all present.
+        identity_components, expression_components : int, optional
+            ``m2``, ``m3``. Default: as many as needed for the kept variance, else the full
+            rank (``d2``, ``d3``).
+        identity_variance, expression_variance : float, optional
+            Truncate by kept variance (compactness, 0..1] instead of by count.
+        method : {'hosvd', 'hooi'}
+            Tucker2 algorithm (HOOI starts from HOSVD).
+        """
+        x = db.data_tensor()  # (d2, d3, 3n)
+        d2, d3 = x.shape[:2]
+        mean = x.mean(axis=(0, 1))
+        x = x - mean
+        return cls._from_centred(x, mean, db.template, identity_components,
+                                 expression_components, identity_variance, expression_variance,
+                                 method, max_iter, tol, db.neutral_index, db.expression_labels,
+                                 db.identity_ids)
+
+    @classmethod
+    def _from_centred(cls, x, mean, template, m2, m3, v2, v3, method, max_iter, tol,
+                      neutral_index, labels, ids):
+        d2, d3 = x.shape[:2]
+        if method not in ("hosvd", "hooi"):
+            raise FacespaceError(f"unknown decomposition method {method!r} (hosvd or hooi)")
+        if v2 is not None or v3 is not None or m2 is None or m3 is None:
+            full = hosvd(x, d2, d3)
+            if m2 is None:
+                m2 = ranks_for_variance(full.eig2, v2) if v2 is not None else d2
+            if m3 is None:
+                m3 = ranks_for_variance(full.eig3, v3) if v3 is not None else d3
+        for name, m, d in (("identity", m2, d2), ("expression", m3, d3)):
+            if not 1 <= m <= d:
+                raise FacespaceError(f"{name} components must be between 1 and {d}, got {m}")
+        t: Tucker2 = hosvd(x, m2, m3)
+        if method == "hooi":
+            t = hooi(x, m2, m3, max_iter=max_iter, tol=tol, init=t)
+        w2m = t.u2.mean(0)
+        w3m = t.u3.mean(0)
+        neutral = t.u3[neutral_index] if neutral_index is not None else w3m
+        return cls(mean.reshape(-1, 3), t.core, t.u2, t.u3, w2m, w3m, neutral, t.eig2 / d3,
+                   t.eig3 / d2, method, template, labels, ids)
+
+    # -- properties --------------------------------------------------------------------------
+    @property
+    def n_identity_components(self) -> int:
+        return self.tensor.shape[0]
+
+    @property
+    def n_expression_components(self) -> int:
+        return self.tensor.shape[1]
+
+    @property
+    def training_shape(self) -> tuple[int, int]:
+        """(d2, d3): identities and expressions of the training data."""
+        return (len(self.identity_coefficients), len(self.expression_coefficients))
+
+    @property
+    def identity_std(self) -> np.ndarray:
+        """Standard deviation of the training identity coefficients per component, (m2,)."""
+        return self.identity_coefficients.std(0)
+
+    @property
+    def expression_std(self) -> np.ndarray:
+        """Standard deviation of the training expression coefficients per component, (m3,)."""
+        return self.expression_coefficients.std(0)
+
+    @property
+    def _flat(self) -> np.ndarray:
+        if "flat" not in self._cache:
+            m2, m3, p = self.tensor.shape
+            self._cache["flat"] = self.tensor.reshape(m2 * m3, p)
+        return self._cache["flat"]
+
+    # -- evaluation --------------------------------------------------------------------------
+    def reconstruct(self, w2: np.ndarray | None = None, w3: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """Face(s) for coefficients (eq. 3.16); defaults are the mean coefficients.
+
+        ``w2`` (m2,) or (k, m2) and ``w3`` (m3,) or (k, m3) give (n, 3) or (k, n, 3) mm.
+        """
+        w2 = self.identity_mean if w2 is None else np.asarray(w2, float)
+        w3 = self.expression_mean if w3 is None else np.asarray(w3, float)
+        single = w2.ndim == 1 and w3.ndim == 1
+        w2, w3 = np.atleast_2d(w2), np.atleast_2d(w3)
+        n = max(len(w2), len(w3))
+        k = (np.broadcast_to(w2, (n, w2.shape[1]))[:, :, None]
+             * np.broadcast_to(w3, (n, w3.shape[1]))[:, None, :]).reshape(n, -1)
+        out = self.mean.reshape(1, -1) + k @ self._flat
+        out = out.reshape(len(out), -1, 3)
+        return out[0] if single else out
+
+    def jacobians(self, w2: np.ndarray, w3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives of the flattened face: ``∂f/∂w2 = M ×3 w3`` (3n, m2) and
+        ``∂f/∂w3 = M ×2 w2`` (3n, m3)."""
+        j2 = np.tensordot(self.tensor, w3, axes=([1], [0])).T
+        j3 = np.tensordot(self.tensor, w2, axes=([0], [0])).T
+        return j2, j3
+
+    def project(self, shape: np.ndarray, iterations: int = 100, tol: float = 1e-12
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Least-squares coefficients of a registered shape (n, 3) by alternating least squares.
+
+        Each half-step is linear: ``w2`` given ``w3`` and ``w3`` given ``w2``. The problem is
+        reduced once to the ``m2·m3``-dimensional span of ``M`` (QR), so iterations are cheap.
+        Starts from the mean coefficients. Returns ``(w2, w3)``.
+        """
+        q, r = self._qr()
+        target = q.T @ (np.asarray(shape, float).reshape(-1) - self.mean.reshape(-1))
+        return bilinear_least_squares(r, target, self.identity_mean, self.expression_mean,
+                                      iterations, tol)
+
+    def _qr(self):
+        if "qr" not in self._cache:
+            self._cache["qr"] = orthonormal_columns(self._flat.T)
+        return self._cache["qr"]
+
+    def sample(self, count: int, rng: np.random.Generator | int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Gaussian coefficient samples around the mean coefficients with the training spread.
+
+        Returns ``(w2, w3)`` of shapes (count, m2), (count, m3); :meth:`reconstruct` them.
+        """
+        rng = np.random.default_rng(rng)
+        w2 = self.identity_mean + rng.standard_normal((count, self.n_identity_components)) \
+            * self.identity_std
+        w3 = self.expression_mean + rng.standard_normal((count, self.n_expression_components)) \
+            * self.expression_std
+        return w2, w3
+
+    def box_bounds(self, c2: float = 1.0, c3: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Box prior of the author's tools: ``w̄ ± c/√d`` per mode (d untruncated), stacked
+        ``(lower, upper)`` for ``(w2, w3)``."""
+        d2, d3 = self.training_shape
+        lo = np.concatenate([self.identity_mean - c2 / np.sqrt(d2),
+                             self.expression_mean - c3 / np.sqrt(d3)])
+        hi = np.concatenate([self.identity_mean + c2 / np.sqrt(d2),
+                             self.expression_mean + c3 / np.sqrt(d3)])
+        return lo, hi
+
+    # -- files -------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write one versioned ``.npz`` (no pickle), atomically."""
+        return save_npz(
+            path, format=np.array(FORMAT), version=np.array(VERSION),
+            method=np.array(self.method), mean=self.mean.reshape(-1), tensor=self.tensor,
+            identity_coefficients=self.identity_coefficients,
+            expression_coefficients=self.expression_coefficients,
+            identity_mean=self.identity_mean, expression_mean=self.expression_mean,
+            neutral_expression=self.neutral_expression,
+            identity_eigenvalues=self.identity_eigenvalues,
+            expression_eigenvalues=self.expression_eigenvalues,
+            expression_labels=np.array(self.expression_labels),
+            identity_ids=np.array(self.identity_ids), **self.template.to_arrays())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "MultilinearModel":
+        a = read_model_arrays(path, FORMAT, VERSION)
+        try:
+            return cls(a["mean"], a["tensor"], a["identity_coefficients"],
+                       a["expression_coefficients"], a["identity_mean"], a["expression_mean"],
+                       a["neutral_expression"], a["identity_eigenvalues"],
+                       a["expression_eigenvalues"], str(a["method"]), Template.from_arrays(a),
+                       tuple(a["expression_labels"]), tuple(a["identity_ids"]))
+        except KeyError as e:
+            raise FacespaceError(f"model file lacks array {e}", path) from None
+        except FacespaceError as e:
+            raise FacespaceError(e.problem, path) from None
+
+
+def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.ndarray,
+                           iterations: int = 100, tol: float = 1e-12
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise ``‖R (w2 ⊗ w3) − t‖²`` by alternating least squares.
+
+    ``R`` is (k, m2·m3) with column index ``a·m3 + b``. Returns ``(w2, w3)``.
+    """
+    m2, m3 = len(w2), len(w3)
+    r3 = r.reshape(len(r), m2, m3)
+    w2, w3 = np.array(w2, float), np.array(w3, float)
+    prev = np.inf
+    for _ in range(iterations):
+        a = np.tensordot(r3, w3, axes=([2], [0]))      # (k, m2)
+        w2 = np.linalg.lstsq(a, t, rcond=None)[0]
+        b = np.tensordot(r3, w2, axes=([1], [0]))      # (k, m3)
+        w3 = np.linalg.lstsq(b, t, rcond=None)[0]
+        err = float(((b @ w3 - t) ** 2).sum())
+        if prev - err <= tol * max(prev, 1e-300):
+            break
+        prev = err
+    return w2, w3
+
+
+def orthonormal_columns(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Thin QR ``a = q r`` of a tall matrix (p, K), ``r`` upper triangular.
+
+    Uses the Cholesky factor of the small Gram matrix ``aᵀa`` (one GEMM instead of a Householder
+    QR; fast when p ≫ K) and falls back to Householder QR when ``a`` is rank deficient. As with
+    any QR, the first ``k`` columns of ``q`` span the first ``k`` columns of ``a``.
+    """
+    g = a.T @ a
+    try:
+        lower = np.linalg.cholesky(g)
+        q = np.linalg.solve(lower, a.T).T
+        if np.abs(q.T @ q - np.eye(len(g))).max() < 1e-8:
+            return q, lower.T
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.qr(a)

@@ -1,0 +1,139 @@
+"""Synthetic registered population: the project's stand-in for BU-3DFE.
+
+Identities are drawn from the kit's identity modes (weights ~ N(0, σ²I), σ = ``identity_scale``).
+Every recipe blendshape is carried onto each identity by deformation transfer, so an expression
+looks different on different faces (the data is multilinear, not additive). Each person performs
+each expression in their own way: a per-(person, expression) *style* (each recipe weight scaled
+by ``1 + style_sd·N(0,1)``), *asymmetry* (``_L`` weights × (1 + a), ``_R`` × (1 − a),
+``a ~ N(0, asymmetry_sd)``) and *gain* (``exp(N(0, gain_sd))``), shared by the intensity levels of
+that expression. Level ``k`` of ``K`` has intensity ``k / K`` (BU-3DFE has K = 4 levels).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..data.database import FaceDatabase
+from ..data.kit import FaceKit, load_kit
+from ..errors import FacespaceError
+from .deformation_transfer import DeformationTransfer
+from .recipes import PROTOTYPICAL, RECIPES, expand_recipe, recipe_blendshapes
+
+
+@dataclass(frozen=True)
+class PopulationSpec:
+    """Parameters of :func:`synthesize_population` (defaults documented there)."""
+
+    identities: int = 30
+    intensities: int = 4
+    seed: int = 0
+    expressions: tuple[str, ...] = PROTOTYPICAL
+    identity_scale: float = 1.0
+    identity_modes: int = 100
+    style_sd: float = 0.15
+    asymmetry_sd: float = 0.08
+    gain_sd: float = 0.12
+
+    def validate(self) -> None:
+        if self.identities < 1:
+            raise FacespaceError("--identities must be at least 1")
+        if not 1 <= self.intensities <= 4:
+            raise FacespaceError("--intensities must be between 1 and 4 (as in BU-3DFE)")
+        unknown = set(self.expressions) - set(RECIPES)
+        if unknown:
+            raise FacespaceError(f"unknown expressions {sorted(unknown)} "
+                                 f"(known: {', '.join(RECIPES)})")
+
+
+def expression_weights(spec: PopulationSpec, rng: np.random.Generator, names: tuple[str, ...]
+                       ) -> tuple[list[str], np.ndarray]:
+    """Blendshape weights of one person: labels and array (1 + X·K, len(names)).
+
+    Column order: neutral, then for each expression its intensity levels 1..K.
+    """
+    labels = ["neutral"]
+    rows = [np.zeros(len(names))]
+    for expr in spec.expressions:
+        recipe = expand_recipe(RECIPES[expr], names)
+        style = {k: max(0.0, 1.0 + spec.style_sd * rng.standard_normal()) for k in recipe}
+        a = spec.asymmetry_sd * rng.standard_normal()
+        gain = float(np.exp(spec.gain_sd * rng.standard_normal()))
+        for level in range(1, spec.intensities + 1):
+            w = np.zeros(len(names))
+            for k, base in recipe.items():
+                side = 1.0 + a if k.endswith("_L") else 1.0 - a if k.endswith("_R") else 1.0
+                w[names.index(k)] = base * style[k] * side * gain * level / spec.intensities
+            rows.append(np.clip(w, 0.0, 1.0))
+            labels.append(f"{expr}_{level}")
+    return labels, np.stack(rows)
+
+
+def synthesize_population(identities: int = 30, intensities: int = 4, seed: int = 0, *,
+                          kit: FaceKit | None = None,
+                          progress: Callable[[int, int], None] | None = None,
+                          **options) -> FaceDatabase:
+    """Make a registered database of ``identities`` × (neutral + 6 expressions × ``intensities``).
+
+    Parameters
+    ----------
+    identities : int
+        Number of people ``I``.
+    intensities : int
+        Intensity levels ``K`` per expression (1..4).
+    seed : int
+        Person ``i`` is generated from ``default_rng([seed, i])``, so the first people of a
+        larger population equal a smaller one with the same seed.
+    kit : FaceKit, optional
+        Defaults to the embedded kit.
+    progress : callable(done, total), optional
+    **options
+        Further fields of :class:`PopulationSpec` (``identity_scale``, ``style_sd``,
+        ``asymmetry_sd``, ``gain_sd``, ``expressions``, ``identity_modes``).
+
+    Returns
+    -------
+    FaceDatabase
+        Shapes (I, 1 + 6K, 6706, 3) in mm, and ground truth: ``identity_coefficients``
+        (I, 100), ``expression_weights`` (I, E, 53) (kit blendshape activations),
+        ``landmarks`` (I, E, L, 3) at the template's named landmarks and ``landmark_names``.
+    """
+    spec = PopulationSpec(identities=identities, intensities=intensities, seed=seed, **options)
+    spec.validate()
+    kit = kit or load_kit()
+    tpl = kit.template
+    names = kit.expression_names
+    used = recipe_blendshapes(names)
+    used_idx = np.array([names.index(n) for n in used])
+    base = tpl.vertices
+    n_modes = min(spec.identity_modes, len(kit.identity_modes))
+
+    shapes, ids, weights, labels = [], [], [], None
+    for i in range(spec.identities):
+        rng = np.random.default_rng([spec.seed, i])
+        w_id = np.zeros(len(kit.identity_modes))
+        w_id[:n_modes] = spec.identity_scale * rng.standard_normal(n_modes)
+        neutral = kit.face(w_id)
+        dt = DeformationTransfer(neutral, tpl.triangles)
+        deltas = dt.transfer_deltas(base, kit.expression_modes[used_idx])  # (k, n, 3)
+        labels, w = expression_weights(spec, rng, names)
+        shapes.append(neutral[None] + np.tensordot(w[:, used_idx], deltas, 1))
+        ids.append(w_id)
+        weights.append(w)
+        if progress:
+            progress(i + 1, spec.identities)
+    shapes = np.stack(shapes).astype(np.float32)
+    enames = [lab.rsplit("_", 1)[0] if lab != "neutral" else "neutral" for lab in labels]
+    eint = [0 if lab == "neutral" else int(lab.rsplit("_", 1)[1]) for lab in labels]
+    lm_names = list(tpl.landmarks)
+    gt = dict(
+        identity_coefficients=np.stack(ids),
+        expression_weights=np.stack(weights),
+        landmarks=shapes[:, :, tpl.landmark_indices(lm_names)],
+        landmark_names=np.array(lm_names),
+        blendshape_names=np.array(names),
+        seed=np.array(spec.seed),
+    )
+    return FaceDatabase(shapes, np.ones(shapes.shape[:2], bool),
+                        [f"S{i:03d}" for i in range(spec.identities)], enames, eint, tpl, gt)

@@ -1,0 +1,70 @@
+"""The six prototypical expressions as recipes of the kit's ARKit blendshapes.
+
+Each recipe lists blendshape weights for the apex (intensity 1.0) of a prototypical expression,
+built from its FACS action units (Ekman & Friesen's EMFACS prototypes; ARKit ↔ AU mapping of
+the ICT-FaceKit documentation). ``_L``/``_R`` are the subject's left/right and always come in
+pairs, so asymmetry can be added per person.
+
+=========== ====================================== =============================================
+expression  action units                           blendshapes (apex weight)
+=========== ====================================== =============================================
+anger       AU4 brow lowerer, AU5 upper lid        browDown .9, eyeWide .25, eyeSquint .5,
+            raiser, AU7 lid tightener, AU23/24     mouthPress .6, mouthFrown .3, noseSneer .2,
+            lip tightener / pressor                mouthShrugLower .3
+disgust     AU9 nose wrinkler, AU10 upper lip      noseSneer .9, mouthUpperUp .6,
+            raiser, AU15 lip corner depressor,     mouthShrugUpper .3, mouthFrown .4,
+            AU16 lower lip depressor, AU4          mouthLowerDown .3, browDown .4,
+                                                   cheekSquint .4
+fear        AU1+2 brow raiser, AU4, AU5, AU7,      browInnerUp .8, browOuterUp .4, browDown .25,
+            AU20 lip stretcher, AU26 jaw drop      eyeWide .8, mouthStretch .7, jawOpen .25
+happiness   AU6 cheek raiser, AU12 lip corner      mouthSmile .9, cheekSquint .6, eyeSquint .3,
+            puller (AU25 lips part)                mouthDimple .2, jawOpen .08
+sadness     AU1 inner brow raiser, AU4, AU15,      browInnerUp .8, browDown .3, mouthFrown .8,
+            AU17 chin raiser                       mouthShrugLower .4, mouthPress .2,
+                                                   eyeSquint .15
+surprise    AU1+2, AU5, AU26/27 jaw drop           browInnerUp .9, browOuterUp .9, eyeWide .9,
+                                                   jawOpen .45, mouthFunnel .1
+=========== ====================================== =============================================
+"""
+from __future__ import annotations
+
+PROTOTYPICAL = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
+
+#: Apex blendshape weights; a name without side suffix means both ``_L`` and ``_R`` if the kit
+#: has the split pair, else the single (central) blendshape.
+RECIPES: dict[str, dict[str, float]] = {
+    "anger": {"browDown": 0.9, "eyeWide": 0.25, "eyeSquint": 0.5, "mouthPress": 0.6,
+              "mouthFrown": 0.3, "noseSneer": 0.2, "mouthShrugLower": 0.3},
+    "disgust": {"noseSneer": 0.9, "mouthUpperUp": 0.6, "mouthShrugUpper": 0.3,
+                "mouthFrown": 0.4, "mouthLowerDown": 0.3, "browDown": 0.4, "cheekSquint": 0.4},
+    "fear": {"browInnerUp": 0.8, "browOuterUp": 0.4, "browDown": 0.25, "eyeWide": 0.8,
+             "mouthStretch": 0.7, "jawOpen": 0.25},
+    "happiness": {"mouthSmile": 0.9, "cheekSquint": 0.6, "eyeSquint": 0.3, "mouthDimple": 0.2,
+                  "jawOpen": 0.08},
+    "sadness": {"browInnerUp": 0.8, "browDown": 0.3, "mouthFrown": 0.8, "mouthShrugLower": 0.4,
+                "mouthPress": 0.2, "eyeSquint": 0.15},
+    "surprise": {"browInnerUp": 0.9, "browOuterUp": 0.9, "eyeWide": 0.9, "jawOpen": 0.45,
+                 "mouthFunnel": 0.1},
+}
+
+
+def expand_recipe(recipe: dict[str, float], names: tuple[str, ...]) -> dict[str, float]:
+    """Map recipe entries to kit blendshape names (``browDown`` -> ``browDown_L``, ``_R``)."""
+    out: dict[str, float] = {}
+    for k, w in recipe.items():
+        if f"{k}_L" in names and f"{k}_R" in names:
+            out[f"{k}_L"] = w
+            out[f"{k}_R"] = w
+        elif k in names:
+            out[k] = w
+        else:
+            raise KeyError(f"blendshape {k!r} not in the kit")
+    return out
+
+
+def recipe_blendshapes(names: tuple[str, ...]) -> list[str]:
+    """All kit blendshapes used by any recipe, in kit order."""
+    used = set()
+    for r in RECIPES.values():
+        used |= set(expand_recipe(r, names))
+    return [n for n in names if n in used]
