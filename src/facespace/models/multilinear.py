@@ -266,17 +266,9 @@ class MultilinearModel:
             raise FacespaceError(e.problem, path) from None
 
 
-def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.ndarray,
-                           iterations: int = 100, tol: float = 1e-12
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise ``‖R (w2 ⊗ w3) − t‖²`` by alternating least squares.
-
-    ``R`` is (k, m2·m3) with column index ``a·m3 + b``. Returns ``(w2, w3)``.
-    """
-    m2, m3 = len(w2), len(w3)
-    r3 = r.reshape(len(r), m2, m3)
-    w2, w3 = np.array(w2, float), np.array(w3, float)
+def _als(r3, t, w2, w3, iterations, tol):
     prev = np.inf
+    err = prev
     for _ in range(iterations):
         a = np.tensordot(r3, w3, axes=([2], [0]))      # (k, m2)
         w2 = np.linalg.lstsq(a, t, rcond=None)[0]
@@ -286,7 +278,81 @@ def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.
         if prev - err <= tol * max(prev, 1e-300):
             break
         prev = err
+    return w2, w3, err
+
+
+def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.ndarray,
+                           iterations: int = 100, tol: float = 1e-12
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise ``‖R (w2 ⊗ w3) − t‖²`` over ``(w2, w3)``.
+
+    ``R`` is (k, m2·m3) with column index ``a·m3 + b``. Alternating least squares is started
+    twice, from the given ``(w2, w3)`` (typically the mean coefficients) and from the best
+    rank-1 approximation of the unconstrained solution ``z = R⁺t`` reshaped to (m2, m3), and the
+    better result is kept (the second start is exact whenever ``t`` is representable). The scale
+    ambiguity ``(αw2) ⊗ (w3/α)`` is resolved by taking the ``α`` that brings both vectors
+    closest to the start ``(w2, w3)``. Returns ``(w2, w3)``.
+    """
+    m2, m3 = len(w2), len(w3)
+    r3 = r.reshape(len(r), m2, m3)
+    w2_0, w3_0 = np.array(w2, float), np.array(w3, float)
+    best = _als(r3, t, w2_0, w3_0, iterations, tol)
+    z = np.linalg.lstsq(r, t, rcond=None)[0].reshape(m2, m3)
+    u, sv, vt = np.linalg.svd(z)
+    alt = _als(r3, t, u[:, 0] * np.sqrt(sv[0]), vt[0] * np.sqrt(sv[0]), iterations, tol)
+    if alt[2] < best[2]:
+        best = alt
+    w2, w3 = _levenberg_marquardt(r3, t, best[0], best[1], best[2], iterations)
+    return _balance(w2, w3, w2_0, w3_0)
+
+
+def _levenberg_marquardt(r3, t, w2, w3, err, iterations, tol=1e-14):
+    """Polish a bilinear least-squares solution jointly in ``(w2, w3)``.
+
+    Alternating least squares can crawl through long, flat valleys (e.g. when ``R`` is singular);
+    joint damped Gauss-Newton steps converge quadratically there. The scale ambiguity makes
+    ``JᵀJ`` singular, which the damping absorbs.
+    """
+    m2 = len(w2)
+    lam = 1e-6
+    for _ in range(iterations):
+        j2 = np.tensordot(r3, w3, axes=([2], [0]))                 # (k, m2)
+        j3 = np.tensordot(r3, w2, axes=([1], [0]))                 # (k, m3)
+        res = j3 @ w3 - t
+        jac = np.hstack([j2, j3])
+        jtj, g = jac.T @ jac, jac.T @ res
+        improved = False
+        for _ in range(20):
+            step = np.linalg.solve(jtj + lam * (np.diag(np.diag(jtj)) + 1e-12 * np.eye(len(g))),
+                                   -g)
+            n2, n3 = w2 + step[:m2], w3 + step[m2:]
+            e = float(((np.tensordot(r3, n3, axes=([2], [0])) @ n2 - t) ** 2).sum())
+            if e < err:
+                improved = err - e > tol * max(err, 1e-300)
+                w2, w3, err, lam = n2, n3, e, max(lam / 10, 1e-12)
+                break
+            lam *= 10
+        if not improved:
+            break
     return w2, w3
+
+
+def _balance(w2, w3, ref2, ref3):
+    """Rescale ``(αw2, w3/α)`` (same product) to be closest to ``(ref2, ref3)``."""
+    n2, n3 = float(w2 @ w2), float(w3 @ w3)
+    if n2 == 0 or n3 == 0:
+        return w2, w3
+    best, best_a = np.inf, 1.0
+    for sign in (1.0, -1.0):
+        # f(a) = |a w2 - ref2|^2 + |w3 / a - ref3|^2 for a > 0 (sign applied to both)
+        c2, c3 = sign * float(w2 @ ref2), sign * float(w3 @ ref3)
+        # f'(a) = 0  <=>  n2 a^4 - c2 a^3 + c3 a - n3 = 0
+        roots = np.roots([n2, -c2, 0.0, c3, -n3])
+        for a in roots[(np.abs(roots.imag) < 1e-9) & (roots.real > 0)].real:
+            f = n2 * a * a - 2 * c2 * a + n3 / (a * a) - 2 * c3 / a
+            if f < best:
+                best, best_a = f, sign * a
+    return w2 * best_a, w3 / best_a
 
 
 def orthonormal_columns(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

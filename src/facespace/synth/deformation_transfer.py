@@ -7,7 +7,9 @@ target minimises ``Σ_t A_t ‖J_t(x) − S_t‖²_F`` where ``J_t(x)`` is the g
 piecewise-linear deformation on target triangle ``t`` (the gradient-domain form shown to be
 equivalent by Botsch et al. 2006, "Deformation transfer for detail-preserving surface
 editing"). The normal equations have the target's cotangent Laplacian as matrix, so one sparse LU
-factorisation per identity serves all blendshapes; a tiny anchor term fixes the translation.
+factorisation per identity serves all blendshapes. The Laplacian's null space (translation) is
+removed by pinning vertex 0 during the solve; the result is then shifted so that its mean
+displacement equals the source's.
 """
 from __future__ import annotations
 
@@ -40,9 +42,6 @@ class DeformationTransfer:
     target : ndarray, shape (n, 3)
         Rest shape of the target (e.g. an identity's neutral face), mm.
     triangles : ndarray, shape (t, 3)
-    anchor_weight : float
-        Relative weight of the term pulling each vertex towards ``target + source displacement``;
-        it only removes the translation null space (default 1e-6 of the mean Laplacian diagonal).
 
     Examples
     --------
@@ -50,22 +49,26 @@ class DeformationTransfer:
     >>> smile = dt.transfer(generic_neutral, generic_neutral + smile_delta)  # doctest: +SKIP
     """
 
-    def __init__(self, target: np.ndarray, triangles: np.ndarray, anchor_weight: float = 1e-6):
+    def __init__(self, target: np.ndarray, triangles: np.ndarray):
         self.target = np.asarray(target, float)
         self.triangles = np.asarray(triangles)
         self._g = gradient_operator(self.target, self.triangles)
         self._w = np.repeat(triangle_areas(self.target, self.triangles), 3)
         lap = (self._g.T @ sp.diags(self._w) @ self._g).tocsc()
-        self._mu = anchor_weight * float(lap.diagonal().mean())
-        self._lu = splu((lap + self._mu * sp.identity(len(self.target))).tocsc())
+        self._pin_column = lap[1:, 0].toarray()          # coupling of the pinned vertex 0
+        self._lu = splu(lap[1:, 1:].tocsc())
 
     def transfer(self, source_rest: np.ndarray, source_deformed: np.ndarray) -> np.ndarray:
         """Deformed target, shape (n, 3), mm."""
         s = deformation_gradients(source_rest, source_deformed, self.triangles)
         b = s.transpose(0, 2, 1).reshape(-1, 3)  # row 3t+d, column c = S_t[c, d]
         rhs = self._g.T @ (self._w[:, None] * b)
-        rhs += self._mu * (self.target + (np.asarray(source_deformed) - source_rest))
-        return self._lu.solve(rhs)
+        x = np.empty_like(self.target)
+        x[0] = self.target[0]
+        x[1:] = self._lu.solve(rhs[1:] - self._pin_column * x[0])
+        shift = (np.asarray(source_deformed, float) - source_rest).mean(0) \
+            - (x - self.target).mean(0)
+        return x + shift
 
     def transfer_deltas(self, source_rest: np.ndarray, deltas: np.ndarray) -> np.ndarray:
         """Transfer several blendshape deltas at once; returns target deltas, shape (k, n, 3)."""

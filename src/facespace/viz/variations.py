@@ -31,7 +31,10 @@ def render_multilinear_variations(model: MultilinearModel, out_dir: str | os.Pat
                          ("expression", model.n_expression_components, model.expression_std)):
         base = model.reconstruct(w2m, w3n)
         rows = []
-        for c in range(min(components, m)):
+        # components by training spread: with the global-mean centring of eq. 3.15 one
+        # component per mode is nearly constant over the training data (its std ~ 0, it
+        # carries the mode means), so ±kσ along it shows nothing
+        for c in np.argsort(-std, kind="stable")[:min(components, m)]:
             for s in (-sigma, sigma):
                 w2, w3 = w2m.copy(), w3n.copy()
                 (w2 if mode == "identity" else w3)[c] += s * std[c]

@@ -1,0 +1,31 @@
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("FACESPACE_QUIET", "1")
+
+
+@pytest.fixture(scope="session")
+def kit():
+    from facespace.data import load_kit
+    return load_kit()
+
+
+@pytest.fixture(scope="session")
+def small_db():
+    """8 identities x 7 expressions (neutral + 6 apex), seeded."""
+    from facespace.synth import synthesize_population
+    return synthesize_population(8, 1, seed=5)
+
+
+@pytest.fixture(scope="session")
+def tiny_db(small_db):
+    """6 identities x 4 expressions cut out of the small population."""
+    return small_db.subset(range(6), [0, 2, 4, 6])
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

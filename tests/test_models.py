@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+
+from facespace.errors import FacespaceError
+from facespace.models import MultilinearModel, PCAModel, load_model
+
+
+def test_full_rank_multilinear_reproduces_training(small_db):
+    m = MultilinearModel.from_database(small_db)
+    assert (m.n_identity_components, m.n_expression_components) == (8, 7)
+    w2 = np.repeat(m.identity_coefficients, 7, 0)
+    w3 = np.tile(m.expression_coefficients, (8, 1))
+    rec = m.reconstruct(w2, w3).reshape(small_db.shapes.shape)
+    assert np.abs(rec - small_db.shapes).max() < 1e-4            # mm (float32 data)
+    assert np.allclose(m.identity_mean, m.identity_coefficients.mean(0))
+    assert np.allclose(m.neutral_expression, m.expression_coefficients[0])
+    assert np.allclose(m.mean.reshape(-1), small_db.data_tensor().mean((0, 1)))
+    # projection of a training face at full rank is exact
+    w2p, w3p = m.project(small_db.shapes[3, 5])
+    assert np.abs(m.reconstruct(w2p, w3p) - small_db.shapes[3, 5]).max() < 1e-4
+
+
+def test_truncation_by_variance_and_counts(small_db):
+    m = MultilinearModel.from_database(small_db, identity_variance=0.9, expression_variance=0.95)
+    c2 = np.cumsum(m.identity_eigenvalues) / m.identity_eigenvalues.sum()
+    c3 = np.cumsum(m.expression_eigenvalues) / m.expression_eigenvalues.sum()
+    k2, k3 = m.n_identity_components, m.n_expression_components
+    assert c2[k2 - 1] >= 0.9 and (k2 == 1 or c2[k2 - 2] < 0.9)
+    assert c3[k3 - 1] >= 0.95 and (k3 == 1 or c3[k3 - 2] < 0.95)
+    with pytest.raises(FacespaceError, match="between 1 and"):
+        MultilinearModel.from_database(small_db, 9, 3)
+
+
+def test_hooi_model_fits_better_than_hosvd(small_db):
+    x = small_db.data_tensor()
+    errs = {}
+    for method in ("hosvd", "hooi"):
+        m = MultilinearModel.from_database(small_db, 3, 2, method=method)
+        rec = m.reconstruct(np.repeat(m.identity_coefficients, 7, 0),
+                            np.tile(m.expression_coefficients, (8, 1)))
+        errs[method] = ((rec.reshape(x.shape) - x) ** 2).sum()
+    assert errs["hooi"] <= errs["hosvd"]
+
+
+def test_jacobians_match_finite_differences(small_db, rng):
+    m = MultilinearModel.from_database(small_db, 4, 3)
+    w2, w3 = m.sample(1, rng)
+    w2, w3 = w2[0], w3[0]
+    j2, j3 = m.jacobians(w2, w3)
+    h = 1e-6
+    for k in range(4):
+        e = np.zeros(4)
+        e[k] = h
+        fd = (m.reconstruct(w2 + e, w3) - m.reconstruct(w2 - e, w3)).reshape(-1) / (2 * h)
+        assert np.allclose(fd, j2[:, k], atol=1e-5)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        fd = (m.reconstruct(w2, w3 + e) - m.reconstruct(w2, w3 - e)).reshape(-1) / (2 * h)
+        assert np.allclose(fd, j3[:, k], atol=1e-5)
+
+
+def test_box_bounds_and_sampling(small_db):
+    m = MultilinearModel.from_database(small_db, 4, 3)
+    lo, hi = m.box_bounds(1.0, 1.0)
+    assert np.allclose(hi[:4] - lo[:4], 2 / np.sqrt(8)) and np.allclose(hi[4:] - lo[4:],
+                                                                         2 / np.sqrt(7))
+    w2, w3 = m.sample(20000, 0)
+    assert np.allclose(w2.mean(0), m.identity_mean, atol=5 * m.identity_std.max() / 100)
+    assert np.allclose(w2.std(0), m.identity_std, rtol=0.05)
+    faces = m.reconstruct(w2[:3], w3[:3])
+    assert faces.shape == (3, 6706, 3)
+
+
+def test_model_files_round_trip(small_db, tmp_path):
+    m = MultilinearModel.from_database(small_db, 5, 4, method="hooi")
+    m.save(tmp_path / "mm.npz")
+    m2 = load_model(tmp_path / "mm.npz")
+    assert isinstance(m2, MultilinearModel) and m2.method == "hooi"
+    assert np.array_equal(m2.tensor, m.tensor) and m2.expression_labels == m.expression_labels
+    assert m2.template.same_topology(m.template)
+    # no pickle anywhere in the file
+    with np.load(tmp_path / "mm.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    p = PCAModel.from_shapes(small_db.shapes[:, 0], small_db.template)
+    p.save(tmp_path / "pca.npz")
+    p2 = load_model(tmp_path / "pca.npz")
+    assert isinstance(p2, PCAModel) and np.array_equal(p2.components, p.components)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(FacespaceError, match="junk.npz"):
+        load_model(tmp_path / "junk.npz")
+    with pytest.raises(FacespaceError, match="no such file"):
+        load_model(tmp_path / "missing.npz")
+
+
+def test_pca_model(small_db):
+    x = small_db.shapes.reshape(-1, 6706, 3)
+    p = PCAModel.from_shapes(x, small_db.template)
+    flat = x.reshape(len(x), -1).astype(float)
+    cov_eig = np.linalg.eigvalsh(np.cov(flat, rowvar=False, bias=True)
+                                 if flat.shape[1] < 500 else (flat - flat.mean(0)) @
+                                 (flat - flat.mean(0)).T / len(flat))[::-1]
+    assert np.allclose(p.eigenvalues[:10], cov_eig[:10], rtol=1e-8)
+    w = p.project(x[7])
+    assert np.abs(p.reconstruct(w) - x[7]).max() < 1e-3          # full rank: exact
+    c = p.compactness()
+    assert np.all(np.diff(c) >= -1e-15) and c[-1] == pytest.approx(1.0)
+    assert p.sample(5, 0).shape == (5, p.n_components)
+    p3 = PCAModel.from_shapes(x, small_db.template, variance=0.9)
+    assert c[p3.n_components - 1] >= 0.9
