@@ -201,12 +201,13 @@ class MultilinearModel:
 
         Each half-step is linear: ``w2`` given ``w3`` and ``w3`` given ``w2``. The problem is
         reduced once to the ``m2·m3``-dimensional span of ``M`` (QR), so iterations are cheap.
-        Starts from the mean coefficients. Returns ``(w2, w3)``.
+        Starts are screened as in :func:`bilinear_least_squares` (mean coefficients, rank-1
+        start, the training expressions). Returns ``(w2, w3)``.
         """
         q, r = self._qr()
         target = q.T @ (np.asarray(shape, float).reshape(-1) - self.mean.reshape(-1))
         return bilinear_least_squares(r, target, self.identity_mean, self.expression_mean,
-                                      iterations, tol)
+                                      iterations, tol, starts=self.expression_coefficients)
 
     def _qr(self):
         if "qr" not in self._cache:
@@ -282,26 +283,36 @@ def _als(r3, t, w2, w3, iterations, tol):
 
 
 def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.ndarray,
-                           iterations: int = 100, tol: float = 1e-12
-                           ) -> tuple[np.ndarray, np.ndarray]:
+                           iterations: int = 100, tol: float = 1e-12,
+                           starts: np.ndarray | None = None, refine: int | None = None,
+                           random_starts: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Minimise ``‖R (w2 ⊗ w3) − t‖²`` over ``(w2, w3)``.
 
-    ``R`` is (k, m2·m3) with column index ``a·m3 + b``. Alternating least squares is started
-    twice, from the given ``(w2, w3)`` (typically the mean coefficients) and from the best
-    rank-1 approximation of the unconstrained solution ``z = R⁺t`` reshaped to (m2, m3), and the
-    better result is kept (the second start is exact whenever ``t`` is representable). The scale
-    ambiguity ``(αw2) ⊗ (w3/α)`` is resolved by taking the ``α`` that brings both vectors
-    closest to the start ``(w2, w3)``. Returns ``(w2, w3)``.
+    ``R`` is (k, m2·m3) with column index ``a·m3 + b``. The problem is not convex, so several
+    starts are screened with three sweeps of alternating least squares each: the given
+    ``(w2, w3)`` (typically the mean coefficients), the best rank-1 approximation of the
+    unconstrained solution ``z = R⁺t`` reshaped to (m2, m3) (exact whenever ``t`` is
+    representable), each row of ``starts`` if given (m3-vectors, e.g. the training
+    expressions) as ``w3``, and ``random_starts`` fixed pseudo-random directions for ``w3``. The ``refine`` best (default: all; a short screen can rank basins
+    wrongly) are refined by alternating least squares, and the best result is polished by joint
+    Levenberg-Marquardt steps. The scale ambiguity ``(αw2) ⊗ (w3/α)`` is resolved by the
+    ``α`` that brings both vectors closest to the given ``(w2, w3)``. Returns ``(w2, w3)``.
     """
     m2, m3 = len(w2), len(w3)
     r3 = r.reshape(len(r), m2, m3)
     w2_0, w3_0 = np.array(w2, float), np.array(w3, float)
-    best = _als(r3, t, w2_0, w3_0, iterations, tol)
     z = np.linalg.lstsq(r, t, rcond=None)[0].reshape(m2, m3)
     u, sv, vt = np.linalg.svd(z)
-    alt = _als(r3, t, u[:, 0] * np.sqrt(sv[0]), vt[0] * np.sqrt(sv[0]), iterations, tol)
-    if alt[2] < best[2]:
-        best = alt
+    cands = [(w2_0, w3_0), (u[:, 0] * np.sqrt(sv[0]), vt[0] * np.sqrt(sv[0]))]
+    if starts is not None:
+        cands += [(w2_0, np.asarray(s, float)) for s in starts]
+    if random_starts:
+        v = np.random.default_rng(0).standard_normal((random_starts, m3))
+        v *= np.linalg.norm(w3_0) / np.linalg.norm(v, axis=1, keepdims=True)
+        cands += [(w2_0, s) for s in v]
+    screened = sorted((_als(r3, t, a, b, 3, 0.0) for a, b in cands), key=lambda c: c[2])
+    best = min((_als(r3, t, c[0], c[1], iterations, tol) for c in screened[:refine or len(screened)]),
+               key=lambda c: c[2])
     w2, w3 = _levenberg_marquardt(r3, t, best[0], best[1], best[2], iterations)
     return _balance(w2, w3, w2_0, w3_0)
 

@@ -110,12 +110,16 @@ def _mode_layout(x: np.ndarray, mode: str) -> np.ndarray:
     return x if mode == "identity" else x.transpose(1, 0, 2)
 
 
-def _reduced_projection_errors(q, r, mu, shapes, wa0, wb0, acc: _Moments):
-    """Project shapes (J, p) with the bilinear model ``mu + q r (wa ⊗ wb)``; pool errors."""
+def _reduced_projection_errors(q, r, mu, shapes, wa0, wb0, acc: _Moments, starts=None):
+    """Project shapes (J, p) with the bilinear model ``mu + q r (wa ⊗ wb)``; pool errors.
+
+    ``starts``: candidate ``wb`` vectors (the training coefficients of the fixed mode).
+    """
     t = (shapes - mu) @ q
     z = np.empty_like(t)
     for j in range(len(shapes)):
-        wa, wb = bilinear_least_squares(r, t[j], wa0, wb0, iterations=50, tol=1e-10)
+        wa, wb = bilinear_least_squares(r, t[j], wa0, wb0, iterations=50, tol=1e-10,
+                                        starts=starts)
         z[j] = r @ np.outer(wa, wb).ravel()
     acc.add(vertex_distances(mu + z @ q.T, shapes))
 
@@ -158,22 +162,22 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
         for k in ks:
             n = k * mb
             _reduced_projection_errors(q[:, :n], r[:n, :n], mu, x[i], t.u2[:, :k].mean(0),
-                                       t.u3.mean(0), accs[k])
+                                       t.u3.mean(0), accs[k], t.u3)
         if ksc is not None:
             if method == "hosvd" and ksc <= kmax:
                 ts = t if ksc == kmax else None
                 if ts is None:
                     n = ksc * mb
                     _reduced_projection_errors(q[:, :n], r[:n, :n], mu, x[i],
-                                               t.u2[:, :ksc].mean(0), t.u3.mean(0), sc_acc)
+                                               t.u2[:, :ksc].mean(0), t.u3.mean(0), sc_acc, t.u3)
                 else:
                     _reduced_projection_errors(q, r, mu, x[i], t.u2.mean(0), t.u3.mean(0),
-                                               sc_acc)
+                                               sc_acc, t.u3)
             else:
                 ts = (hooi if method == "hooi" else hosvd)(xc, ksc, mb)
                 qs, rs = orthonormal_columns(ts.core.reshape(ksc * mb, p).T)
                 _reduced_projection_errors(qs, rs, mu, x[i], ts.u2.mean(0), ts.u3.mean(0),
-                                           sc_acc)
+                                           sc_acc, ts.u3)
         if progress:
             progress(f"generalization ({mode})", i + 1, da)
     res = {"curve": {"components": ks, **{key: [accs[k].result()[key] for k in ks]
