@@ -20,18 +20,25 @@ from scipy.sparse.linalg import splu
 from ..geometry.mesh import gradient_operator, triangle_areas
 
 
-def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray
-                          ) -> np.ndarray:
-    """Per-triangle deformation gradients ``Ṽ V⁻¹`` with the fourth-vertex frame, (t, 3, 3)."""
-    def frame(v):
-        e1 = v[triangles[:, 1]] - v[triangles[:, 0]]
-        e2 = v[triangles[:, 2]] - v[triangles[:, 0]]
-        n = np.cross(e1, e2)
-        n /= np.sqrt(np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300))
-        return np.stack([e1, e2, n], axis=2)  # columns
-    v0, v1 = frame(np.asarray(rest, float)), frame(np.asarray(deformed, float))
-    # S V = Ṽ  <=>  V^T S^T = Ṽ^T
-    return np.linalg.solve(v0.transpose(0, 2, 1), v1.transpose(0, 2, 1)).transpose(0, 2, 1)
+def _frames(v: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Per-triangle frames [e1, e2, n/sqrt|n|] as columns, (t, 3, 3)."""
+    e1 = v[triangles[:, 1]] - v[triangles[:, 0]]
+    e2 = v[triangles[:, 2]] - v[triangles[:, 0]]
+    n = np.cross(e1, e2)
+    n /= np.sqrt(np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300))
+    return np.stack([e1, e2, n], axis=2)
+
+
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray,
+                          rest_inverse: np.ndarray | None = None) -> np.ndarray:
+    """Per-triangle deformation gradients ``Ṽ V⁻¹`` with the fourth-vertex frame, (t, 3, 3).
+
+    ``rest_inverse`` (t, 3, 3), the inverted rest frames, may be passed when many deformations
+    of the same rest shape are processed.
+    """
+    inv = np.linalg.inv(_frames(np.asarray(rest, float), triangles)) if rest_inverse is None \
+        else rest_inverse
+    return _frames(np.asarray(deformed, float), triangles) @ inv
 
 
 class DeformationTransfer:
@@ -61,16 +68,28 @@ class DeformationTransfer:
     def transfer(self, source_rest: np.ndarray, source_deformed: np.ndarray) -> np.ndarray:
         """Deformed target, shape (n, 3), mm."""
         s = deformation_gradients(source_rest, source_deformed, self.triangles)
-        b = s.transpose(0, 2, 1).reshape(-1, 3)  # row 3t+d, column c = S_t[c, d]
+        shift = (np.asarray(source_deformed, float) - source_rest).mean(0)
+        return self.apply_gradients(s[None], shift[None])[0]
+
+    def apply_gradients(self, gradients: np.ndarray, mean_displacements: np.ndarray
+                        ) -> np.ndarray:
+        """Deformed targets for per-triangle deformation gradients (k, t, 3, 3).
+
+        ``mean_displacements`` (k, 3) sets each result's translation. One sparse solve with
+        ``3k`` right-hand sides; returns (k, n, 3).
+        """
+        k = len(gradients)
+        b = gradients.transpose(1, 3, 0, 2).reshape(-1, 3 * k)  # row 3t+d, col 3j+c: S_jt[c, d]
         rhs = self._g.T @ (self._w[:, None] * b)
-        x = np.empty_like(self.target)
-        x[0] = self.target[0]
-        x[1:] = self._lu.solve(rhs[1:] - self._pin_column * x[0])
-        shift = (np.asarray(source_deformed, float) - source_rest).mean(0) \
-            - (x - self.target).mean(0)
-        return x + shift
+        x = np.empty((len(self.target), 3 * k))
+        x[0] = np.tile(self.target[0], k)
+        x[1:] = self._lu.solve(np.ascontiguousarray(rhs[1:] - self._pin_column * x[0]))
+        x = x.reshape(-1, k, 3).transpose(1, 0, 2)
+        shift = np.asarray(mean_displacements) - (x - self.target).mean(1)
+        return x + shift[:, None, :]
 
     def transfer_deltas(self, source_rest: np.ndarray, deltas: np.ndarray) -> np.ndarray:
         """Transfer several blendshape deltas at once; returns target deltas, shape (k, n, 3)."""
-        return np.stack([self.transfer(source_rest, source_rest + d) - self.target
-                         for d in np.asarray(deltas)])
+        grads = np.stack([deformation_gradients(source_rest, source_rest + d, self.triangles)
+                          for d in np.asarray(deltas)])
+        return self.apply_gradients(grads, np.asarray(deltas).mean(1)) - self.target

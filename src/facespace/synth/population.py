@@ -18,7 +18,7 @@ import numpy as np
 from ..data.database import FaceDatabase
 from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError
-from .deformation_transfer import DeformationTransfer
+from .deformation_transfer import DeformationTransfer, _frames, deformation_gradients
 from .recipes import PROTOTYPICAL, RECIPES, expand_recipe, recipe_blendshapes
 
 
@@ -109,6 +109,12 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
     base = tpl.vertices
     n_modes = min(spec.identity_modes, len(kit.identity_modes))
 
+    # the source deformations (generic neutral -> blendshape) are the same for everyone
+    rest_inv = np.linalg.inv(_frames(base, tpl.triangles))
+    src_deltas = kit.expression_modes[used_idx].astype(np.float64)
+    grads = np.stack([deformation_gradients(base, base + d, tpl.triangles, rest_inv)
+                      for d in src_deltas])
+    mean_disp = src_deltas.mean(1)
     shapes, ids, weights, labels = [], [], [], None
     for i in range(spec.identities):
         rng = np.random.default_rng([spec.seed, i])
@@ -116,7 +122,7 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
         w_id[:n_modes] = spec.identity_scale * rng.standard_normal(n_modes)
         neutral = kit.face(w_id)
         dt = DeformationTransfer(neutral, tpl.triangles)
-        deltas = dt.transfer_deltas(base, kit.expression_modes[used_idx])  # (k, n, 3)
+        deltas = dt.apply_gradients(grads, mean_disp) - neutral           # (k, n, 3)
         labels, w = expression_weights(spec, rng, names)
         shapes.append(neutral[None] + np.tensordot(w[:, used_idx], deltas, 1))
         ids.append(w_id)
