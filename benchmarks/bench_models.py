@@ -90,7 +90,7 @@ def main() -> None:
     print(f"\nfacespace model benchmark: {d2} identities × {d3} expressions × {n} vertices")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}")
-    print(f"\n| step | seconds | peak traced memory | notes |\n|---|---:|---:|---|")
+    print("\n| step | seconds | peak traced memory | notes |\n|---|---:|---:|---|")
     for name, t, pk, note in rows:
         mem = "" if pk is None else f"{pk / 1024 ** 3:.2f} GB"
         print(f"| {name} | {t:.2f} | {mem} | {note} |")

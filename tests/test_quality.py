@@ -1,7 +1,6 @@
 """Quality measures against independent, brute-force computations."""
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
 
 from facespace.models import MultilinearModel, PCAModel
 from facespace.models.quality import (compactness, evaluate_multilinear,

@@ -267,14 +267,21 @@ class MultilinearModel:
             raise FacespaceError(e.problem, path) from None
 
 
+def _lsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Small least-squares solve by normal equations with a tiny ridge (for speed)."""
+    g = a.T @ a
+    g.flat[:: len(g) + 1] += 1e-12 * (np.trace(g) + 1e-300)
+    return np.linalg.solve(g, a.T @ b)
+
+
 def _als(r3, t, w2, w3, iterations, tol):
+    """Alternating least squares for ``‖r3 ×2 w2 ×3 w3 − t‖²``; returns (w2, w3, error)."""
     prev = np.inf
     err = prev
     for _ in range(iterations):
-        a = np.tensordot(r3, w3, axes=([2], [0]))      # (k, m2)
-        w2 = np.linalg.lstsq(a, t, rcond=None)[0]
-        b = np.tensordot(r3, w2, axes=([1], [0]))      # (k, m3)
-        w3 = np.linalg.lstsq(b, t, rcond=None)[0]
+        w2 = _lsq(r3 @ w3, t)                    # (k, m2) design
+        b = w2 @ r3                              # (k, m3)
+        w3 = _lsq(b, t)
         err = float(((b @ w3 - t) ** 2).sum())
         if prev - err <= tol * max(prev, 1e-300):
             break
@@ -284,7 +291,7 @@ def _als(r3, t, w2, w3, iterations, tol):
 
 def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.ndarray,
                            iterations: int = 100, tol: float = 1e-12,
-                           starts: np.ndarray | None = None, refine: int | None = None,
+                           starts: np.ndarray | None = None, refine: int | None = 6,
                            random_starts: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Minimise ``‖R (w2 ⊗ w3) − t‖²`` over ``(w2, w3)``.
 
@@ -293,10 +300,12 @@ def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.
     ``(w2, w3)`` (typically the mean coefficients), the best rank-1 approximation of the
     unconstrained solution ``z = R⁺t`` reshaped to (m2, m3) (exact whenever ``t`` is
     representable), each row of ``starts`` if given (m3-vectors, e.g. the training
-    expressions) as ``w3``, and ``random_starts`` fixed pseudo-random directions for ``w3``. The ``refine`` best (default: all; a short screen can rank basins
-    wrongly) are refined by alternating least squares, and the best result is polished by joint
-    Levenberg-Marquardt steps. The scale ambiguity ``(αw2) ⊗ (w3/α)`` is resolved by the
-    ``α`` that brings both vectors closest to the given ``(w2, w3)``. Returns ``(w2, w3)``.
+    expressions) as ``w3``, and ``random_starts`` fixed pseudo-random directions for ``w3``.
+    The ``refine`` best after the screen (None: all; the screen can misrank basins, so more
+    than one is kept) are refined by alternating least squares, and the best result is
+    polished by joint Levenberg-Marquardt steps. The scale ambiguity ``(αw2) ⊗ (w3/α)`` is
+    resolved by the ``α`` that brings both vectors closest to the given ``(w2, w3)``.
+    Returns ``(w2, w3)``.
     """
     m2, m3 = len(w2), len(w3)
     r3 = r.reshape(len(r), m2, m3)
@@ -311,8 +320,8 @@ def bilinear_least_squares(r: np.ndarray, t: np.ndarray, w2: np.ndarray, w3: np.
         v *= np.linalg.norm(w3_0) / np.linalg.norm(v, axis=1, keepdims=True)
         cands += [(w2_0, s) for s in v]
     screened = sorted((_als(r3, t, a, b, 3, 0.0) for a, b in cands), key=lambda c: c[2])
-    best = min((_als(r3, t, c[0], c[1], iterations, tol) for c in screened[:refine or len(screened)]),
-               key=lambda c: c[2])
+    keep = screened[:refine or len(screened)]
+    best = min((_als(r3, t, c[0], c[1], iterations, tol) for c in keep), key=lambda c: c[2])
     w2, w3 = _levenberg_marquardt(r3, t, best[0], best[1], best[2], iterations)
     return _balance(w2, w3, w2_0, w3_0)
 
@@ -327,8 +336,8 @@ def _levenberg_marquardt(r3, t, w2, w3, err, iterations, tol=1e-14):
     m2 = len(w2)
     lam = 1e-6
     for _ in range(iterations):
-        j2 = np.tensordot(r3, w3, axes=([2], [0]))                 # (k, m2)
-        j3 = np.tensordot(r3, w2, axes=([1], [0]))                 # (k, m3)
+        j2 = r3 @ w3                                               # (k, m2)
+        j3 = w2 @ r3                                               # (k, m3)
         res = j3 @ w3 - t
         jac = np.hstack([j2, j3])
         jtj, g = jac.T @ jac, jac.T @ res
@@ -337,7 +346,7 @@ def _levenberg_marquardt(r3, t, w2, w3, err, iterations, tol=1e-14):
             step = np.linalg.solve(jtj + lam * (np.diag(np.diag(jtj)) + 1e-12 * np.eye(len(g))),
                                    -g)
             n2, n3 = w2 + step[:m2], w3 + step[m2:]
-            e = float(((np.tensordot(r3, n3, axes=([2], [0])) @ n2 - t) ** 2).sum())
+            e = float(((n2 @ r3 @ n3 - t) ** 2).sum())
             if e < err:
                 improved = err - e > tol * max(err, 1e-300)
                 w2, w3, err, lam = n2, n3, e, max(lam / 10, 1e-12)
