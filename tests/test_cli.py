@@ -41,6 +41,12 @@ def test_cli_pipeline(tmp_path):
     assert np.abs(a.shapes - b.shapes).max() < 1e-4
     assert main(["model", "build", str(db), "--kind", "pca", "--variance", "0.95", "--out",
                  str(tmp_path / "pca.npz")]) == 0
+    assert main(["model", "evaluate", str(tmp_path / "pca.npz"), str(db), "--json",
+                 str(tmp_path / "p.json"), "--plots", str(tmp_path / "pp"),
+                 "--specificity-samples", "200"]) == 0
+    p = json.loads((tmp_path / "p.json").read_text())["pca"]
+    assert p["compactness"][-1] == pytest.approx(1.0) and p["generalization_mm"]["mean"] > 0
+    assert (tmp_path / "pp" / "quality.png").exists()
 
 
 @pytest.mark.parametrize("args,needle", [

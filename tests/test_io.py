@@ -163,3 +163,14 @@ def test_import_marks_missing_and_rejects_wrong_vertex_count(tmp_path, tiny_db):
     with pytest.raises(FacespaceError, match="wrong vertex count") as e:
         import_database(tmp_path / "m")
     assert "Id_1_Exp1.off" in str(e.value)
+
+
+def test_import_detects_metres(tmp_path, tiny_db):
+    from facespace.data.database import FaceDatabase
+    small = FaceDatabase(tiny_db.shapes / 1000, tiny_db.present, tiny_db.identity_ids,
+                         tiny_db.expression_names, tiny_db.expression_intensities,
+                         tiny_db.template)
+    export_database(small.subset([0], [0]), tmp_path / "m")
+    with pytest.raises(FacespaceError, match="metres") as e:
+        import_database(tmp_path / "m")
+    assert "Id_1_Exp1.off" in str(e.value)

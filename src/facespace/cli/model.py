@@ -26,10 +26,15 @@ def add_parser(sub) -> None:
     b.add_argument("--components", type=int, help="PCA components")
     b.add_argument("--variance", type=float, help="PCA: kept variance fraction")
     b.add_argument("--method", choices=["hosvd", "hooi"], default="hosvd")
+    b.add_argument("--max-iter", type=int, default=50, help="HOOI sweeps at most (default 50)")
+    b.add_argument("--tol", type=float, default=1e-10,
+                   help="HOOI stops when the captured energy changes less (default 1e-10)")
     b.add_argument("--out", required=True, help="output model file (.npz)")
     b.set_defaults(func=run_build)
 
-    e = s.add_parser("evaluate", help="compactness, generalization, specificity (Fig. 4.5)")
+    e = s.add_parser("evaluate", help="compactness, generalization, specificity (Fig. 4.5)",
+                     description="Quality of a multilinear model per mode (thesis section 4.2.2, "
+                     "Fig. 4.5) or of a PCA model (section 3.2) on its training database.")
     e.add_argument("model")
     e.add_argument("database")
     e.add_argument("--json", required=True, help="output JSON report")
@@ -70,7 +75,7 @@ def run_build(a: argparse.Namespace) -> int:
     m = MultilinearModel.from_database(db, a.identity_components, a.expression_components,
                                        identity_variance=a.identity_variance,
                                        expression_variance=a.expression_variance,
-                                       method=a.method)
+                                       method=a.method, max_iter=a.max_iter, tol=a.tol)
     m.save(a.out)
     console.print(f"wrote {a.out}: multilinear model ({m.method}), "
                   f"{m.n_identity_components} identity × {m.n_expression_components} expression "
@@ -84,27 +89,32 @@ def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=100
     """Evaluate a model file on a database file; write JSON (and plots); return the report."""
     from ..data.database import FaceDatabase
     from ..models import MultilinearModel, load_model
-    from ..models.quality import evaluate_multilinear
-    from ..viz.plots import plot_quality
+    from ..models.quality import evaluate_multilinear, evaluate_pca
+    from ..viz.plots import plot_pca_quality, plot_quality
 
     model = load_model(model_path)
-    if not isinstance(model, MultilinearModel):
-        raise FacespaceError("model evaluate needs a multilinear model", model_path)
     db = FaceDatabase.load(db_path)
     if not model.template.same_topology(db.template):
         raise FacespaceError("database topology differs from the model's (mismatched "
                              "topologies)", db_path)
     t0 = time.perf_counter()
-    with progress_bar() as update:
-        report = evaluate_multilinear(model, db, specificity_samples=specificity_samples,
-                                      curve_samples=curve_samples, curve_points=curve_points,
-                                      seed=seed, candidates=candidates or None, progress=update)
+    if isinstance(model, MultilinearModel):
+        with progress_bar() as update:
+            report = evaluate_multilinear(model, db, specificity_samples=specificity_samples,
+                                          curve_samples=curve_samples, curve_points=curve_points,
+                                          seed=seed, candidates=candidates or None,
+                                          progress=update)
+        plot = plot_quality
+    else:
+        report = evaluate_pca(model, db.shapes[db.present], seed=seed,
+                              specificity_samples=specificity_samples,
+                              candidates=candidates or None, curve_points=curve_points)
+        plot = plot_pca_quality
     report["seconds"] = time.perf_counter() - t0
     report["model_file"], report["database_file"] = str(model_path), str(db_path)
-    write_json(json_path, report)
     if plots:
-        report["plots"] = [str(plot_quality(report, Path(plots) / "quality.png"))]
-        write_json(json_path, report)
+        report["plots"] = [str(plot(report, Path(plots) / "quality.png"))]
+    write_json(json_path, report)
     return report
 
 
@@ -120,6 +130,16 @@ def print_quality(r: dict) -> None:
     from rich.table import Table
 
     t = Table(title="model quality (mm)")
+    if "pca" in r:
+        q = r["pca"]
+        k = r["model"]["components"]
+        for c in ("components", "compactness", "generalization", "specificity"):
+            t.add_column(c, justify="right")
+        g, s = q["generalization_mm"], q["specificity_mm"]
+        t.add_row(str(k), f"{100 * q['compactness'][k - 1]:.1f} %",
+                  f"{g['mean']:.3f} ± {g['std']:.3f}", f"{s['mean']:.3f} ± {s['std']:.3f}")
+        out.print(t)
+        return
     for c in ("mode", "components", "compactness", "generalization", "specificity"):
         t.add_column(c, justify="right")
     for mode in ("identity", "expression"):

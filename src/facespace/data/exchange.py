@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import FacespaceError
 from ..io.atomic import write_text
 from ..io.collections import MANIFEST_COLUMNS, collection_rows
-from ..io.meshes import MESH_SUFFIXES, read_mesh, write_mesh
+from ..io.meshes import MESH_SUFFIXES, check_millimetres, read_mesh, write_mesh
 from .database import FaceDatabase, expression_label
 from .template import Template
 
@@ -57,6 +57,7 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
             if len(m.vertices) != n:
                 raise FacespaceError(f"has {len(m.vertices)} vertices, the template has {n} "
                                      "(wrong vertex count for the template)", p)
+            check_millimetres(m.vertices, p)
             if m.triangles is not None and not np.array_equal(m.triangles, template.triangles):
                 raise FacespaceError("triangles differ from the template's (mismatched "
                                      "topology)", p)

@@ -53,6 +53,28 @@ def _check(path, vertices, triangles, allow_empty=False) -> Mesh:
     return Mesh(v, t)
 
 
+def check_millimetres(vertices: np.ndarray, path=None, min_extent_mm: float = 20.0,
+                      max_extent_mm: float = 2000.0) -> None:
+    """Raise if a face-sized point set is clearly not in millimetres.
+
+    A face is 100-300 mm across; an extent below ``min_extent_mm`` means metres (or
+    centimetres, below 50 mm the message says so), above ``max_extent_mm`` means micrometres or
+    a scene far larger than a head.
+    """
+    v = np.asarray(vertices, float)
+    if len(v) == 0:
+        return
+    extent = float(np.ptp(v, axis=0).max())
+    if extent < min_extent_mm:
+        unit = "metres" if extent < 2.0 else "centimetres"
+        factor = 1000 if extent < 2.0 else 10
+        raise MeshFormatError(f"coordinates span only {extent:.3g} units: this looks like "
+                              f"{unit}, facespace works in millimetres (scale by {factor})", path)
+    if extent > max_extent_mm:
+        raise MeshFormatError(f"coordinates span {extent:.3g} units: too large for a face in "
+                              "millimetres (wrong units?)", path)
+
+
 def _fan(face: list[int]) -> list[tuple[int, int, int]]:
     return [(face[0], face[k], face[k + 1]) for k in range(1, len(face) - 1)]
 

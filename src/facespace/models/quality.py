@@ -296,3 +296,25 @@ def pca_specificity(model: PCAModel, shapes: np.ndarray, samples: int = 10000, s
     e = specificity_errors(model.sample(samples, seed), model.components.T,
                            model.mean.reshape(-1), x, candidates)
     return _summary(e)
+
+
+def evaluate_pca(model: PCAModel, shapes: np.ndarray, *, specificity_samples: int = 10000,
+                 seed: int = 0, candidates: int | None = 8, curve_points: int = 12) -> dict:
+    """Compactness, leave-one-out generalisation and specificity of a PCA model (section 3.2).
+
+    ``shapes`` (d, n, 3) are the training shapes. Returns a JSON-ready dict under ``pca``.
+    """
+    x = np.asarray(shapes, float)
+    m = model.n_components
+    ks = default_curve_points(min(len(x) - 2, model.n_components) or 1, curve_points)
+    curve = [pca_generalization(x, k) for k in ks]
+    return {"model": {"kind": "pca", "components": m, "training_shapes": model.n_samples},
+            "pca": {"compactness": model.compactness().tolist(),
+                    "generalization_mm": {**pca_generalization(x, m),
+                                          "components": min(m, len(x) - 2)},
+                    "specificity_mm": {**pca_specificity(model, x, specificity_samples, seed,
+                                                         candidates),
+                                       "samples": specificity_samples},
+                    "generalization_curve_mm": {"components": ks,
+                                                "mean": [c["mean"] for c in curve],
+                                                "std": [c["std"] for c in curve]}}}

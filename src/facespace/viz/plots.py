@@ -41,3 +41,27 @@ def plot_quality(report: dict, path: str | os.PathLike) -> Path:
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+def plot_pca_quality(report: dict, path: str | os.PathLike) -> Path:
+    """Compactness and generalisation curves of a PCA model (2 panels)."""
+    r = report["pca"]
+    fig = _figure(9, 3.6)
+    ax = fig.add_subplot(1, 2, 1)
+    c = np.asarray(r["compactness"]) * 100
+    ax.plot(np.arange(1, len(c) + 1), c, "o-", ms=3)
+    ax.set(ylim=(0, 102), xlabel="# components", ylabel="compactness [%]")
+    ax.grid(alpha=0.3)
+    ax2 = fig.add_subplot(1, 2, 2)
+    g = r["generalization_curve_mm"]
+    ax2.errorbar(g["components"], g["mean"], yerr=g["std"], fmt="o-", ms=3, capsize=2)
+    ax2.set(xlabel="# components", ylabel="generalization error [mm]")
+    ax2.set_ylim(bottom=0)
+    ax2.grid(alpha=0.3)
+    s = r["specificity_mm"]
+    fig.suptitle(f"PCA model quality (specificity {s['mean']:.2f} ± {s['std']:.2f} mm)")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path
