@@ -32,6 +32,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
+from facespace.data.template import Template  # noqa: E402
 from facespace.geometry.mesh import boundary_loops  # noqa: E402
 
 N_TEMPLATE = 6706
@@ -139,23 +140,16 @@ def build(source: Path, out_dir: Path) -> Path:
     ext_ex[np.abs(ext_ex) < 1e-3] = 0.0  # below OBJ precision: zero it so it compresses
     ext_ex = ext_ex.astype(np.float16)
 
+    template = Template(
+        vertices=verts, triangles=tris, uv=kit["uv"][:N_TEMPLATE], boundary_loops=loops,
+        landmarks={k: int(lm68[i]) for k, i in NAMED_LANDMARKS.items()}, multipie68=lm68,
+        rigid_landmarks=RIGID_SET, region_names=region_names, vertex_region=vertex_region)
     arrays = dict(
         format=np.array("facespace-face-kit"),
         version=np.array(1),
         source_commit=kit["source_commit"],
-        template_vertices=verts.astype(np.float32),
-        template_triangles=tris,
-        template_uv=kit["uv"][:N_TEMPLATE].astype(np.float32),
-        loop_names=np.array(list(loops)),
-        loop_offsets=np.cumsum([0] + [len(v) for v in loops.values()]).astype(np.int32),
-        loop_vertices=np.concatenate(list(loops.values())).astype(np.int32),
-        landmarks_multipie68=lm68,
-        landmark_names=np.array(list(NAMED_LANDMARKS)),
-        landmark_vertices=np.array([lm68[i] for i in NAMED_LANDMARKS.values()], dtype=np.int32),
+        **template.to_arrays(),
         landmark_multipie_index=np.array(list(NAMED_LANDMARKS.values()), dtype=np.int32),
-        rigid_landmarks=np.array(RIGID_SET),
-        region_names=np.array(region_names),
-        vertex_region=vertex_region,
         identity_modes=kit["identity_modes"][:, :N_TEMPLATE].astype(np.float32),
         expression_modes=kit["expression_modes"][:, :N_TEMPLATE].astype(np.float32),
         expression_names=kit["expression_names"],

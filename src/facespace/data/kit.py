@@ -96,18 +96,7 @@ def load_kit() -> FaceKit:
     """Load the embedded default kit (cached; arrays are read-only)."""
     with resources.as_file(kit_path()) as p, np.load(p) as z:
         a = {k: z[k] for k in z.files}
-    template = Template(
-        vertices=a["template_vertices"],
-        triangles=a["template_triangles"],
-        uv=a["template_uv"],
-        boundary_loops={str(k): a["loop_vertices"][a["loop_offsets"][i]:a["loop_offsets"][i + 1]]
-                        for i, k in enumerate(a["loop_names"])},
-        landmarks=dict(zip(map(str, a["landmark_names"]), map(int, a["landmark_vertices"]))),
-        multipie68=a["landmarks_multipie68"],
-        rigid_landmarks=tuple(map(str, a["rigid_landmarks"])),
-        region_names=tuple(map(str, a["region_names"])),
-        vertex_region=a["vertex_region"],
-    )
+    template = Template.from_arrays(a)
     for k in a:
         a[k].setflags(write=False)
     return FaceKit(
