@@ -4,9 +4,19 @@ from .multilinear import MultilinearModel
 from .pca import PCAModel
 
 
+def default_model_path():
+    """Path of the shipped default model (30 × 7, trained on a synthetic population of the
+    embedded kit by ``tools/build_default_model.py``)."""
+    from importlib import resources
+    return resources.files("facespace.data") / "kit" / "default_model.npz"
+
+
 def load_model(path):
-    """Load any facespace model file, dispatching on its ``format`` entry."""
+    """Load any facespace model file, dispatching on its ``format`` entry; ``"default"`` is
+    the shipped default multilinear model."""
     from ..errors import FacespaceError
+    if str(path) == "default":
+        path = default_model_path()
     fmt = model_format(path)
     for cls, f in ((MultilinearModel, "facespace-multilinear-model"),
                    (PCAModel, "facespace-pca-model")):
@@ -15,4 +25,4 @@ def load_model(path):
     raise FacespaceError(f"not a model file (format {fmt!r})", path)
 
 
-__all__ = ["MultilinearModel", "PCAModel", "load_model", "model_format"]
+__all__ = ["MultilinearModel", "PCAModel", "default_model_path", "load_model", "model_format"]

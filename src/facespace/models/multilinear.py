@@ -238,11 +238,22 @@ class MultilinearModel:
         return lo, hi
 
     # -- files -------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write one versioned ``.npz`` (no pickle), atomically."""
+    def save(self, path: str | os.PathLike, quantize: bool = False) -> Path:
+        """Write one versioned ``.npz`` (no pickle), atomically.
+
+        ``quantize`` stores the model tensor as int16 with one scale per (identity, expression)
+        component pair (relative error below 2e-5, a quarter of the size), compressed.
+        """
+        if quantize:
+            scale = np.abs(self.tensor).max(axis=2) / 32767.0
+            scale[scale == 0] = 1.0
+            tensor = {"tensor_int16": np.round(self.tensor / scale[:, :, None]).astype(np.int16),
+                      "tensor_scale": scale}
+        else:
+            tensor = {"tensor": self.tensor}
         return save_npz(
-            path, format=np.array(FORMAT), version=np.array(VERSION),
-            method=np.array(self.method), mean=self.mean.reshape(-1), tensor=self.tensor,
+            path, compress=quantize, format=np.array(FORMAT), version=np.array(VERSION),
+            method=np.array(self.method), mean=self.mean.reshape(-1), **tensor,
             identity_coefficients=self.identity_coefficients,
             expression_coefficients=self.expression_coefficients,
             identity_mean=self.identity_mean, expression_mean=self.expression_mean,
@@ -255,6 +266,8 @@ class MultilinearModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearModel":
         a = read_model_arrays(path, FORMAT, VERSION)
+        if "tensor_int16" in a:
+            a["tensor"] = a["tensor_int16"].astype(np.float64) * a["tensor_scale"][:, :, None]
         try:
             return cls(a["mean"], a["tensor"], a["identity_coefficients"],
                        a["expression_coefficients"], a["identity_mean"], a["expression_mean"],

@@ -65,3 +65,21 @@ def plot_pca_quality(report: dict, path: str | os.PathLike) -> Path:
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+def plot_cumulative_errors(curves: dict, path: str | os.PathLike, max_mm: float = 5.0) -> Path:
+    """Cumulative error curves (fraction of vertices below each error, thesis Fig. 4.9)."""
+    fig = _figure(6, 4)
+    ax = fig.add_subplot(1, 1, 1)
+    from ..fitting.evaluation import cumulative_curve
+    for name, d in curves.items():
+        x, frac = cumulative_curve(d, max_mm, 201)
+        ax.plot(x, 100 * frac, label=name)
+    ax.set(xlabel="error [mm]", ylabel="vertices below [%]", xlim=(0, max_mm), ylim=(0, 100))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path

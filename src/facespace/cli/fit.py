@@ -1,0 +1,195 @@
+"""``facespace align``, ``fit`` and ``evaluate-fit``: scans -> fits -> errors."""
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from ._common import console, out, write_json
+
+
+def add_parser(sub) -> None:
+    al = sub.add_parser("align", help="rigidly align a scan to a model's mean face",
+                        description="Rigid (or similarity) Procrustes from named landmarks "
+                        "(default: the rigid set), then trimmed point-to-plane ICP against the "
+                        "model's mean face. Writes the scan in model coordinates.")
+    al.add_argument("scan")
+    al.add_argument("--landmarks", required=True)
+    al.add_argument("--model", default="default", help="model file or 'default'")
+    al.add_argument("--names", help="comma-separated landmark names (default: rigid set)")
+    al.add_argument("--scale", action="store_true", help="estimate a scale too (similarity)")
+    al.add_argument("--icp-iterations", type=int, default=30)
+    al.add_argument("--trim", type=float, default=0.9, help="ICP inlier fraction (default 0.9)")
+    al.add_argument("--out", required=True, help="aligned scan (mesh file)")
+    al.add_argument("--json", help="pose report")
+    al.set_defaults(func=run_align)
+
+    f = sub.add_parser("fit", help="fit a multilinear model to a scan",
+                       description="Fit identity and expression coefficients to a scan "
+                       "(thesis §4.2.1, §4.3.1 with F = 1): landmark alignment, then "
+                       "correspondence updates, rigid refinement and L-BFGS-B inside the box "
+                       "prior, coarse to fine. The fitted mesh is written in the scan's frame.")
+    f.add_argument("model", help="model file or 'default' (shipped 30 × 7 model)")
+    f.add_argument("scan")
+    f.add_argument("--landmarks", required=True)
+    f.add_argument("--out", required=True, help="fitted mesh (template topology)")
+    f.add_argument("--json", help="report: coefficients, pose, iterations, seconds, distances")
+    f.add_argument("--box-identity", type=float, default=1.0, help="c2 (default 1)")
+    f.add_argument("--box-expression", type=float, default=1.0, help="c3 (default 1)")
+    f.add_argument("--landmark-weight", type=float, default=2.0, help="w_L (default 2)")
+    f.add_argument("--coarse-iterations", type=int, default=4)
+    f.add_argument("--fine-iterations", type=int, default=2)
+    f.add_argument("--max-distance", type=float, default=10.0, help="mm (default 10)")
+    f.add_argument("--max-angle", type=float, default=45.0, help="degrees (default 45)")
+    f.add_argument("--point-to-point", action="store_true",
+                   help="the author's projected-target data term instead of point-to-plane")
+    f.set_defaults(func=run_fit)
+
+    e = sub.add_parser("evaluate-fit", help="errors of a fit against ground truth",
+                       description="Vertex and surface errors of a fit against the ground "
+                       "truth in template topology (and scan-to-fit distances, and the model "
+                       "oracle); cumulative error curves and a per-vertex error heatmap.")
+    e.add_argument("fit")
+    e.add_argument("--ground-truth", required=True)
+    e.add_argument("--scan")
+    e.add_argument("--model", help="model file (or 'default') for the oracle")
+    e.add_argument("--json", required=True)
+    e.add_argument("--plots", help="folder for PNGs (default: next to the JSON)")
+    e.set_defaults(func=run_evaluate)
+
+
+def _load_scan(path):
+    from ..fitting.static import validate_scan
+    from ..io import read_mesh
+
+    m = read_mesh(path)
+    v, t, notes = validate_scan(m.vertices, m.triangles, path)
+    for n in notes:
+        console.print(f"[yellow]warning[/yellow]: {path}: {n}")
+    return v, t
+
+
+def _load_landmarks(path, template):
+    from ..io import read_landmarks
+    return read_landmarks(path, template.landmark_names)
+
+
+def run_align(a: argparse.Namespace) -> int:
+    from ..fitting.correspondences import ScanSurface
+    from ..fitting.static import align_scan_to_model
+    from ..geometry.rigid import icp_point_to_plane
+    from ..io import write_mesh
+    from ..models import load_model
+
+    model = load_model(a.model)
+    v, t = _load_scan(a.scan)
+    lm = _load_landmarks(a.landmarks, model.template)
+    surf = ScanSurface(v, t)
+    names = a.names.split(",") if a.names else None
+    pose, used, notes = align_scan_to_model(model, surf, lm, names, a.scale)
+    mean = model.reconstruct()
+    from ..geometry.mesh import vertex_normals
+    icp = icp_point_to_plane(pose.apply(v), mean, vertex_normals(mean, model.template.triangles),
+                             max_iterations=a.icp_iterations, trim=a.trim)
+    pose = icp.transform.compose(pose)
+    write_mesh(a.out, pose.apply(v), t)
+    report = {"scan_to_model": pose.as_dict(), "landmarks_used": list(used),
+              "icp": {"iterations": icp.iterations, "rms_mm": icp.rms_mm,
+                      "inlier_fraction": icp.inlier_fraction, "converged": icp.converged},
+              "warnings": notes}
+    if a.json:
+        write_json(a.json, report)
+    console.print(f"wrote {a.out} (ICP rms {icp.rms_mm:.2f} mm after {icp.iterations} "
+                  "iterations)")
+    return 0
+
+
+def run_fit(a: argparse.Namespace) -> int:
+    from ..fitting.static import FitOptions, fit_multilinear_to_scan
+    from ..io import write_mesh
+    from ..models import MultilinearModel, load_model
+    from ..errors import FacespaceError
+
+    model = load_model(a.model)
+    if not isinstance(model, MultilinearModel):
+        raise FacespaceError("fit needs a multilinear model", a.model)
+    v, t = _load_scan(a.scan)
+    lm = _load_landmarks(a.landmarks, model.template)
+    opts = FitOptions(coarse_iterations=a.coarse_iterations, fine_iterations=a.fine_iterations,
+                      landmark_weight=a.landmark_weight, box_identity=a.box_identity,
+                      box_expression=a.box_expression, max_distance_mm=a.max_distance,
+                      max_angle_deg=a.max_angle,
+                      tangential_weight=None if a.point_to_point else 0.1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = fit_multilinear_to_scan(model, v, t, lm, opts)
+    for w in caught:
+        console.print(f"[yellow]warning[/yellow]: {a.scan}: {w.message}")
+    write_mesh(a.out, res.vertices, model.template.triangles)
+    if a.json:
+        write_json(a.json, {"model": str(a.model), "scan": str(a.scan), **res.report()})
+    d = res.distance_mm
+    console.print(f"wrote {a.out}: fit in {res.seconds:.2f} s, {res.evaluations} evaluations; "
+                  f"fit-to-scan median {d['median']:.2f} mm, {100 * res.valid_fraction:.0f} % "
+                  "of vertices matched")
+    return 0
+
+
+def run_evaluate(a: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..data.kit import default_template
+    from ..errors import FacespaceError
+    from ..fitting.evaluation import (error_summary, oracle_projection, surface_errors,
+                                      vertex_errors)
+    from ..io import read_mesh
+    from ..models import load_model
+    from ..viz.plots import plot_cumulative_errors
+    from ..viz.render import render_mesh
+
+    fit, gt = read_mesh(a.fit), read_mesh(a.ground_truth)
+    if len(fit.vertices) != len(gt.vertices):
+        raise FacespaceError(f"fit has {len(fit.vertices)} vertices, ground truth "
+                             f"{len(gt.vertices)} (mismatched topologies)", a.fit)
+    tri = gt.triangles if gt.triangles is not None else default_template().triangles
+    ve = vertex_errors(fit.vertices, gt.vertices)
+    se = surface_errors(fit.vertices, gt.vertices, tri)
+    report = {"fit": str(a.fit), "ground_truth": str(a.ground_truth),
+              "vertex_error_mm": error_summary(ve), "surface_error_mm": error_summary(se)}
+    curves = {"vertex": ve, "surface": se}
+    if a.scan:
+        s = read_mesh(a.scan)
+        from scipy.spatial import cKDTree
+        # scan points near the face (within 10 mm of the fit) against the fit surface
+        d0, _ = cKDTree(fit.vertices).query(s.vertices)
+        near = s.vertices[d0 < 10.0]
+        sf = surface_errors(near, fit.vertices, tri) if len(near) else np.zeros(0)
+        report["scan_to_fit_mm"] = error_summary(sf)
+        curves["scan to fit"] = sf
+    if a.model:
+        model = load_model(a.model)
+        if model.template.n_vertices != len(gt.vertices):
+            raise FacespaceError("model and ground truth have different vertex counts", a.model)
+        orc, _ = oracle_projection(model, gt.vertices)
+        oe = vertex_errors(orc, gt.vertices)
+        report["oracle_vertex_error_mm"] = error_summary(oe)
+        report["oracle_surface_error_mm"] = error_summary(surface_errors(orc, gt.vertices, tri))
+        curves["oracle vertex"] = oe
+    plots = Path(a.plots) if a.plots else Path(a.json).parent
+    stem = Path(a.json).stem
+    report["plots"] = [
+        str(plot_cumulative_errors(curves, plots / f"{stem}_cumulative.png")),
+        str(render_mesh(plots / f"{stem}_heatmap.png", gt.vertices, tri, values=ve,
+                        title="per-vertex error", colorbar_label="vertex error [mm]",
+                        vmin=0.0, vmax=max(3.0, float(np.quantile(ve, 0.95))))),
+    ]
+    write_json(a.json, report)
+    v = report["vertex_error_mm"]
+    line = (f"vertex error median {v['median']:.3f} mm, {100 * v['fraction_below_1mm']:.1f} % "
+            f"below 1 mm; surface error median {report['surface_error_mm']['median']:.3f} mm")
+    if "oracle_vertex_error_mm" in report:
+        line += f"; oracle median {report['oracle_vertex_error_mm']['median']:.3f} mm"
+    out.print(line)
+    console.print(f"wrote {a.json}")
+    return 0

@@ -1,0 +1,81 @@
+"""``facespace synth scan``: simulated range scans with ground truth."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ._common import console, write_json
+
+
+def add_parser(synth_sub) -> None:
+    p = synth_sub.add_parser(
+        "scan", help="a simulated range scan of a database face, with ground truth",
+        description="Put a database face on the full head (eyes, teeth, tongue), add optional "
+        "occluders, and scan it with a virtual 3dMD / DI3D / Kinect scanner. Writes the scan, "
+        "its landmarks (name x y z, noisy, occluded ones omitted), the clean face in template "
+        "topology in scan coordinates, and the pose.")
+    p.add_argument("--database", required=True)
+    p.add_argument("--identity", required=True, help="identity id or row number")
+    p.add_argument("--expression", default="neutral", help="expression name or label")
+    p.add_argument("--intensity", type=int, help="intensity level (with a name)")
+    p.add_argument("--preset", default="3dmd", choices=["3dmd", "di3d", "kinect"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--occlusion", choices=["hand-mouth", "hand-eye", "glasses", "hair"])
+    p.add_argument("--no-pose", action="store_true", help="keep the model frame (no random pose)")
+    p.add_argument("--max-rotation", type=float, default=15.0, help="degrees (default 15)")
+    p.add_argument("--max-translation", type=float, default=40.0, help="mm (default 40)")
+    p.add_argument("--no-crop", action="store_true", help="no random cropping of the boundary")
+    p.add_argument("--no-dropouts", action="store_true")
+    p.add_argument("--no-outliers", action="store_true")
+    p.add_argument("--no-holes", action="store_true")
+    p.add_argument("--noise-scale", type=float, default=1.0, help="multiplies the depth noise")
+    p.add_argument("--landmark-noise", type=float, default=1.0,
+                   help="landmark noise per axis, mm (default 1)")
+    p.add_argument("--out", required=True, help="scan mesh (.ply or .off)")
+    p.add_argument("--landmarks-out", help="landmarks (name x y z)")
+    p.add_argument("--ground-truth-out", help="clean face in template topology, scan frame")
+    p.add_argument("--pose-out", help="JSON with the pose and scan facts (default: next to "
+                   "the scan, .pose.json)")
+    p.set_defaults(func=run)
+
+
+def run(a: argparse.Namespace) -> int:
+    from ..data.database import FaceDatabase
+    from ..errors import FacespaceError
+    from ..io import write_landmarks, write_mesh
+    from ..synth.scanner import ScanOptions, simulate_scan
+
+    db = FaceDatabase.load(a.database)
+    ident = int(a.identity) if a.identity.isdigit() else a.identity
+    i = db.identity_index(ident)
+    label = a.expression if a.intensity is None or a.expression == "neutral" \
+        else f"{a.expression}_{a.intensity}"
+    j = db.expression_index(label)
+    if not db.present[i, j]:
+        raise FacespaceError(f"shape {db.identity_ids[i]} / {label} is missing", a.database)
+    gt = db.ground_truth
+    w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
+    w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
+    opts = ScanOptions(preset=a.preset, seed=a.seed, pose=not a.no_pose,
+                       max_rotation_deg=a.max_rotation, max_translation_mm=a.max_translation,
+                       crop=not a.no_crop, noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
+                       outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
+                       landmark_noise_mm=a.landmark_noise)
+    scan = simulate_scan(db.shapes[i, j], w_id, w_ex, opts)
+    write_mesh(a.out, scan.vertices, scan.triangles)
+    if a.landmarks_out:
+        write_landmarks(a.landmarks_out, scan.landmarks)
+    if a.ground_truth_out:
+        write_mesh(a.ground_truth_out, scan.ground_truth, db.template.triangles)
+    pose_out = a.pose_out or str(Path(a.out).with_suffix("")) + ".pose.json"
+    write_json(pose_out, {"model_to_scan": scan.pose.as_dict(), **scan.info,
+                          "identity": db.identity_ids[i], "expression": label,
+                          "occluded_landmarks": list(scan.occluded_landmarks),
+                          "true_landmarks": {k: v.tolist()
+                                             for k, v in scan.true_landmarks.items()}})
+    console.print(f"wrote {a.out}: {scan.info['vertices']} vertices, "
+                  f"{scan.info['triangles']} triangles ({a.preset}"
+                  + (f", {a.occlusion}" if a.occlusion else "") + f"); {len(scan.landmarks)} "
+                  f"landmarks" + (f", {len(scan.occluded_landmarks)} occluded"
+                                  if scan.occluded_landmarks else ""))
+    return 0

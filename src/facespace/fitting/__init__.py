@@ -1,0 +1,1 @@
+"""Fitting: correspondences, energy terms, the optimiser wrapper and static model fits."""

@@ -1,0 +1,257 @@
+"""Fitting a multilinear model to one scan (thesis §4.2.1, §4.3.1 with F = 1; author's tool).
+
+Steps: similarity from landmarks (default: the rigid set) and one point-to-plane ICP step bring
+the scan into model space; then an ICP-style loop alternates (1) correspondences from the
+current fit to the scan (kd-tree built once; 10 mm / 45° / boundary gates; point-to-plane
+projected targets), (2) a rigid refinement of the scan pose on those pairs and (3) L-BFGS-B over
+the identity and expression coefficients minimising ``E_D + w_L E_L`` inside the box prior
+``w̄ ± c/√d`` around the mean coefficients. The landmark term (weight 2) is used in the first
+iteration only, as in the author's tool. Multi-resolution: the first iterations use a subsample
+(about 10 %) of the template vertices.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import FacespaceError
+from ..geometry.mesh import vertex_normals
+from ..geometry.rigid import RigidTransform, icp_point_to_plane, similarity_from_points
+from ..io.meshes import check_millimetres
+from ..models.multilinear import MultilinearModel
+from .correspondences import ScanSurface
+from .energies import BilinearQuadraticTerm, MultilinearRows, Objective, PointTargetTerm
+from .optimize import minimize_lbfgsb
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Parameters of :func:`fit_multilinear_to_scan` (defaults: thesis / author's tool)."""
+
+    coarse_iterations: int = 4
+    fine_iterations: int = 2
+    coarse_fraction: float = 0.1
+    landmark_weight: float = 2.0
+    landmark_iterations: int = 1
+    box_identity: float = 1.0            # c2
+    box_expression: float = 1.0          # c3
+    max_distance_mm: float = 10.0
+    max_angle_deg: float = 45.0
+    reject_boundary: bool = True
+    max_evaluations: int = 200
+    factr: float = 1e3
+    pgtol: float = 1e-3
+    estimate_scale: bool = False
+    rigid_refinement: bool = True
+    landmark_names: tuple[str, ...] | None = None
+    tangential_weight: float | None = 0.1
+    seed: int = 0
+
+
+@dataclass
+class FitResult:
+    """A fit: coefficients, the fitted face in scan coordinates and diagnostics."""
+
+    identity: np.ndarray
+    expression: np.ndarray
+    vertices: np.ndarray                 # (n, 3) in the scan frame
+    model_vertices: np.ndarray           # (n, 3) in the model frame
+    scan_to_model: RigidTransform
+    iterations: int
+    evaluations: int
+    seconds: float
+    valid_fraction: float
+    distance_mm: dict = field(default_factory=dict)
+    landmarks_used: tuple[str, ...] = ()
+    warnings: list = field(default_factory=list)
+
+    def report(self) -> dict:
+        return {"identity_coefficients": self.identity.tolist(),
+                "expression_coefficients": self.expression.tolist(),
+                "scan_to_model": self.scan_to_model.as_dict(),
+                "model_to_scan": self.scan_to_model.inverse().as_dict(),
+                "iterations": self.iterations, "evaluations": self.evaluations,
+                "seconds": self.seconds, "valid_fraction": self.valid_fraction,
+                "distance_to_scan_mm": self.distance_mm,
+                "landmarks_used": list(self.landmarks_used), "warnings": self.warnings}
+
+
+def subsample_vertices(points: np.ndarray, fraction: float, seed: int = 0) -> np.ndarray:
+    """About ``fraction`` of the points, spread evenly (one per cell of a voxel grid)."""
+    p = np.asarray(points, float)
+    if fraction >= 1:
+        return np.arange(len(p))
+    ext = np.ptp(p, axis=0).prod() / max(len(p) * fraction, 1)
+    cell = max(ext ** (1 / 3) * 0.6, 1e-6)
+    for _ in range(20):
+        keys = np.floor(p / cell).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        if len(first) > len(p) * fraction * 1.15:
+            cell *= 1.1
+        elif len(first) < len(p) * fraction * 0.85:
+            cell /= 1.1
+        else:
+            break
+    return np.sort(first)
+
+
+def validate_scan(vertices: np.ndarray, triangles: np.ndarray | None, path=None
+                  ) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
+    """Clean and check a scan: finite points, millimetres, degenerate triangles dropped."""
+    notes = []
+    v = np.asarray(vertices, float)
+    if len(v) == 0:
+        raise FacespaceError("scan has no points", path)
+    if not np.isfinite(v).all():
+        raise FacespaceError("scan has NaN or infinite coordinates", path)
+    check_millimetres(v, path)
+    t = triangles
+    if t is not None and len(t):
+        t = np.asarray(t)
+        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        bad = (area < 1e-10) | (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
+        if bad.any():
+            notes.append(f"dropped {int(bad.sum())} degenerate triangles")
+            t = t[~bad]
+    return v, t, notes
+
+
+def align_scan_to_model(model: MultilinearModel, surface: ScanSurface,
+                        landmarks: dict[str, np.ndarray], names=None,
+                        estimate_scale: bool = False, max_distance: float = 10.0
+                        ) -> tuple[RigidTransform, tuple[str, ...], list[str]]:
+    """Similarity scan -> model from landmarks, then one trimmed point-to-plane ICP step."""
+    tpl = model.template
+    notes = []
+    names = [k for k in (names or tpl.rigid_landmarks) if k in landmarks]
+    if len(names) < 3:
+        names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
+    if len(names) < 3:
+        raise FacespaceError(f"need at least 3 known landmarks for the initial alignment, got "
+                             f"{len(names)} ({', '.join(landmarks) or 'none'})")
+    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
+    src = np.array([landmarks[k] for k in names])
+    dst = mean_face[tpl.landmark_indices(names)]
+    t = similarity_from_points(src, dst, scale=estimate_scale)
+    resid = np.linalg.norm(t.apply(src) - dst, axis=1)
+    if estimate_scale and not 0.7 < t.scale < 1.4:
+        raise FacespaceError(f"landmarks imply a scale of {t.scale:.3g} between scan and model: "
+                             "contradictory landmarks or wrong units")
+    if resid.max() > 25.0:
+        worst = names[int(resid.argmax())]
+        notes.append(f"landmark {worst!r} is {resid.max():.0f} mm off after alignment "
+                     "(contradictory landmarks?)")
+    # one ICP step: model vertices (mapped into the scan frame) against the scan
+    inv = t.inverse()
+    model_pts = inv.apply(mean_face)
+    try:
+        icp = icp_point_to_plane(model_pts, surface.vertices, surface.normals, max_iterations=1,
+                                 trim=0.9, max_distance=max_distance, tree=surface.tree)
+        t = t.compose(icp.transform.inverse())
+    except FacespaceError as e:
+        notes.append(f"skipped the ICP refinement of the alignment: {e}")
+    return t, tuple(names), notes
+
+
+def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
+                            triangles: np.ndarray | None = None,
+                            landmarks: dict[str, np.ndarray] | None = None,
+                            options: FitOptions | None = None,
+                            init: RigidTransform | None = None) -> FitResult:
+    """Fit a multilinear model to a scan (mm, any pose); returns the fit in the scan's frame.
+
+    Parameters
+    ----------
+    model : MultilinearModel
+    vertices, triangles : the scan (triangles optional: a point cloud)
+    landmarks : dict name -> (3,) mm, in scan coordinates
+        Used for the initial alignment (rigid set first) and the landmark term.
+    init : RigidTransform, optional
+        Scan -> model transform to start from instead of the landmark alignment.
+    """
+    opt = options or FitOptions()
+    t0 = time.perf_counter()
+    v, tri, notes = validate_scan(vertices, triangles)
+    surface = ScanSurface(v, tri)
+    landmarks = dict(landmarks or {})
+    tpl = model.template
+    if init is None:
+        if not landmarks:
+            raise FacespaceError("no landmarks given and no initial pose: cannot align the scan")
+        pose, used, n2 = align_scan_to_model(model, surface, landmarks, opt.landmark_names,
+                                             opt.estimate_scale, opt.max_distance_mm)
+        notes += n2
+    else:
+        pose, used = init, ()
+    lm_names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
+    lm_idx = tpl.landmark_indices(lm_names) if lm_names else np.zeros(0, int)
+    lm_scan = np.array([landmarks[k] for k in lm_names]).reshape(-1, 3)
+
+    x = np.concatenate([model.identity_mean, model.expression_mean])
+    lo, hi = model.box_bounds(opt.box_identity, opt.box_expression)
+    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
+    key = ("coarse", opt.coarse_fraction)
+    if key not in model._cache:
+        model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction, opt.seed)
+    coarse = model._cache[key]
+    full = np.arange(tpl.n_vertices)
+    schedule = [coarse] * opt.coarse_iterations + [full] * opt.fine_iterations
+    rows_cache: dict[int, MultilinearRows] = {}
+    lm_rows = MultilinearRows(model.mean, model.tensor, lm_idx) if len(lm_idx) else None
+    evaluations, valid_fraction = 0, 0.0
+    for it, subset in enumerate(schedule):
+        key = len(subset)
+        if key not in rows_cache:
+            rows_cache[key] = MultilinearRows(model.mean, model.tensor, subset)
+        rows = rows_cache[key]
+        w2, w3 = x[: model.n_identity_components], x[model.n_identity_components:]
+        face = model.reconstruct(w2, w3)
+        normals = vertex_normals(face, tpl.triangles)
+        inv = pose.inverse()
+        c = surface.correspond(inv.apply(face[subset]), inv.apply_vectors(normals[subset]),
+                               opt.max_distance_mm, opt.max_angle_deg, opt.reject_boundary)
+        valid_fraction = float(c.valid.mean())
+        if c.valid.sum() < 10:
+            raise FacespaceError("no scan points within reach of the model (fewer than 10 valid "
+                                 "correspondences): check the landmarks, units and pose")
+        targets = pose.apply(c.targets)               # model frame
+        if opt.rigid_refinement and it > 0:
+            # rigid update of the scan pose: move scan targets onto the model's tangent planes
+            p, q, n = targets[c.valid], face[subset][c.valid], normals[subset][c.valid]
+            r = ((p - q) * n).sum(1)
+            a = np.hstack([np.cross(p, n), n])
+            sol = np.linalg.lstsq(a, -r, rcond=None)[0]
+            from ..geometry.rigid import rotation_matrix
+            step = RigidTransform(rotation_matrix(sol[:3]), sol[3:])
+            pose = step.compose(pose)
+            targets = step.apply(targets)
+        sel = c.valid
+        if opt.tangential_weight is None:
+            terms = [PointTargetTerm(rows, targets, 1.0, "data",
+                                     point_weights=sel.astype(float) * len(sel) / sel.sum())]
+        else:
+            terms = [BilinearQuadraticTerm.point_plane(
+                rows, sel, pose.apply(surface.vertices[c.index[sel]]),
+                pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
+                opt.tangential_weight)]
+        if lm_rows is not None and it < opt.landmark_iterations and opt.landmark_weight > 0:
+            terms.append(PointTargetTerm(lm_rows, pose.apply(lm_scan), opt.landmark_weight,
+                                         "landmarks"))
+        res = minimize_lbfgsb(Objective(terms), x, (lo, hi), opt.max_evaluations, opt.factr,
+                              opt.pgtol)
+        x = res.x
+        evaluations += res.evaluations
+    w2, w3 = x[: model.n_identity_components], x[model.n_identity_components:]
+    face = model.reconstruct(w2, w3)
+    fit_scan = pose.inverse().apply(face)
+    d, _ = surface.tree.query(fit_scan, workers=-1)
+    stats = {"median": float(np.median(d)), "mean": float(d.mean()),
+             "p90": float(np.quantile(d, 0.9)), "fraction_below_1mm": float((d < 1).mean())}
+    for n_ in notes:
+        warnings.warn(n_, stacklevel=2)
+    return FitResult(w2, w3, fit_scan, face, pose, len(schedule), evaluations,
+                     time.perf_counter() - t0, valid_fraction, stats, used, notes)

@@ -1,0 +1,30 @@
+#!/usr/bin/env python
+"""Build the package's default multilinear model (``facespace fit default ...``).
+
+Reproducible: a synthetic BU-3DFE-sized population of the embedded kit (100 identities ×
+(neutral + 6 expressions × 4 intensities), seed 2016), a 30 × 7 HOSVD model as chosen in the
+thesis (§4.2.2), stored with an int16-quantised tensor in
+``src/facespace/data/kit/default_model.npz``. Run from the repository root.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+root = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(root / "src"))
+
+from facespace.models import MultilinearModel  # noqa: E402
+from facespace.synth import synthesize_population  # noqa: E402
+
+
+def main() -> None:
+    db = synthesize_population(100, 4, seed=2016)
+    model = MultilinearModel.from_database(db, 30, 7)
+    out = root / "src/facespace/data/kit/default_model.npz"
+    model.save(out, quantize=True)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+
+
+if __name__ == "__main__":
+    main()
