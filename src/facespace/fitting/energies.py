@@ -101,8 +101,12 @@ class Objective:
     """A weighted sum of terms, callable as ``f(x) -> (value, gradient)``."""
 
     terms: list
+    weight: float = 1.0
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        return self.value_and_grad(x)
+
+    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         total, grad = 0.0, np.zeros_like(x)
         for t in self.terms:
             if t.weight == 0:
@@ -110,7 +114,7 @@ class Objective:
             v, g = t.value_and_grad(x)
             total += v
             grad += g
-        return total, grad
+        return self.weight * total, self.weight * grad
 
     def values(self, x: np.ndarray) -> dict[str, float]:
         return {t.name: t.value_and_grad(x)[0] for t in self.terms}
