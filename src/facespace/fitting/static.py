@@ -120,22 +120,24 @@ def validate_scan(vertices: np.ndarray, triangles: np.ndarray | None, path=None
     return v, t, notes
 
 
-def align_scan_to_model(model: MultilinearModel, surface: ScanSurface,
-                        landmarks: dict[str, np.ndarray], names=None,
-                        estimate_scale: bool = False, max_distance: float = 10.0
-                        ) -> tuple[RigidTransform, tuple[str, ...], list[str]]:
-    """Similarity scan -> model from landmarks, then one trimmed point-to-plane ICP step."""
-    tpl = model.template
+def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,
+                       landmarks: dict[str, np.ndarray], names=None,
+                       estimate_scale: bool = False, max_distance: float = 10.0
+                       ) -> tuple[RigidTransform, tuple[str, ...], list[str]]:
+    """Scan -> reference transform: Procrustes on named landmarks (default: the rigid set),
+    then one trimmed point-to-plane ICP step of the reference against the scan.
+
+    ``reference`` (n, 3) is a face in template topology (a model's mean, the template).
+    """
     notes = []
-    names = [k for k in (names or tpl.rigid_landmarks) if k in landmarks]
+    names = [k for k in (names or template.rigid_landmarks) if k in landmarks]
     if len(names) < 3:
-        names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
+        names = [k for k in landmarks if k in template.landmarks or k.startswith("mp68_")]
     if len(names) < 3:
         raise FacespaceError(f"need at least 3 known landmarks for the initial alignment, got "
                              f"{len(names)} ({', '.join(landmarks) or 'none'})")
-    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
     src = np.array([landmarks[k] for k in names])
-    dst = mean_face[tpl.landmark_indices(names)]
+    dst = np.asarray(reference)[template.landmark_indices(names)]
     t = similarity_from_points(src, dst, scale=estimate_scale)
     resid = np.linalg.norm(t.apply(src) - dst, axis=1)
     if estimate_scale and not 0.7 < t.scale < 1.4:
@@ -145,16 +147,25 @@ def align_scan_to_model(model: MultilinearModel, surface: ScanSurface,
         worst = names[int(resid.argmax())]
         notes.append(f"landmark {worst!r} is {resid.max():.0f} mm off after alignment "
                      "(contradictory landmarks?)")
-    # one ICP step: model vertices (mapped into the scan frame) against the scan
     inv = t.inverse()
-    model_pts = inv.apply(mean_face)
     try:
-        icp = icp_point_to_plane(model_pts, surface.vertices, surface.normals, max_iterations=1,
-                                 trim=0.9, max_distance=max_distance, tree=surface.tree)
+        icp = icp_point_to_plane(inv.apply(reference), surface.vertices, surface.normals,
+                                 max_iterations=1, trim=0.9, max_distance=max_distance,
+                                 tree=surface.tree)
         t = t.compose(icp.transform.inverse())
     except FacespaceError as e:
         notes.append(f"skipped the ICP refinement of the alignment: {e}")
     return t, tuple(names), notes
+
+
+def align_scan_to_model(model: MultilinearModel, surface: ScanSurface,
+                        landmarks: dict[str, np.ndarray], names=None,
+                        estimate_scale: bool = False, max_distance: float = 10.0
+                        ) -> tuple[RigidTransform, tuple[str, ...], list[str]]:
+    """:func:`align_to_reference` with the model's mean face."""
+    return align_to_reference(model.reconstruct(model.identity_mean, model.expression_mean),
+                              model.template, surface, landmarks, names, estimate_scale,
+                              max_distance)
 
 
 def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
