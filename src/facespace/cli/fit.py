@@ -19,7 +19,11 @@ def add_parser(sub) -> None:
     al.add_argument("--model", default="default", help="model file or 'default'")
     al.add_argument("--names", help="comma-separated landmark names (default: rigid set)")
     al.add_argument("--scale", action="store_true", help="estimate a scale too (similarity)")
-    al.add_argument("--icp-iterations", type=int, default=30)
+    al.add_argument("--reference", help="align to this mesh in template topology instead of "
+                    "the model's mean face (e.g. an earlier registration of the same person)")
+    al.add_argument("--icp-iterations", type=int, default=None,
+                    help="trimmed point-to-plane ICP iterations after Procrustes (default 30 "
+                    "with --reference, 0 against a model's mean face, whose shape differs)")
     al.add_argument("--trim", type=float, default=0.9, help="ICP inlier fraction (default 0.9)")
     al.add_argument("--out", required=True, help="aligned scan (mesh file)")
     al.add_argument("--json", help="pose report")
@@ -87,21 +91,47 @@ def run_align(a: argparse.Namespace) -> int:
     lm = _load_landmarks(a.landmarks, model.template)
     surf = ScanSurface(v, t)
     names = a.names.split(",") if a.names else None
-    pose, used, notes = align_scan_to_model(model, surf, lm, names, a.scale)
-    mean = model.reconstruct()
-    from ..geometry.mesh import vertex_normals
-    icp = icp_point_to_plane(pose.apply(v), mean, vertex_normals(mean, model.template.triangles),
-                             max_iterations=a.icp_iterations, trim=a.trim)
-    pose = icp.transform.compose(pose)
+    tpl = model.template
+    if a.reference:
+        from ..errors import FacespaceError
+        from ..fitting.static import align_to_reference
+        from ..io import read_mesh
+        mean = read_mesh(a.reference).vertices
+        if len(mean) != tpl.n_vertices:
+            raise FacespaceError(f"reference has {len(mean)} vertices, the template "
+                                 f"{tpl.n_vertices}", a.reference)
+        pose, used, notes = align_to_reference(mean, tpl, surf, lm, names, a.scale)
+    else:
+        pose, used, notes = align_scan_to_model(model, surf, lm, names, a.scale)
+        mean = model.reconstruct()
+    if a.icp_iterations is None:
+        a.icp_iterations = 30 if a.reference else 0
+    # ICP against the parts of the mean face that expressions move least
+    rigid = np.zeros(tpl.n_vertices, bool)
+    for r in ("forehead", "nose", "left_eye", "right_eye"):
+        if r in tpl.region_names:
+            rigid |= tpl.region_mask(r)
+    if not rigid.any():
+        rigid[:] = True
+    icp = None
+    if a.icp_iterations > 0:
+        # the model's rigid region moves onto the scan (scan points beyond the face, e.g. the
+        # neck, never pull); the scan -> model pose is the inverse of that motion
+        icp = icp_point_to_plane(pose.inverse().apply(mean[rigid]), surf.vertices,
+                                 surf.normals, max_iterations=a.icp_iterations, trim=a.trim,
+                                 tree=surf.tree)
+        pose = pose.compose(icp.transform.inverse())
     write_mesh(a.out, pose.apply(v), t)
     report = {"scan_to_model": pose.as_dict(), "landmarks_used": list(used),
-              "icp": {"iterations": icp.iterations, "rms_mm": icp.rms_mm,
-                      "inlier_fraction": icp.inlier_fraction, "converged": icp.converged},
+              "icp": None if icp is None else {
+                  "iterations": icp.iterations, "rms_mm": icp.rms_mm,
+                  "inlier_fraction": icp.inlier_fraction, "converged": icp.converged},
               "warnings": notes}
     if a.json:
         write_json(a.json, report)
-    console.print(f"wrote {a.out} (ICP rms {icp.rms_mm:.2f} mm after {icp.iterations} "
-                  "iterations)")
+    console.print(f"wrote {a.out}" + ("" if icp is None else
+                                      f" (ICP rms {icp.rms_mm:.2f} mm after {icp.iterations} "
+                                      "iterations)"))
     return 0
 
 

@@ -1,0 +1,101 @@
+#!/usr/bin/env python
+"""Benchmark: static model fitting and template fitting on simulated scans (issue #3).
+
+20 scans of *unseen* identities (a population with another seed than the model's) in training
+expressions, fitted with the shipped default 30 × 7 model (trained on 100 synthetic identities ×
+25 expressions). Per condition (clean 3dmd, the four occlusions, kinect) it reports the median
+fit time, the median vertex error against ground truth, the oracle's (least-squares projection
+of the ground truth onto the model after rigid alignment), their ratio and the fraction of
+vertices below 1 mm (thesis: 56 % on motion data, 62 % for the global model on Bosphorus). Two
+fit settings: the thesis/author defaults (box c = 1) and a wider box (c = 3). Occlusion errors
+are measured on all vertices (the occluded regions included). Template fitting (non-rigid ICP)
+runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20]``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from facespace.data import load_kit
+from facespace.fitting.evaluation import oracle_projection, surface_errors, vertex_errors
+from facespace.fitting.static import FitOptions, fit_multilinear_to_scan
+from facespace.fitting.template_fit import fit_template_to_scan
+from facespace.models import load_model
+from facespace.synth import synthesize_population
+from facespace.synth.scanner import simulate_scan
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scans", type=int, default=20)
+    ap.add_argument("--no-nicp", action="store_true")
+    a = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    model = load_model("default")
+    tri = load_kit().template.triangles
+    db = synthesize_population(a.scans, 4, seed=777)         # unseen identities
+    rng = np.random.default_rng(0)
+    cases = [(i, int(rng.integers(1, db.n_expressions))) for i in range(a.scans)]
+    gt = db.ground_truth
+    conditions = [("3dmd", None), ("3dmd", "hand-mouth"), ("3dmd", "hand-eye"),
+                  ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
+    settings = [("thesis defaults (c = 1)", FitOptions()),
+                ("wide box (c = 3)", FitOptions(box_identity=3.0, box_expression=3.0))]
+    rows = []
+    oracle_cache = {}
+    for preset, occ in conditions:
+        scans = [simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+                               gt["expression_weights"][i, j], preset=preset, occlusion=occ,
+                               seed=100 + k) for k, (i, j) in enumerate(cases)]
+        for k, s in enumerate(scans):
+            if k not in oracle_cache:
+                o, _ = oracle_projection(model, s.ground_truth)
+                oracle_cache[k] = float(np.median(vertex_errors(o, s.ground_truth)))
+        for sname, opt in settings:
+            t, v, f1, sf = [], [], [], []
+            for s in scans:
+                r = fit_multilinear_to_scan(model, s.vertices, s.triangles, s.landmarks, opt)
+                e = vertex_errors(r.vertices, s.ground_truth)
+                t.append(r.seconds)
+                v.append(np.median(e))
+                f1.append((e < 1).mean())
+                sf.append(np.median(surface_errors(r.vertices, s.ground_truth, tri)))
+            orc = np.median([oracle_cache[k] for k in range(len(scans))])
+            rows.append((f"{preset}" + (f" + {occ}" if occ else ""), sname, np.median(t),
+                         np.median(v), orc, np.median(v) / orc, np.mean(f1), np.median(sf)))
+            print(rows[-1], flush=True)
+    nicp = None
+    if not a.no_nicp:
+        t, v, sf = [], [], []
+        for k, (i, j) in enumerate(cases):
+            s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+                              gt["expression_weights"][i, j], preset="3dmd", seed=100 + k)
+            r = fit_template_to_scan(load_kit().template, s.vertices, s.triangles, s.landmarks,
+                                     reference=model.reconstruct())
+            t.append(r.seconds)
+            v.append(np.median(vertex_errors(r.vertices, s.ground_truth)))
+            sf.append(np.median(surface_errors(r.vertices, s.ground_truth, tri)))
+        nicp = (np.median(t), np.median(v), np.median(sf))
+    print(f"\nfacespace fitting benchmark: {a.scans} scans of unseen identities, default "
+          f"30 × 7 model")
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
+          f"(fits single-threaded BLAS), Python {platform.python_version()}, numpy "
+          f"{np.__version__}\n")
+    print("| condition | fit setting | median s/scan | median vertex error mm | oracle mm | "
+          "ratio | fraction < 1 mm | median surface error mm |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.2f} | "
+              f"{100 * r[6]:.1f} % | {r[7]:.3f} |")
+    if nicp:
+        print(f"\ntemplate fitting (optimal-step NICP, clean 3dmd): median {nicp[0]:.2f} s/scan, "
+              f"correspondence (vertex) error median {nicp[1]:.3f} mm, surface error median "
+              f"{nicp[2]:.3f} mm")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+import json
+
+import numpy as np
+import pytest
+
+from facespace.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def acc(tmp_path_factory, small_db):
+    d = tmp_path_factory.mktemp("acc3")
+    small_db.save(d / "db.npz")
+    assert main(["model", "build", str(d / "db.npz"), "--identity-components", "6",
+                 "--expression-components", "5", "--out", str(d / "mm.npz")]) == 0
+    assert main(["synth", "scan", "--database", str(d / "db.npz"), "--identity", "5",
+                 "--expression", "happiness", "--intensity", "1", "--preset", "3dmd", "--seed",
+                 "7", "--out", str(d / "scan.ply"), "--landmarks-out", str(d / "scan.lmk.txt"),
+                 "--ground-truth-out", str(d / "gt.ply")]) == 0
+    return d
+
+
+def test_scan_fit_evaluate(acc):
+    d = acc
+    assert main(["fit", str(d / "mm.npz"), str(d / "scan.ply"), "--landmarks",
+                 str(d / "scan.lmk.txt"), "--out", str(d / "fit.ply"), "--json",
+                 str(d / "fit.json")]) == 0
+    rep = json.loads((d / "fit.json").read_text())
+    assert {"identity_coefficients", "expression_coefficients", "model_to_scan", "iterations",
+            "seconds", "distance_to_scan_mm"} <= set(rep)
+    assert main(["evaluate-fit", str(d / "fit.ply"), "--ground-truth", str(d / "gt.ply"),
+                 "--scan", str(d / "scan.ply"), "--model", str(d / "mm.npz"), "--json",
+                 str(d / "eval.json")]) == 0
+    e = json.loads((d / "eval.json").read_text())
+    for key in ("vertex_error_mm", "surface_error_mm", "scan_to_fit_mm", "oracle_vertex_error_mm"):
+        assert {"median", "mean", "p90", "fraction_below_1mm"} <= set(e[key])
+    assert e["oracle_vertex_error_mm"]["median"] < e["vertex_error_mm"]["median"] < 3.0
+    assert (d / "eval_cumulative.png").exists() and (d / "eval_heatmap.png").exists()
+    pose = json.loads((d / "scan.pose.json").read_text())
+    assert pose["preset"] == "3dmd" and "model_to_scan" in pose
+
+
+def test_default_model_fit_and_align(acc):
+    d = acc
+    assert main(["fit", "default", str(d / "scan.ply"), "--landmarks", str(d / "scan.lmk.txt"),
+                 "--out", str(d / "fit-default.ply")]) == 0
+    assert main(["align", str(d / "scan.ply"), "--landmarks", str(d / "scan.lmk.txt"),
+                 "--out", str(d / "aligned.ply"), "--json", str(d / "align.json")]) == 0
+    from facespace.geometry.rigid import RigidTransform
+    est = RigidTransform.from_dict(json.loads((d / "align.json").read_text())["scan_to_model"])
+    true = RigidTransform.from_dict(json.loads((d / "scan.pose.json").read_text())
+                                    ["model_to_scan"])
+    err = est.compose(true)             # model -> scan -> model: near the identity
+    assert err.angle_degrees() < 4.0 and np.linalg.norm(err.translation) < 6.0
+    # against the same face (the ground truth in model coordinates) ICP is accurate
+    from facespace.io import read_mesh, write_mesh
+    gt = read_mesh(d / "gt.ply")
+    write_mesh(d / "gt_model.ply", true.inverse().apply(gt.vertices), gt.triangles)
+    assert main(["align", str(d / "scan.ply"), "--landmarks", str(d / "scan.lmk.txt"),
+                 "--reference", str(d / "gt_model.ply"), "--out", str(d / "aligned2.ply"),
+                 "--json", str(d / "align2.json")]) == 0
+    est = RigidTransform.from_dict(json.loads((d / "align2.json").read_text())["scan_to_model"])
+    err = est.compose(true)
+    assert err.angle_degrees() < 0.3 and np.linalg.norm(err.translation) < 0.5
+
+
+def test_fit_batch_resumes(acc):
+    d = acc
+    (d / "fits.csv").write_text("id,scan,landmarks,ground_truth\na,scan.ply,scan.lmk.txt,"
+                                "gt.ply\n")
+    assert main(["fit-batch", str(d / "mm.npz"), str(d / "fits.csv"), "--out",
+                 str(d / "batch"), "--workers", "1"]) == 0
+    first = (d / "batch" / "a.json").stat().st_mtime_ns
+    assert main(["fit-batch", str(d / "mm.npz"), str(d / "fits.csv"), "--out",
+                 str(d / "batch"), "--workers", "1"]) == 0
+    assert (d / "batch" / "a.json").stat().st_mtime_ns == first       # skipped, not redone
+    s = json.loads((d / "batch" / "summary.json").read_text())
+    assert s["ok"] == 1 and s["skipped"] == 1
+
+
+def test_register_single_scan(acc):
+    from facespace.io import read_mesh
+    d = acc
+    assert main(["register", str(d / "scan.ply"), "--landmarks", str(d / "scan.lmk.txt"),
+                 "--out", str(d / "reg.ply")]) == 0
+    reg, gt = read_mesh(d / "reg.ply"), read_mesh(d / "gt.ply")
+    assert reg.vertices.shape == gt.vertices.shape
+    from facespace.fitting.evaluation import surface_errors
+    assert np.median(surface_errors(reg.vertices, gt.vertices, gt.triangles)) < 0.5
+
+
+def test_fit_rejects_metres(acc, tmp_path):
+    from facespace.io import read_mesh, write_mesh
+    m = read_mesh(acc / "scan.ply")
+    write_mesh(tmp_path / "m.ply", m.vertices / 1000, m.triangles)
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "facespace", "fit", str(acc / "mm.npz"),
+                        str(tmp_path / "m.ply"), "--landmarks", str(acc / "scan.lmk.txt"),
+                        "--out", str(tmp_path / "f.ply")], capture_output=True, text=True)
+    assert r.returncode == 2 and "metres" in r.stderr and "Traceback" not in r.stderr
