@@ -54,7 +54,8 @@ def main() -> None:
         for k, s in enumerate(scans):
             if k not in oracle_cache:
                 o, _ = oracle_projection(model, s.ground_truth)
-                oracle_cache[k] = float(np.median(vertex_errors(o, s.ground_truth)))
+                oracle_cache[k] = (float(np.median(vertex_errors(o, s.ground_truth))),
+                                   float(np.median(surface_errors(o, s.ground_truth, tri))))
         for sname, opt in settings:
             t, v, f1, sf = [], [], [], []
             for s in scans:
@@ -64,9 +65,11 @@ def main() -> None:
                 v.append(np.median(e))
                 f1.append((e < 1).mean())
                 sf.append(np.median(surface_errors(r.vertices, s.ground_truth, tri)))
-            orc = np.median([oracle_cache[k] for k in range(len(scans))])
+            orc = np.median([oracle_cache[k][0] for k in range(len(scans))])
+            orc_s = np.median([oracle_cache[k][1] for k in range(len(scans))])
             rows.append((f"{preset}" + (f" + {occ}" if occ else ""), sname, np.median(t),
-                         np.median(v), orc, np.median(v) / orc, np.mean(f1), np.median(sf)))
+                         np.median(v), orc, np.median(v) / orc, np.mean(f1), np.median(sf),
+                         orc_s, np.median(sf) / orc_s))
             print(rows[-1], flush=True)
     nicp = None
     if not a.no_nicp:
@@ -85,12 +88,12 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           f"(fits single-threaded BLAS), Python {platform.python_version()}, numpy "
           f"{np.__version__}\n")
-    print("| condition | fit setting | median s/scan | median vertex error mm | oracle mm | "
-          "ratio | fraction < 1 mm | median surface error mm |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| condition | fit setting | median s/scan | vertex error mm | oracle mm | ratio | "
+          "fraction < 1 mm | surface error mm | oracle surface mm | ratio |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.2f} | "
-              f"{100 * r[6]:.1f} % | {r[7]:.3f} |")
+              f"{100 * r[6]:.1f} % | {r[7]:.3f} | {r[8]:.3f} | {r[9]:.2f} |")
     if nicp:
         print(f"\ntemplate fitting (optimal-step NICP, clean 3dmd): median {nicp[0]:.2f} s/scan, "
               f"correspondence (vertex) error median {nicp[1]:.3f} mm, surface error median "

@@ -43,7 +43,7 @@ def add_parser(sub) -> None:
     f.add_argument("--box-expression", type=float, default=1.0, help="c3 (default 1)")
     f.add_argument("--landmark-weight", type=float, default=2.0, help="w_L (default 2)")
     f.add_argument("--coarse-iterations", type=int, default=4)
-    f.add_argument("--fine-iterations", type=int, default=2)
+    f.add_argument("--fine-iterations", type=int, default=3)
     f.add_argument("--max-distance", type=float, default=10.0, help="mm (default 10)")
     f.add_argument("--max-angle", type=float, default=45.0, help="degrees (default 45)")
     f.add_argument("--point-to-point", action="store_true",

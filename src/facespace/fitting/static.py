@@ -7,7 +7,8 @@ projected targets), (2) a rigid refinement of the scan pose on those pairs and (
 the identity and expression coefficients minimising ``E_D + w_L E_L`` inside the box prior
 ``w̄ ± c/√d`` around the mean coefficients. The landmark term (weight 2) is used in the first
 iteration only, as in the author's tool. Multi-resolution: the first iterations use a subsample
-(about 10 %) of the template vertices.
+(about 10 %) of the template vertices. Defaults: 4 coarse + 3 fine iterations, rigid
+refinement from the third iteration.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ class FitOptions:
     """Parameters of :func:`fit_multilinear_to_scan` (defaults: thesis / author's tool)."""
 
     coarse_iterations: int = 4
-    fine_iterations: int = 2
+    fine_iterations: int = 3
     coarse_fraction: float = 0.1
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
@@ -46,6 +47,8 @@ class FitOptions:
     pgtol: float = 1e-3
     estimate_scale: bool = False
     rigid_refinement: bool = True
+    rigid_regions: tuple[str, ...] = ()      # template regions for the pose update; () = all
+    rigid_from_iteration: int = 2
     landmark_names: tuple[str, ...] | None = None
     tangential_weight: float | None = 0.1
     seed: int = 0
@@ -211,6 +214,12 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     coarse = model._cache[key]
     full = np.arange(tpl.n_vertices)
     schedule = [coarse] * opt.coarse_iterations + [full] * opt.fine_iterations
+    rigid_region = np.zeros(tpl.n_vertices, bool)
+    for r in opt.rigid_regions:
+        if r in tpl.region_names:
+            rigid_region |= tpl.region_mask(r)
+    if not rigid_region.any():
+        rigid_region[:] = True
     rows_cache: dict[int, MultilinearRows] = {}
     lm_rows = MultilinearRows(model.mean, model.tensor, lm_idx) if len(lm_idx) else None
     evaluations, valid_fraction = 0, 0.0
@@ -230,9 +239,13 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             raise FacespaceError("no scan points within reach of the model (fewer than 10 valid "
                                  "correspondences): check the landmarks, units and pose")
         targets = pose.apply(c.targets)               # model frame
-        if opt.rigid_refinement and it > 0:
+        if opt.rigid_refinement and it >= opt.rigid_from_iteration:
             # rigid update of the scan pose: move scan targets onto the model's tangent planes
-            p, q, n = targets[c.valid], face[subset][c.valid], normals[subset][c.valid]
+            # (from the third iteration on: earlier, the pose would absorb the shape misfit)
+            use = c.valid & rigid_region[subset]
+            if use.sum() < 30:
+                use = c.valid
+            p, q, n = targets[use], face[subset][use], normals[subset][use]
             r = ((p - q) * n).sum(1)
             a = np.hstack([np.cross(p, n), n])
             sol = np.linalg.lstsq(a, -r, rcond=None)[0]
