@@ -20,7 +20,8 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..geometry.mesh import vertex_normals
-from ..geometry.rigid import RigidTransform, icp_point_to_plane, similarity_from_points
+from ..geometry.rigid import (RigidTransform, icp_point_to_plane, rotation_matrix,
+                              similarity_from_points)
 from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
@@ -249,7 +250,6 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             r = ((p - q) * n).sum(1)
             a = np.hstack([np.cross(p, n), n])
             sol = np.linalg.lstsq(a, -r, rcond=None)[0]
-            from ..geometry.rigid import rotation_matrix
             step = RigidTransform(rotation_matrix(sol[:3]), sol[3:])
             pose = step.compose(pose)
             targets = step.apply(targets)
