@@ -207,10 +207,14 @@ def run_evaluate(a: argparse.Namespace) -> int:
         report["oracle_surface_error_mm"] = error_summary(surface_errors(orc, gt.vertices, tri))
         curves["oracle vertex"] = oe
     plots = Path(a.plots) if a.plots else Path(a.json).parent
+    from ..geometry.rigid import similarity_from_points
+    tpl_v = default_template().vertices
+    frontal = (similarity_from_points(gt.vertices, tpl_v, scale=False).apply(gt.vertices)
+               if len(gt.vertices) == len(tpl_v) else gt.vertices)      # render face-on
     stem = Path(a.json).stem
     report["plots"] = [
         str(plot_cumulative_errors(curves, plots / f"{stem}_cumulative.png")),
-        str(render_mesh(plots / f"{stem}_heatmap.png", gt.vertices, tri, values=ve,
+        str(render_mesh(plots / f"{stem}_heatmap.png", frontal, tri, values=ve,
                         title="per-vertex error", colorbar_label="vertex error [mm]",
                         vmin=0.0, vmax=max(3.0, float(np.quantile(ve, 0.95))))),
     ]
