@@ -98,3 +98,18 @@ def test_fit_rejects_metres(acc, tmp_path):
                         str(tmp_path / "m.ply"), "--landmarks", str(acc / "scan.lmk.txt"),
                         "--out", str(tmp_path / "f.ply")], capture_output=True, text=True)
     assert r.returncode == 2 and "metres" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_scan_from_coefficients(tmp_path, kit):
+    import json as _json
+    spec = {"identity": [0.5, -1.0, 0.3], "blendshapes": {"jawOpen": 0.4}}
+    (tmp_path / "c.json").write_text(_json.dumps(spec))
+    assert main(["synth", "scan", "--coefficients", str(tmp_path / "c.json"), "--preset",
+                 "di3d", "--no-pose", "--out", str(tmp_path / "s.off"), "--ground-truth-out",
+                 str(tmp_path / "g.ply")]) == 0
+    from facespace.io import read_mesh
+    g = read_mesh(tmp_path / "g.ply").vertices
+    neutral = kit.face(np.array(spec["identity"]))
+    chin = kit.template.landmarks["chin"]
+    assert g[chin, 1] < neutral[chin, 1] - 5            # the jaw is open
+    assert len(read_mesh(tmp_path / "s.off").vertices) > 20_000

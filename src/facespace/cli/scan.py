@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from ._common import console, write_json
 
 
@@ -14,8 +16,11 @@ def add_parser(synth_sub) -> None:
         "occluders, and scan it with a virtual 3dMD / DI3D / Kinect scanner. Writes the scan, "
         "its landmarks (name x y z, noisy, occluded ones omitted), the clean face in template "
         "topology in scan coordinates, and the pose.")
-    p.add_argument("--database", required=True)
-    p.add_argument("--identity", required=True, help="identity id or row number")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--database", help="a database with ground truth (synth population)")
+    src.add_argument("--coefficients", help="JSON {\"identity\": [kit identity weights], "
+                     "\"blendshapes\": {name: weight}} instead of a database face")
+    p.add_argument("--identity", help="identity id or row number (with --database)")
     p.add_argument("--expression", default="neutral", help="expression name or label")
     p.add_argument("--intensity", type=int, help="intensity level (with a name)")
     p.add_argument("--preset", default="3dmd", choices=["3dmd", "di3d", "kinect"])
@@ -42,9 +47,11 @@ def add_parser(synth_sub) -> None:
 def run(a: argparse.Namespace) -> int:
     from ..data.database import FaceDatabase
     from ..errors import FacespaceError
-    from ..io import write_landmarks, write_mesh
-    from ..synth.scanner import ScanOptions, simulate_scan
 
+    if a.coefficients:
+        return _run_from_coefficients(a)
+    if a.identity is None:
+        raise FacespaceError("--identity is needed with --database")
     db = FaceDatabase.load(a.database)
     ident = int(a.identity) if a.identity.isdigit() else a.identity
     i = db.identity_index(ident)
@@ -56,20 +63,49 @@ def run(a: argparse.Namespace) -> int:
     gt = db.ground_truth
     w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
     w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
+    _scan_and_write(a, db.shapes[i, j], w_id, w_ex, db.template,
+                    {"identity": db.identity_ids[i], "expression": label})
+    return 0
+
+
+def _run_from_coefficients(a: argparse.Namespace) -> int:
+    import json
+
+    from ..data.kit import load_kit
+    from ..errors import FacespaceError
+    from ..synth.population import face_from_coefficients
+
+    try:
+        spec = json.loads(Path(a.coefficients).read_text())
+    except (OSError, ValueError) as e:
+        raise FacespaceError(f"cannot read coefficients ({e})", a.coefficients) from None
+    if not isinstance(spec, dict) or "identity" not in spec:
+        raise FacespaceError("coefficients JSON needs an 'identity' list", a.coefficients)
+    face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
+    w_id = np.zeros(100)
+    w_id[: len(spec["identity"])] = spec["identity"]
+    _scan_and_write(a, face, w_id, w_ex, load_kit().template,
+                    {"coefficients": str(a.coefficients)})
+    return 0
+
+
+def _scan_and_write(a, face, w_id, w_ex, template, source: dict) -> None:
+    from ..io import write_landmarks, write_mesh
+    from ..synth.scanner import ScanOptions, simulate_scan
+
     opts = ScanOptions(preset=a.preset, seed=a.seed, pose=not a.no_pose,
                        max_rotation_deg=a.max_rotation, max_translation_mm=a.max_translation,
                        crop=not a.no_crop, noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
                        outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
                        landmark_noise_mm=a.landmark_noise)
-    scan = simulate_scan(db.shapes[i, j], w_id, w_ex, opts)
+    scan = simulate_scan(face, w_id, w_ex, opts)
     write_mesh(a.out, scan.vertices, scan.triangles)
     if a.landmarks_out:
         write_landmarks(a.landmarks_out, scan.landmarks)
     if a.ground_truth_out:
-        write_mesh(a.ground_truth_out, scan.ground_truth, db.template.triangles)
+        write_mesh(a.ground_truth_out, scan.ground_truth, template.triangles)
     pose_out = a.pose_out or str(Path(a.out).with_suffix("")) + ".pose.json"
-    write_json(pose_out, {"model_to_scan": scan.pose.as_dict(), **scan.info,
-                          "identity": db.identity_ids[i], "expression": label,
+    write_json(pose_out, {"model_to_scan": scan.pose.as_dict(), **scan.info, **source,
                           "occluded_landmarks": list(scan.occluded_landmarks),
                           "true_landmarks": {k: v.tolist()
                                              for k, v in scan.true_landmarks.items()}})
@@ -78,4 +114,3 @@ def run(a: argparse.Namespace) -> int:
                   + (f", {a.occlusion}" if a.occlusion else "") + f"); {len(scan.landmarks)} "
                   f"landmarks" + (f", {len(scan.occluded_landmarks)} occluded"
                                   if scan.occluded_landmarks else ""))
-    return 0

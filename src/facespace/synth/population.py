@@ -143,3 +143,36 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
     )
     return FaceDatabase(shapes, np.ones(shapes.shape[:2], bool),
                         [f"S{i:03d}" for i in range(spec.identities)], enames, eint, tpl, gt)
+
+
+def face_from_coefficients(identity: np.ndarray, blendshapes: dict[str, float] | np.ndarray,
+                           kit: FaceKit | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A face in template topology from kit identity weights and blendshape weights.
+
+    Blendshapes are carried onto the identity by deformation transfer, as in the population.
+    ``blendshapes`` is a dict name -> weight or an array of all 53 weights. Returns
+    ``(face (n, 3) mm, blendshape weights (53,))``.
+    """
+    kit = kit or load_kit()
+    names = kit.expression_names
+    w_id = np.zeros(len(kit.identity_modes))
+    ident = np.asarray(identity, float)
+    if ident.ndim != 1 or len(ident) > len(w_id) or not np.isfinite(ident).all():
+        raise FacespaceError(f"identity weights must be at most {len(w_id)} finite numbers")
+    w_id[: len(ident)] = ident
+    if isinstance(blendshapes, dict):
+        w_ex = np.zeros(len(names))
+        for k, v in blendshapes.items():
+            w_ex[kit.expression_index(k)] = float(v)
+    else:
+        w_ex = np.asarray(blendshapes, float)
+        if w_ex.shape != (len(names),):
+            raise FacespaceError(f"blendshape weights must be {len(names)} numbers")
+    neutral = kit.face(w_id)
+    used = np.nonzero(w_ex)[0]
+    if len(used) == 0:
+        return neutral, w_ex
+    base = kit.template.vertices
+    dt = DeformationTransfer(neutral, kit.template.triangles)
+    deltas = dt.transfer_deltas(base, kit.expression_modes[used].astype(np.float64))
+    return neutral + np.tensordot(w_ex[used], deltas, 1), w_ex
