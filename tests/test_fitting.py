@@ -83,3 +83,19 @@ def test_fit_bad_input(model, small_db):
     with pytest.raises(FacespaceError, match="within reach"):
         fit_multilinear_to_scan(model, far, small_db.template.triangles, lm, FitOptions(),
                                 init=RigidTransform())
+
+
+def test_fit_survives_a_swapped_landmark(small_db, model):
+    import warnings
+    db = small_db
+    gt = db.ground_truth
+    j = db.expression_index("sadness_1")
+    scan = simulate_scan(db.shapes[1, j], gt["identity_coefficients"][1],
+                         gt["expression_weights"][1, j], preset="3dmd", seed=2)
+    lm = dict(scan.landmarks)
+    lm["nose_tip"], lm["left_eye_outer"] = lm["left_eye_outer"], lm["nose_tip"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, lm)
+    assert any("contradictory" in str(w.message) for w in caught)
+    assert np.median(vertex_errors(res.vertices, scan.ground_truth)) < 3.0

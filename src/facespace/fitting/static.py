@@ -126,10 +126,13 @@ def validate_scan(vertices: np.ndarray, triangles: np.ndarray | None, path=None
 
 def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,
                        landmarks: dict[str, np.ndarray], names=None,
-                       estimate_scale: bool = False, max_distance: float = 10.0
+                       estimate_scale: bool = False, max_distance: float = 10.0,
+                       outlier_mm: float = 20.0
                        ) -> tuple[RigidTransform, tuple[str, ...], list[str]]:
     """Scan -> reference transform: Procrustes on named landmarks (default: the rigid set),
-    then one trimmed point-to-plane ICP step of the reference against the scan.
+    then one trimmed point-to-plane ICP step of the reference against the scan. Landmarks
+    more than ``outlier_mm`` off after the Procrustes step are dropped one by one (with a note);
+    if three remain and still disagree, the landmarks are rejected as contradictory.
 
     ``reference`` (n, 3) is a face in template topology (a model's mean, the template).
     """
@@ -140,17 +143,25 @@ def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,
     if len(names) < 3:
         raise FacespaceError(f"need at least 3 known landmarks for the initial alignment, got "
                              f"{len(names)} ({', '.join(landmarks) or 'none'})")
-    src = np.array([landmarks[k] for k in names])
-    dst = np.asarray(reference)[template.landmark_indices(names)]
-    t = similarity_from_points(src, dst, scale=estimate_scale)
-    resid = np.linalg.norm(t.apply(src) - dst, axis=1)
+    names = list(names)
+    while True:
+        src = np.array([landmarks[k] for k in names])
+        dst = np.asarray(reference)[template.landmark_indices(names)]
+        t = similarity_from_points(src, dst, scale=estimate_scale)
+        resid = np.linalg.norm(t.apply(src) - dst, axis=1)
+        # contradictory landmarks (swapped, misplaced): drop the worst while it is far off
+        if resid.max() <= outlier_mm or len(names) <= 3:
+            break
+        worst = int(resid.argmax())
+        notes.append(f"ignored landmark {names[worst]!r}: {resid[worst]:.0f} mm off after "
+                     "alignment (contradictory landmarks?)")
+        del names[worst]
     if estimate_scale and not 0.7 < t.scale < 1.4:
         raise FacespaceError(f"landmarks imply a scale of {t.scale:.3g} between scan and model: "
                              "contradictory landmarks or wrong units")
-    if resid.max() > 25.0:
-        worst = names[int(resid.argmax())]
-        notes.append(f"landmark {worst!r} is {resid.max():.0f} mm off after alignment "
-                     "(contradictory landmarks?)")
+    if resid.max() > outlier_mm:
+        raise FacespaceError(f"landmarks are contradictory: after alignment "
+                             f"{names[int(resid.argmax())]!r} is still {resid.max():.0f} mm off")
     inv = t.inverse()
     try:
         icp = icp_point_to_plane(inv.apply(reference), surface.vertices, surface.normals,
@@ -203,6 +214,11 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     else:
         pose, used = init, ()
     lm_names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
+    if lm_names:   # the landmark term leaves out landmarks that contradict the alignment
+        ref = model.reconstruct(model.identity_mean, model.expression_mean)
+        off = np.linalg.norm(pose.apply(np.array([landmarks[k] for k in lm_names]))
+                             - ref[tpl.landmark_indices(lm_names)], axis=1)
+        lm_names = [k for k, o in zip(lm_names, off) if o <= 20.0]
     lm_idx = tpl.landmark_indices(lm_names) if lm_names else np.zeros(0, int)
     lm_scan = np.array([landmarks[k] for k in lm_names]).reshape(-1, 3)
 
