@@ -213,18 +213,17 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         notes += n2
     else:
         pose, used = init, ()
+    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
     lm_names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
     if lm_names:   # the landmark term leaves out landmarks that contradict the alignment
-        ref = model.reconstruct(model.identity_mean, model.expression_mean)
         off = np.linalg.norm(pose.apply(np.array([landmarks[k] for k in lm_names]))
-                             - ref[tpl.landmark_indices(lm_names)], axis=1)
+                             - mean_face[tpl.landmark_indices(lm_names)], axis=1)
         lm_names = [k for k, o in zip(lm_names, off) if o <= 20.0]
     lm_idx = tpl.landmark_indices(lm_names) if lm_names else np.zeros(0, int)
     lm_scan = np.array([landmarks[k] for k in lm_names]).reshape(-1, 3)
 
     x = np.concatenate([model.identity_mean, model.expression_mean])
     lo, hi = model.box_bounds(opt.box_identity, opt.box_expression)
-    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
     key = ("coarse", opt.coarse_fraction)
     if key not in model._cache:
         model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction, opt.seed)
@@ -237,7 +236,7 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             rigid_region |= tpl.region_mask(r)
     if not rigid_region.any():
         rigid_region[:] = True
-    rows_cache: dict[int, MultilinearRows] = {}
+    rows_cache = model._cache.setdefault("fit_rows", {})   # sub-tensors, reused across fits
     lm_rows = MultilinearRows(model.mean, model.tensor, lm_idx) if len(lm_idx) else None
     evaluations, valid_fraction = 0, 0.0
     for it, subset in enumerate(schedule):
