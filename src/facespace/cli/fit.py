@@ -41,7 +41,10 @@ def add_parser(sub) -> None:
     f.add_argument("--json", help="report: coefficients, pose, iterations, seconds, distances")
     f.add_argument("--box-identity", type=float, default=1.0, help="c2 (default 1)")
     f.add_argument("--box-expression", type=float, default=1.0, help="c3 (default 1)")
-    f.add_argument("--landmark-weight", type=float, default=2.0, help="w_L (default 2)")
+    f.add_argument("--landmark-weight", type=float, default=2.0,
+                   help="w_L in the first iteration (default 2, as the author's tool)")
+    f.add_argument("--landmark-weight-later", type=float, default=0.15,
+                   help="w_L in later iterations (default 0.15; thesis 0)")
     f.add_argument("--coarse-iterations", type=int, default=4)
     f.add_argument("--fine-iterations", type=int, default=3)
     f.add_argument("--max-distance", type=float, default=10.0, help="mm (default 10)")
@@ -147,7 +150,8 @@ def run_fit(a: argparse.Namespace) -> int:
     v, t = _load_scan(a.scan)
     lm = _load_landmarks(a.landmarks, model.template)
     opts = FitOptions(coarse_iterations=a.coarse_iterations, fine_iterations=a.fine_iterations,
-                      landmark_weight=a.landmark_weight, box_identity=a.box_identity,
+                      landmark_weight=a.landmark_weight,
+                      landmark_weight_later=a.landmark_weight_later, box_identity=a.box_identity,
                       box_expression=a.box_expression, max_distance_mm=a.max_distance,
                       max_angle_deg=a.max_angle,
                       tangential_weight=None if a.point_to_point else 0.1)
