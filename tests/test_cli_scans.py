@@ -113,3 +113,20 @@ def test_scan_from_coefficients(tmp_path, kit):
     chin = kit.template.landmarks["chin"]
     assert g[chin, 1] < neutral[chin, 1] - 5            # the jaw is open
     assert len(read_mesh(tmp_path / "s.off").vertices) > 20_000
+
+
+def test_register_manifest_builds_a_database(acc):
+    from facespace.data import FaceDatabase
+    d = acc
+    assert main(["synth", "scan", "--database", str(d / "db.npz"), "--identity", "2",
+                 "--expression", "neutral", "--seed", "3", "--out", str(d / "n2.ply"),
+                 "--landmarks-out", str(d / "n2.lmk.txt")]) == 0
+    (d / "reg.csv").write_text("scan,landmarks,identity,expression,intensity\n"
+                               "scan.ply,scan.lmk.txt,S005,happiness,1\n"
+                               "n2.ply,n2.lmk.txt,S002,neutral,0\n")
+    assert main(["register", str(d / "reg.csv"), "--out", str(d / "regdb.npz"),
+                 "--workers", "1"]) == 0
+    db = FaceDatabase.load(d / "regdb.npz")
+    assert db.identity_ids == ("S005", "S002")
+    assert db.expression_labels == ("happiness_1", "neutral")
+    assert db.present.sum() == 2 and not db.present[0, 1]
