@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from facespace.errors import FacespaceError
-from facespace.fitting.energies import (BilinearQuadraticTerm, MultilinearRows, Objective,
-                                        PointPlaneTerm, PointTargetTerm)
+from facespace.fitting.energies import (BilinearQuadraticTerm, JointPoseQuadraticTerm,
+                                        MultilinearRows, Objective, PointPlaneTerm,
+                                        PointTargetTerm)
 from facespace.fitting.evaluation import oracle_projection, surface_errors, vertex_errors
 from facespace.fitting.static import FitOptions, fit_multilinear_to_scan
 from facespace.geometry.rigid import RigidTransform
@@ -37,6 +38,21 @@ def test_energy_gradients_match_finite_differences(model, rng):
                  BilinearQuadraticTerm.point_plane(rows, mask, y[mask], n[mask], y[mask], 0.3)):
         fd_check(term, x)
     fd_check(Objective([PointTargetTerm(rows, y), PointPlaneTerm(rows, y, n, y, 0.2, 0.5)]), x)
+    # joint pose + shape: gradient, and value equal to the directly computed energy with the
+    # targets moved by the linearised rigid motion y + ω × y + t
+    xi = np.array([1e-3, -2e-3, 1.5e-3, 0.3, -0.2, 0.1])
+    joint = JointPoseQuadraticTerm(rows, mask, y[mask], n[mask], y[mask] + 0.2, 0.3)
+    fd_check(joint, np.concatenate([x, xi]))
+    f = rows.restrict(mask).points(x)
+
+    def moved(p):
+        return p + np.cross(xi[:3], p) + xi[3:]
+
+    r = ((f - moved(y[mask])) * n[mask]).sum(1)
+    d = f - moved(y[mask] + 0.2)
+    expect = (r @ r + 0.3 * (d * d).sum()) / mask.sum()
+    assert joint.value_and_grad(np.concatenate([x, xi]))[0] == pytest.approx(expect, rel=1e-10)
+    fd_check(JointPoseQuadraticTerm(rows, mask, y[mask], None, None), np.concatenate([x, xi]))
     # the quadratic form equals the direct point-to-plane energy
     direct = PointPlaneTerm(rows.restrict(mask), y[mask], n[mask], y[mask], 0.3)
     quad = BilinearQuadraticTerm.point_plane(rows, mask, y[mask], n[mask], y[mask], 0.3)

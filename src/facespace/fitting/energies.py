@@ -193,3 +193,71 @@ class BilinearQuadraticTerm:
         val = (z @ az - 2 * self.b @ z + self.c) / self.k
         gz = (2.0 / self.k) * (az - self.b).reshape(self.m2, self.m3)
         return self.weight * float(val), self.weight * np.concatenate([gz @ w3, gz.T @ w2])
+
+
+def _pose_jacobian(y: np.ndarray) -> np.ndarray:
+    """Derivative of ``y + ω × y + t`` w.r.t. ``(ω, t)`` at 0, per point: (k, 3, 6)."""
+    k = len(y)
+    p = np.zeros((k, 3, 6))
+    # ω × y = -[y]× ω
+    p[:, 0, 1], p[:, 0, 2] = y[:, 2], -y[:, 1]
+    p[:, 1, 0], p[:, 1, 2] = -y[:, 2], y[:, 0]
+    p[:, 2, 0], p[:, 2, 1] = y[:, 1], -y[:, 0]
+    p[:, :, 3:] = np.eye(3)
+    return p
+
+
+class JointPoseQuadraticTerm:
+    """:class:`BilinearQuadraticTerm` with a small rigid motion of the targets as 6 more unknowns.
+
+    The targets move as ``y + ω × y + t`` (linearised rotation ``ω`` and translation ``t``), so
+    pose and shape are optimised together instead of alternately; the energy stays quadratic in
+    ``(w2 ⊗ w3, ω, t)``. ``x = (w2, w3, ω, t)``. With ``normals=None`` it is a point-target term
+    ``(1/k) Σ ‖f_i − y_i(ω, t)‖²`` (used for landmarks).
+    """
+
+    def __init__(self, rows: MultilinearRows, mask: np.ndarray, points: np.ndarray,
+                 normals: np.ndarray | None, projected: np.ndarray | None,
+                 tangential_weight: float = 0.1, weight: float = 1.0, name: str = "data"):
+        mask = np.asarray(mask, bool)
+        K = rows.m2 * rows.m3
+        m = rows.t2.reshape(K, -1, 3)[:, mask]                     # (K, k, 3)
+        mean = rows.mean.reshape(-1, 3)[mask]
+        k = int(mask.sum())
+        blocks_a, blocks_b, c = [], [], 0.0
+        if normals is not None:
+            n = np.asarray(normals)
+            jr = np.hstack([np.einsum("Kkd,kd->kK", m, n),
+                            -np.einsum("kdj,kd->kj", _pose_jacobian(points), n)])  # (k, K+6)
+            r0 = ((mean - points) * n).sum(1)
+            blocks_a.append(jr.T @ jr)
+            blocks_b.append(-(jr.T @ r0))
+            c += float(r0 @ r0)
+            tau, tgt = tangential_weight, projected
+        else:
+            tau, tgt = 1.0, points
+        if tau > 0:
+            mf = m.reshape(K, -1)                                   # (K, 3k)
+            pp = _pose_jacobian(tgt).reshape(-1, 6)                 # (3k, 6)
+            d0 = (mean - tgt).reshape(-1)
+            a = np.zeros((K + 6, K + 6))
+            a[:K, :K] = mf @ mf.T
+            cross = -(mf @ pp)
+            a[:K, K:], a[K:, :K] = cross, cross.T
+            a[K:, K:] = pp.T @ pp
+            blocks_a.append(tau * a)
+            blocks_b.append(-tau * np.concatenate([mf @ d0, -(pp.T @ d0)]))
+            c += tau * float(d0 @ d0)
+        self.a, self.b, self.c = sum(blocks_a), sum(blocks_b), c
+        self.k, self.m2, self.m3, self.weight, self.name = max(k, 1), rows.m2, rows.m3, weight, name
+
+    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        m2, m3 = self.m2, self.m3
+        w2, w3, xi = x[:m2], x[m2:m2 + m3], x[m2 + m3:]
+        u = np.concatenate([np.outer(w2, w3).ravel(), xi])
+        au = self.a @ u
+        val = (u @ au - 2 * self.b @ u + self.c) / self.k
+        gu = (2.0 / self.k) * (au - self.b)
+        gz = gu[: m2 * m3].reshape(m2, m3)
+        g = np.concatenate([gz @ w3, gz.T @ w2, gu[m2 * m3:]])
+        return self.weight * float(val), self.weight * g

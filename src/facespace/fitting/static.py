@@ -28,7 +28,8 @@ from ..geometry.rigid import (RigidTransform, icp_point_to_plane, rotation_matri
 from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
-from .energies import BilinearQuadraticTerm, MultilinearRows, Objective, PointTargetTerm
+from .energies import (BilinearQuadraticTerm, JointPoseQuadraticTerm, MultilinearRows, Objective,
+                       PointTargetTerm)
 from .optimize import minimize_lbfgsb
 
 
@@ -54,6 +55,7 @@ class FitOptions:
     rigid_refinement: bool = True
     rigid_regions: tuple[str, ...] = ()      # template regions for the pose update; () = all
     rigid_from_iteration: int = 2
+    joint_pose: bool = True               # optimise pose with shape (else alternate)
     landmark_names: tuple[str, ...] | None = None
     tangential_weight: float | None = 0.1
     seed: int = 0
@@ -259,6 +261,26 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             raise FacespaceError("no scan points within reach of the model (fewer than 10 valid "
                                  "correspondences): check the landmarks, units and pose")
         targets = pose.apply(c.targets)               # model frame
+        sel = c.valid
+        w_l = opt.landmark_weight if it < opt.landmark_iterations else opt.landmark_weight_later
+        if opt.joint_pose and it >= opt.rigid_from_iteration and opt.tangential_weight is not None:
+            # pose and shape together: 6 more unknowns, bounded per iteration
+            terms = [JointPoseQuadraticTerm(
+                rows, sel, pose.apply(surface.vertices[c.index[sel]]),
+                pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
+                opt.tangential_weight)]
+            if lm_rows is not None and w_l > 0:
+                terms.append(JointPoseQuadraticTerm(lm_rows, np.ones(len(lm_idx), bool),
+                                                    pose.apply(lm_scan), None, None, 1.0, w_l,
+                                                    "landmarks"))
+            step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]
+            res = minimize_lbfgsb(Objective(terms), np.r_[x, np.zeros(6)],
+                                  (np.r_[lo, -step_lim], np.r_[hi, step_lim]),
+                                  opt.max_evaluations, opt.factr, opt.pgtol)
+            x, xi = res.x[:-6], res.x[-6:]
+            pose = RigidTransform(rotation_matrix(xi[:3]), xi[3:]).compose(pose)
+            evaluations += res.evaluations
+            continue
         if opt.rigid_refinement and it >= opt.rigid_from_iteration:
             # rigid update of the scan pose: move scan targets onto the model's tangent planes
             # (from the third iteration on: earlier, the pose would absorb the shape misfit)
@@ -272,7 +294,6 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             step = RigidTransform(rotation_matrix(sol[:3]), sol[3:])
             pose = step.compose(pose)
             targets = step.apply(targets)
-        sel = c.valid
         if opt.tangential_weight is None:
             terms = [PointTargetTerm(rows, targets, 1.0, "data",
                                      point_weights=sel.astype(float) * len(sel) / sel.sum())]
@@ -281,7 +302,6 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
                 rows, sel, pose.apply(surface.vertices[c.index[sel]]),
                 pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
                 opt.tangential_weight)]
-        w_l = opt.landmark_weight if it < opt.landmark_iterations else opt.landmark_weight_later
         if lm_rows is not None and w_l > 0:
             terms.append(PointTargetTerm(lm_rows, pose.apply(lm_scan), w_l, "landmarks"))
         res = minimize_lbfgsb(Objective(terms), x, (lo, hi), opt.max_evaluations, opt.factr,
