@@ -73,9 +73,9 @@ def test_fit_of_a_training_face_reaches_the_oracle(small_db, model):
     fit_vertex = np.median(vertex_errors(res.vertices, scan.ground_truth))
     oracle_vertex = np.median(vertex_errors(oracle, scan.ground_truth))
     # issue #3 asks for 10 % of the oracle; with the thesis's box prior (c = 1) the fit
-    # reaches about 1.4 x the oracle's surface error and 1.8 x its vertex error (see the note)
-    assert fit_surface <= 1.5 * oracle_surface
-    assert fit_vertex <= 2.2 * oracle_vertex
+    # reaches about 1.2 x the oracle's surface error and 1.55 x its vertex error (see the note)
+    assert fit_surface <= 1.35 * oracle_surface
+    assert fit_vertex <= 1.8 * oracle_vertex
     assert res.distance_mm["median"] < 1.0
     # the pose is recovered: scan -> model composed with model -> scan is near identity
     err = res.scan_to_model.compose(scan.pose)
