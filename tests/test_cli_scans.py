@@ -75,6 +75,7 @@ def test_fit_batch_resumes(acc):
     assert (d / "batch" / "a.json").stat().st_mtime_ns == first       # skipped, not redone
     s = json.loads((d / "batch" / "summary.json").read_text())
     assert s["ok"] == 1 and s["skipped"] == 1
+    assert (d / "batch" / "median_error_heatmap.png").exists()
 
 
 def test_register_single_scan(acc):

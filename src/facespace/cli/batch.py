@@ -97,7 +97,36 @@ def run_fit_batch(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         recs = run_batch(fit_one, items, a.workers, a.scheduler, simple(update, "fitting scans"))
     _summarise(recs, outdir, "fit-batch")
+    _error_maps(rows, outdir)
     return 0 if all(r["ok"] for r in recs) else 1
+
+
+def _error_maps(rows, outdir: Path) -> None:
+    """With ground truth: per-vertex median error over all fits (heatmap) and cumulative curve."""
+    from ..data.kit import default_template
+    from ..fitting.evaluation import vertex_errors
+    from ..io import read_mesh
+    from ..viz.plots import plot_cumulative_errors
+    from ..viz.render import render_mesh
+
+    errs = []
+    for r in rows:
+        fit = outdir / f"{r['id']}.ply"
+        if r.get("ground_truth") and fit.exists():
+            gt = read_mesh(r["ground_truth"]).vertices
+            errs.append(vertex_errors(read_mesh(fit).vertices, gt))
+    if not errs:
+        return
+    e = np.stack(errs)
+    tpl = default_template()
+    med = np.median(e, axis=0)
+    render_mesh(outdir / "median_error_heatmap.png", tpl.vertices, tpl.triangles, values=med,
+                title=f"per-vertex median error over {len(e)} fits",
+                colorbar_label="vertex error [mm]", vmin=0.0, vmax=max(2.0, float(med.max())))
+    plot_cumulative_errors({"vertex error (all fits)": e.ravel()},
+                           outdir / "cumulative_errors.png")
+    console.print(f"wrote {outdir / 'median_error_heatmap.png'} and "
+                  f"{outdir / 'cumulative_errors.png'}")
 
 
 def _summarise(recs, outdir: Path, title: str) -> None:

@@ -8,8 +8,8 @@ the identity and expression coefficients minimising ``E_D + w_L E_L`` inside the
 ``w̄ ± c/√d`` around the mean coefficients. From the third iteration on facespace optimises
 the pose *jointly* with the coefficients (six linearised rigid unknowns inside the same
 quadratic terms, :class:`JointPoseQuadraticTerm`) instead of alternating (``joint_pose``);
-that removed most of the 1-3° pose error left by noisy landmarks. The landmark term (weight 2) is used in the first
-iteration, as in the author's tool; afterwards facespace keeps a weak landmark term
+that removed most of the 1-3° pose error left by noisy landmarks. The landmark term (weight 2)
+is used in the first iteration, as in the author's tool; afterwards facespace keeps a weak landmark term
 (weight 0.15; the author's tool and thesis: 0), which reduces tangential sliding and pose drift
 (median vertex error on unseen identities 1.56 -> 1.31 mm in a sweep of 8 scans).
 Multi-resolution: the first iterations use a subsample
