@@ -5,16 +5,16 @@ the scan into model space; then an ICP-style loop alternates (1) correspondences
 current fit to the scan (kd-tree built once; 10 mm / 45° / boundary gates; point-to-plane
 projected targets), (2) a rigid refinement of the scan pose on those pairs and (3) L-BFGS-B over
 the identity and expression coefficients minimising ``E_D + w_L E_L`` inside the box prior
-``w̄ ± c/√d`` around the mean coefficients. From the third iteration on facespace optimises
-the pose *jointly* with the coefficients (six linearised rigid unknowns inside the same
-quadratic terms, :class:`JointPoseQuadraticTerm`) instead of alternating (``joint_pose``);
-that removed most of the 1-3° pose error left by noisy landmarks. The landmark term (weight 2)
-is used in the first iteration, as in the author's tool; afterwards facespace keeps a weak landmark term
-(weight 0.15; the author's tool and thesis: 0), which reduces tangential sliding and pose drift
-(median vertex error on unseen identities 1.56 -> 1.31 mm in a sweep of 8 scans).
-Multi-resolution: the first iterations use a subsample
-(about 10 %) of the template vertices. Defaults: 4 coarse + 3 fine iterations, rigid
-refinement from the third iteration.
+``w̄ ± c/√d`` around the mean coefficients.
+
+Departures from the author's tool, each an option: from the third iteration the pose is
+optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
+quadratic terms, :class:`JointPoseQuadraticTerm`; ``joint_pose``), which removed most of the
+1-3° pose error that noisy landmarks leave; the landmark term (weight 2 in the first iteration,
+as the author's tool) stays on with weight 0.15 afterwards (``landmark_weight_later``; thesis 0),
+which reduces tangential sliding; the data term is point-to-plane with a small pull to the
+projected targets (``tangential_weight``; ``None`` = the author's projected-target form).
+Multi-resolution: 4 iterations on about 10 % of the template vertices, then 3 on all.
 """
 from __future__ import annotations
 
