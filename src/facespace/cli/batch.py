@@ -62,15 +62,14 @@ def fit_one(model_path: str, scan: str, landmarks: str, out_mesh: str, out_json:
             ground_truth: str | None = None) -> dict:
     """Worker task: fit, write mesh and JSON atomically (JSON last: it marks completion)."""
     from ..fitting.evaluation import error_summary, vertex_errors
-    from ..fitting.static import fit_multilinear_to_scan, validate_scan
+    from ..fitting.static import fit_multilinear_to_scan
     from ..io import read_landmarks, read_mesh, write_mesh
     from ..models import load_model
 
     model = load_model(model_path)
     m = read_mesh(scan)
-    v, t, _ = validate_scan(m.vertices, m.triangles, scan)
     lm = read_landmarks(landmarks, model.template.landmark_names)
-    res = fit_multilinear_to_scan(model, v, t, lm)
+    res = fit_multilinear_to_scan(model, m.vertices, m.triangles, lm)   # validates the scan
     write_mesh(out_mesh, res.vertices, model.template.triangles)
     rep = {"scan": scan, **res.report()}
     if ground_truth:

@@ -28,10 +28,9 @@ class MultilinearRows:
     vertices : ndarray of int, shape (k,)
     """
 
-    def __init__(self, mean: np.ndarray, tensor: np.ndarray, vertices: np.ndarray,
-                 _cols: np.ndarray | None = None):
+    def __init__(self, mean: np.ndarray, tensor: np.ndarray, vertices: np.ndarray):
         self.vertices = np.asarray(vertices)
-        cols = (3 * self.vertices[:, None] + np.arange(3)).ravel() if _cols is None else _cols
+        cols = (3 * self.vertices[:, None] + np.arange(3)).ravel()
         self.mean = np.asarray(mean).reshape(-1)[cols]
         sub = tensor[:, :, cols]
         self.m2, self.m3, self.p = sub.shape

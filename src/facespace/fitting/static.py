@@ -61,7 +61,6 @@ class FitOptions:
     joint_pose: bool = True               # optimise pose with shape (else alternate)
     landmark_names: tuple[str, ...] | None = None
     tangential_weight: float | None = 0.1
-    seed: int = 0
 
 
 @dataclass
@@ -92,7 +91,7 @@ class FitResult:
                 "landmarks_used": list(self.landmarks_used), "warnings": self.warnings}
 
 
-def subsample_vertices(points: np.ndarray, fraction: float, seed: int = 0) -> np.ndarray:
+def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
     """About ``fraction`` of the points, spread evenly (one per cell of a voxel grid)."""
     p = np.asarray(points, float)
     if fraction >= 1:
@@ -235,7 +234,7 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     lo, hi = model.box_bounds(opt.box_identity, opt.box_expression)
     key = ("coarse", opt.coarse_fraction)
     if key not in model._cache:
-        model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction, opt.seed)
+        model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction)
     coarse = model._cache[key]
     full = np.arange(tpl.n_vertices)
     schedule = [coarse] * opt.coarse_iterations + [full] * opt.fine_iterations

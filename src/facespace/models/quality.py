@@ -146,12 +146,15 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
     """
     x = _mode_layout(db.data_tensor(), mode)
     da, db_, p = x.shape
-    ks = sorted({min(int(k), da - 1) for k in components if k >= 1})
+    ksc = None if scalar_components is None else min(scalar_components, da - 1)
+    ks = {min(int(k), da - 1) for k in components if k >= 1}
+    if ksc is not None and method == "hosvd":
+        ks.add(ksc)                     # the scalar is then a point of the curve
+    ks = sorted(ks)
     kmax = max(ks)
     mb = min(fixed_components, db_)
     accs = {k: _Moments() for k in ks}
-    ksc = None if scalar_components is None else min(scalar_components, da - 1)
-    sc_acc = _Moments()
+    sc_acc = accs[ksc] if ksc is not None and method == "hosvd" else _Moments()
     for i in range(da):
         keep = np.r_[0:i, i + 1:da]
         xt = x[keep]
@@ -163,21 +166,11 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
             n = k * mb
             _reduced_projection_errors(q[:, :n], r[:n, :n], mu, x[i], t.u2[:, :k].mean(0),
                                        t.u3.mean(0), accs[k], t.u3)
-        if ksc is not None:
-            if method == "hosvd" and ksc <= kmax:
-                ts = t if ksc == kmax else None
-                if ts is None:
-                    n = ksc * mb
-                    _reduced_projection_errors(q[:, :n], r[:n, :n], mu, x[i],
-                                               t.u2[:, :ksc].mean(0), t.u3.mean(0), sc_acc, t.u3)
-                else:
-                    _reduced_projection_errors(q, r, mu, x[i], t.u2.mean(0), t.u3.mean(0),
-                                               sc_acc, t.u3)
-            else:
-                ts = (hooi if method == "hooi" else hosvd)(xc, ksc, mb)
-                qs, rs = orthonormal_columns(ts.core.reshape(ksc * mb, p).T)
-                _reduced_projection_errors(qs, rs, mu, x[i], ts.u2.mean(0), ts.u3.mean(0),
-                                           sc_acc, ts.u3)
+        if ksc is not None and method != "hosvd":
+            ts = (hooi if method == "hooi" else hosvd)(xc, ksc, mb)
+            qs, rs = orthonormal_columns(ts.core.reshape(ksc * mb, p).T)
+            _reduced_projection_errors(qs, rs, mu, x[i], ts.u2.mean(0), ts.u3.mean(0), sc_acc,
+                                       ts.u3)
         if progress:
             progress(f"generalization ({mode})", i + 1, da)
     res = {"curve": {"components": ks, **{key: [accs[k].result()[key] for k in ks]
@@ -253,8 +246,8 @@ def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
            "database": {"identities": d2, "expressions": d3, "vertices": db.n_vertices}}
     x = db.data_tensor()
     xc = x - x.mean((0, 1))
-    eig2 = hosvd(xc, 1, 1).eig2
-    eig3 = hosvd(xc, 1, 1).eig3
+    spectra = hosvd(xc, 1, 1)
+    eig2, eig3 = spectra.eig2, spectra.eig3
     for mode, d, m, fixed, eig in (("identity", d2, m2, m3, eig2),
                                    ("expression", d3, m3, m2, eig3)):
         gen = multilinear_generalization(db, mode, fixed, default_curve_points(d - 1, curve_points),

@@ -157,8 +157,7 @@ def _capsule(a, b, radius):
     length = float(np.linalg.norm(b - a))
     c = trimesh.creation.capsule(height=length, radius=radius, count=[10, 10])
     v = np.asarray(c.vertices)
-    v[:, 2] -= v[:, 2].min() + radius - radius   # base at z = -radius .. length + radius
-    v[:, 2] -= radius
+    v[:, 2] -= v[:, 2].min() + radius   # axis from z = 0 to z = length, caps beyond
     z = np.array([0, 0, 1.0])
     axis = (b - a) / max(length, 1e-9)
     rot = Rotation.align_vectors([axis], [z])[0].as_matrix()
