@@ -36,6 +36,9 @@ def add_parser(synth_sub) -> None:
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplies the depth noise")
     p.add_argument("--landmark-noise", type=float, default=1.0,
                    help="landmark noise per axis, mm (default 1)")
+    p.add_argument("--detail-mm", type=float, default=0.0,
+                   help="RMS of seeded fine skin detail added to the face along its normals, "
+                   "mm (default 0: none); it is part of the ground truth")
     p.add_argument("--out", required=True, help="scan mesh (.ply or .off)")
     p.add_argument("--landmarks-out", help="landmarks (name x y z)")
     p.add_argument("--ground-truth-out", help="clean face in template topology, scan frame")
@@ -97,7 +100,7 @@ def _scan_and_write(a, face, w_id, w_ex, template, source: dict) -> None:
                        max_rotation_deg=a.max_rotation, max_translation_mm=a.max_translation,
                        crop=not a.no_crop, noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
                        outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
-                       landmark_noise_mm=a.landmark_noise)
+                       landmark_noise_mm=a.landmark_noise, detail_mm=a.detail_mm)
     scan = simulate_scan(face, w_id, w_ex, opts)
     write_mesh(a.out, scan.vertices, scan.triangles)
     if a.landmarks_out:

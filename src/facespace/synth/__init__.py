@@ -1,7 +1,7 @@
 """Synthetic data with ground truth: expression recipes, deformation transfer, populations."""
 from .deformation_transfer import DeformationTransfer, deformation_gradients
 from .population import PopulationSpec, synthesize_population
-from .recipes import PROTOTYPICAL, RECIPES
+from .recipes import EXPRESSIONS, ONE_SIDED, PROTOTYPICAL, RECIPES, recipe_for
 
-__all__ = ["DeformationTransfer", "PROTOTYPICAL", "PopulationSpec", "RECIPES",
-           "deformation_gradients", "synthesize_population"]
+__all__ = ["DeformationTransfer", "EXPRESSIONS", "ONE_SIDED", "PROTOTYPICAL", "PopulationSpec",
+           "RECIPES", "deformation_gradients", "recipe_for", "synthesize_population"]

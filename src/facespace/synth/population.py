@@ -7,6 +7,8 @@ each expression in their own way: a per-(person, expression) *style* (each recip
 by ``1 + style_sd·N(0,1)``), *asymmetry* (``_L`` weights × (1 + a), ``_R`` × (1 − a),
 ``a ~ N(0, asymmetry_sd)``) and *gain* (``exp(N(0, gain_sd))``), shared by the intensity levels of
 that expression. Level ``k`` of ``K`` has intensity ``k / K`` (BU-3DFE has K = 4 levels).
+Besides the six prototypical expressions, one-sided ones (``happiness-left``, see
+:data:`~facespace.synth.recipes.ONE_SIDED`) can be requested with ``expressions``.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from ..data.database import FaceDatabase
 from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError
 from .deformation_transfer import DeformationTransfer, _frames, deformation_gradients
-from .recipes import PROTOTYPICAL, RECIPES, expand_recipe, recipe_blendshapes
+from .recipes import PROTOTYPICAL, recipe_blendshapes, recipe_for, split_expression
 
 
 @dataclass(frozen=True)
@@ -41,10 +43,12 @@ class PopulationSpec:
             raise FacespaceError("--identities must be at least 1")
         if not 1 <= self.intensities <= 4:
             raise FacespaceError("--intensities must be between 1 and 4 (as in BU-3DFE)")
-        unknown = set(self.expressions) - set(RECIPES)
-        if unknown:
-            raise FacespaceError(f"unknown expressions {sorted(unknown)} "
-                                 f"(known: {', '.join(RECIPES)})")
+        if isinstance(self.expressions, str) or not self.expressions:
+            raise FacespaceError("expressions must be a non-empty sequence of names")
+        for name in self.expressions:
+            split_expression(name)           # FacespaceError listing the known names
+        if len(set(self.expressions)) != len(self.expressions):
+            raise FacespaceError(f"repeated expressions in {', '.join(self.expressions)}")
 
 
 def expression_weights(spec: PopulationSpec, rng: np.random.Generator, names: tuple[str, ...]
@@ -56,7 +60,7 @@ def expression_weights(spec: PopulationSpec, rng: np.random.Generator, names: tu
     labels = ["neutral"]
     rows = [np.zeros(len(names))]
     for expr in spec.expressions:
-        recipe = expand_recipe(RECIPES[expr], names)
+        recipe = recipe_for(expr, names)
         style = {k: max(0.0, 1.0 + spec.style_sd * rng.standard_normal()) for k in recipe}
         a = spec.asymmetry_sd * rng.standard_normal()
         gain = float(np.exp(spec.gain_sd * rng.standard_normal()))
@@ -107,7 +111,7 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
                           kit: FaceKit | None = None,
                           progress: Callable[[int, int], None] | None = None,
                           **options) -> FaceDatabase:
-    """Make a registered database of ``identities`` × (neutral + 6 expressions × ``intensities``).
+    """Make a registered database of ``identities`` × (neutral + X expressions × ``intensities``).
 
     Parameters
     ----------
@@ -123,12 +127,14 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
     progress : callable(done, total), optional
     **options
         Further fields of :class:`PopulationSpec` (``identity_scale``, ``style_sd``,
-        ``asymmetry_sd``, ``gain_sd``, ``expressions``, ``identity_modes``).
+        ``asymmetry_sd``, ``gain_sd``, ``expressions``, ``identity_modes``). ``expressions``
+        (default the six prototypical ones, X = 6) may name any of
+        :data:`~facespace.synth.recipes.EXPRESSIONS`, e.g. ``("happiness-left", "surprise")``.
 
     Returns
     -------
     FaceDatabase
-        Shapes (I, 1 + 6K, 6706, 3) in mm, and ground truth: ``identity_coefficients``
+        Shapes (I, 1 + XK, 6706, 3) in mm, and ground truth: ``identity_coefficients``
         (I, 100), ``expression_weights`` (I, E, 53) (kit blendshape activations),
         ``landmarks`` (I, E, L, 3) at the template's named landmarks and ``landmark_names``.
     """

@@ -25,10 +25,26 @@ sadness     AU1 inner brow raiser, AU4, AU15,      browInnerUp .8, browDown .3, 
 surprise    AU1+2, AU5, AU26/27 jaw drop           browInnerUp .9, browOuterUp .9, eyeWide .9,
                                                    jawOpen .45, mouthFunnel .1
 =========== ====================================== =============================================
+
+One-sided (asymmetric) variants ``"<expression>-left"`` and ``"<expression>-right"`` (e.g.
+``happiness-left``, listed in :data:`ONE_SIDED`) use the same recipe with only the ``_L`` (or
+``_R``) half of each split pair; central blendshapes (``jawOpen``, ``mouthFunnel``, ...) keep
+their weight. They are not separate table rows: :func:`recipe_for` derives them.
 """
 from __future__ import annotations
 
+from ..errors import FacespaceError
+
 PROTOTYPICAL = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
+
+#: Side of a one-sided expression name -> suffix of the kit blendshapes it keeps.
+SIDES: dict[str, str] = {"left": "_L", "right": "_R"}
+
+#: The twelve one-sided expressions, ``anger-left``, ``anger-right``, ... (subject's side).
+ONE_SIDED: tuple[str, ...] = tuple(f"{e}-{s}" for e in PROTOTYPICAL for s in SIDES)
+
+#: Every expression name that :func:`recipe_for` accepts.
+EXPRESSIONS: tuple[str, ...] = PROTOTYPICAL + ONE_SIDED
 
 #: Apex blendshape weights; a name without side suffix means both ``_L`` and ``_R`` if the kit
 #: has the split pair, else the single (central) blendshape.
@@ -48,23 +64,82 @@ RECIPES: dict[str, dict[str, float]] = {
 }
 
 
-def expand_recipe(recipe: dict[str, float], names: tuple[str, ...]) -> dict[str, float]:
-    """Map recipe entries to kit blendshape names (``browDown`` -> ``browDown_L``, ``_R``)."""
+def expand_recipe(recipe: dict[str, float], names: tuple[str, ...], side: str | None = None
+                  ) -> dict[str, float]:
+    """Map recipe entries to kit blendshape names (``browDown`` -> ``browDown_L``, ``_R``).
+
+    Parameters
+    ----------
+    recipe : dict
+        Recipe entry -> apex weight (unitless, 0..1), e.g. ``RECIPES["happiness"]``.
+    names : tuple of str
+        The kit's blendshape names (``FaceKit.expression_names``).
+    side : {None, "left", "right"}
+        ``None``: both halves of every split pair. ``"left"`` / ``"right"``: only the ``_L`` /
+        ``_R`` half (an entry that names the other side explicitly is dropped); central
+        blendshapes are kept either way.
+
+    Returns
+    -------
+    dict
+        Kit blendshape name -> weight.
+    """
+    if side is not None and side not in SIDES:
+        raise FacespaceError(f"unknown side {side!r} (known: {', '.join(SIDES)})")
+    keep = tuple(SIDES.values()) if side is None else (SIDES[side],)
+    other = tuple(x for x in SIDES.values() if x not in keep)
     out: dict[str, float] = {}
     for k, w in recipe.items():
         if f"{k}_L" in names and f"{k}_R" in names:
-            out[f"{k}_L"] = w
-            out[f"{k}_R"] = w
+            for suffix in keep:
+                out[f"{k}{suffix}"] = w
         elif k in names:
-            out[k] = w
+            if not k.endswith(other):
+                out[k] = w
         else:
             raise KeyError(f"blendshape {k!r} not in the kit")
     return out
 
 
+def split_expression(name: str) -> tuple[str, str | None]:
+    """Prototypical expression and side of an expression name.
+
+    ``"happiness"`` -> ``("happiness", None)``, ``"happiness-left"`` -> ``("happiness",
+    "left")``. Raises :class:`~facespace.errors.FacespaceError` for a name not in
+    :data:`EXPRESSIONS`.
+    """
+    if name not in EXPRESSIONS:
+        raise FacespaceError(f"unknown expression {name!r} (known: {', '.join(EXPRESSIONS)})")
+    base, _, side = name.partition("-")
+    return base, side or None
+
+
+def recipe_for(name: str, names: tuple[str, ...]) -> dict[str, float]:
+    """Kit blendshape weights at the apex of a prototypical or one-sided expression.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`EXPRESSIONS` (``"surprise"``, ``"happiness-left"``, ...).
+    names : tuple of str
+        The kit's blendshape names.
+
+    Returns
+    -------
+    dict
+        Kit blendshape name -> apex weight (unitless).
+    """
+    base, side = split_expression(name)
+    return expand_recipe(RECIPES[base], names, side)
+
+
 def recipe_blendshapes(names: tuple[str, ...]) -> list[str]:
-    """All kit blendshapes used by any recipe, in kit order."""
-    used = set()
-    for r in RECIPES.values():
-        used |= set(expand_recipe(r, names))
+    """All kit blendshapes used by any recipe, in kit order.
+
+    One-sided expressions use subsets of their two-sided recipe's blendshapes, so they add
+    nothing here (deformation transfer of this set covers them); they are included anyway.
+    """
+    used: set[str] = set()
+    for e in EXPRESSIONS:
+        used |= set(recipe_for(e, names))
     return [n for n in names if n in used]

@@ -7,7 +7,9 @@ virtual cameras, and every covered pixel becomes a point on its ray (exact ray/s
 depth noise along the ray). Each view is triangulated on its pixel grid; where views overlap
 each surface triangle is kept from the view that sees it most frontally, so the merged scan has
 no double layers. Effects, each seeded: depth noise, dropouts at grazing angles, holes,
-outliers, inconsistent cropping of the outer boundary, and a random rigid pose.
+outliers, inconsistent cropping of the outer boundary, and a random rigid pose. Optional fine
+"skin detail" (``detail_mm``, :func:`add_skin_detail`) is added to the face before scanning; it
+is part of the true surface, so the ground truth carries it too.
 
 Ground truth: the clean face in template topology in scan coordinates, the pose (model -> scan)
 and the true landmark positions; the written landmarks carry ~1-2 mm noise and omit occluded
@@ -18,17 +20,25 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.ndimage import gaussian_filter
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError
-from ..geometry.mesh import vertex_normals
+from ..geometry.mesh import edges, vertex_normals
 from ..geometry.rigid import RigidTransform
 from .raster import Camera, look_at, rasterize, ray_hits
 
 OCCLUSIONS = ("hand-mouth", "hand-eye", "glasses", "hair")
+
+#: Umbrella smoothing iterations of the skin-detail field: on the template (edges ~2.7 mm) the
+#: field's correlation falls to 1/2 at ~2 mm and to 0.1 at ~8 mm (features ~4-8 mm across).
+DETAIL_SMOOTHING_ITERATIONS = 4
+#: Second entropy word of the skin-detail generator, ``default_rng([seed, _DETAIL_STREAM])``:
+#: a stream apart from the scan's own ``default_rng(seed)``.
+_DETAIL_STREAM = 0x5D37A11
 
 
 @dataclass(frozen=True)
@@ -100,8 +110,11 @@ class ScanOptions:
     holes: bool = True
     occlusion: str | None = None
     landmark_noise_mm: float = 1.0
+    detail_mm: float = 0.0              # RMS of the skin detail along normals (0 = none)
 
     def validate(self) -> None:
+        if not (np.isfinite(self.detail_mm) and self.detail_mm >= 0):
+            raise FacespaceError(f"detail_mm must be a finite number >= 0, got {self.detail_mm}")
         if self.preset not in PRESETS:
             raise FacespaceError(f"unknown scanner preset {self.preset!r} "
                                  f"(known: {', '.join(PRESETS)})")
@@ -122,6 +135,102 @@ class Scan:
     true_landmarks: dict[str, np.ndarray] = field(default_factory=dict)
     occluded_landmarks: tuple[str, ...] = ()
     info: dict = field(default_factory=dict)
+
+
+# -- skin detail ---------------------------------------------------------------------------------
+def umbrella_smooth(values: np.ndarray, triangles: np.ndarray, iterations: int) -> np.ndarray:
+    """Uniform umbrella smoothing of a per-vertex field: ``iterations`` times, each vertex gets
+    the mean of its mesh neighbours.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,) or (n, d)
+        Per-vertex values.
+    triangles : ndarray, shape (t, 3)
+        Mesh connectivity (vertex indices < n).
+    iterations : int
+        Number of averaging steps (0 returns a copy).
+
+    Returns
+    -------
+    ndarray, same shape as ``values``
+    """
+    x = np.array(values, float)
+    n = len(x)
+    e = edges(triangles)
+    i, j = np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+    adj = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    deg = np.asarray(adj.sum(1)).ravel()
+    avg = sp.diags(np.divide(1.0, deg, out=np.zeros(n), where=deg > 0)) @ adj
+    keep = deg == 0                      # isolated vertices keep their value
+    for _ in range(iterations):
+        y = avg @ x
+        y[keep] = x[keep]
+        x = y
+    return x
+
+
+def skin_detail_field(triangles: np.ndarray, n_vertices: int, rms_mm: float,
+                      rng: np.random.Generator,
+                      iterations: int = DETAIL_SMOOTHING_ITERATIONS) -> np.ndarray:
+    """A random band-limited scalar field on a mesh: "skin detail" heights.
+
+    N(0, 1) per vertex, smoothed by ``iterations`` of :func:`umbrella_smooth`, made zero-mean
+    and scaled so that its RMS over the vertices is ``rms_mm``.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (t, 3)
+        Mesh connectivity (the template's).
+    n_vertices : int
+        Number of vertices ``n``.
+    rms_mm : float
+        RMS of the field, mm.
+    rng : numpy.random.Generator
+        Draws the ``n`` normal values.
+    iterations : int
+        Smoothing steps; the default gives features ~4-8 mm across on the template.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Heights in mm.
+    """
+    h = umbrella_smooth(rng.standard_normal(n_vertices), triangles, iterations)
+    h -= h.mean()
+    rms = float(np.sqrt(np.mean(h * h)))
+    return h * (rms_mm / rms) if rms > 0 else np.zeros(n_vertices)
+
+
+def add_skin_detail(face: np.ndarray, triangles: np.ndarray, rms_mm: float,
+                    rng: np.random.Generator,
+                    iterations: int = DETAIL_SMOOTHING_ITERATIONS) -> np.ndarray:
+    """The face with fine random detail: each vertex moved along its vertex normal by a
+    :func:`skin_detail_field` height.
+
+    Parameters
+    ----------
+    face : ndarray, shape (n, 3)
+        Vertices, mm (template topology).
+    triangles : ndarray, shape (t, 3)
+        Template triangles.
+    rms_mm : float
+        RMS of the normal displacement, mm (0 returns a copy).
+    rng : numpy.random.Generator
+        Source of the random field.
+    iterations : int
+        Umbrella smoothing steps of the field.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Displaced vertices, mm; ``(out - face) · normal`` has RMS ``rms_mm``.
+    """
+    face = np.asarray(face, float)
+    if rms_mm <= 0:
+        return face.copy()
+    h = skin_detail_field(triangles, len(face), rms_mm, rng, iterations)
+    return face + h[:, None] * vertex_normals(face, triangles)
 
 
 # -- scene ---------------------------------------------------------------------------------------
@@ -255,6 +364,15 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
         A rigid motion of the head in front of the (fixed) cameras, applied before scanning,
         so that what the views see changes with it (4D sequences). It is part of the returned
         ``pose``.
+
+    Returns
+    -------
+    Scan
+        The scan and its ground truth. With ``detail_mm > 0`` the face first gets skin detail
+        (:func:`add_skin_detail`, drawn from ``default_rng([seed, _DETAIL_STREAM])`` so the
+        scan's own random stream is unchanged); the detailed face is what is scanned, what the
+        rest of the head is attached to, and the returned ``ground_truth`` (and true
+        landmarks). ``info["detail_mm"]`` records the RMS.
     """
     opt = replace(options or ScanOptions(), **overrides)
     opt.validate()
@@ -265,6 +383,9 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     face = np.asarray(face, float)
     if face.shape != (tpl.n_vertices, 3) or not np.isfinite(face).all():
         raise FacespaceError(f"face must be finite with shape ({tpl.n_vertices}, 3)")
+    if opt.detail_mm > 0:
+        detail_rng = np.random.default_rng([opt.seed, _DETAIL_STREAM])
+        face = add_skin_detail(face, tpl.triangles, opt.detail_mm, detail_rng)
     head = head_geometry(kit, face, identity, expression)
     if head_motion is not None:
         head, face = head_motion.apply(head), head_motion.apply(face)
@@ -394,4 +515,5 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
                 occluded_landmarks=tuple(occluded),
                 info={"preset": opt.preset, "seed": opt.seed, "occlusion": opt.occlusion,
                       "views": len(preset.views), "vertices": int(len(verts)),
-                      "triangles": int(len(tris)), "head_vertices": int(n_head)})
+                      "triangles": int(len(tris)), "head_vertices": int(n_head),
+                      "detail_mm": float(opt.detail_mm)})
