@@ -29,11 +29,13 @@ def add_parser(sub) -> None:
     al.add_argument("--json", help="pose report")
     al.set_defaults(func=run_align)
 
-    f = sub.add_parser("fit", help="fit a multilinear model to a scan",
+    f = sub.add_parser("fit", help="fit a (global or wavelet) face model to a scan",
                        description="Fit identity and expression coefficients to a scan "
                        "(thesis §4.2.1, §4.3.1 with F = 1): landmark alignment, then "
                        "correspondence updates, rigid refinement and L-BFGS-B inside the box "
-                       "prior, coarse to fine. The fitted mesh is written in the scan's frame.")
+                       "prior, coarse to fine. Wavelet model files (thesis §5.2) are fitted "
+                       "coefficient by coefficient, coarse to fine over the wavelet levels. The "
+                       "fitted mesh is written in the scan's frame.")
     f.add_argument("model", help="model file or 'default' (shipped 30 × 7 model)")
     f.add_argument("scan")
     f.add_argument("--landmarks", required=True)
@@ -57,6 +59,16 @@ def add_parser(sub) -> None:
     f.add_argument("--max-angle", type=float, default=45.0, help="degrees (default 45)")
     f.add_argument("--point-to-point", action="store_true",
                    help="the author's projected-target data term instead of point-to-plane")
+    w = f.add_argument_group("wavelet models (thesis §5.2)")
+    w.add_argument("--regularization-weight", type=float, default=100.0,
+                   help="w_R of the bi-Laplacian term (default 100; thesis 100 or 0)")
+    w.add_argument("--wavelet-box", type=float, default=0.5,
+                   help="c2 = c3 of the refinement (default 0.5, thesis)")
+    w.add_argument("--wavelet-init", choices=["global", "landmarks"], default="global",
+                   help="global: fit the embedded global model and project it onto the local "
+                   "models (facespace, default); landmarks: the thesis's landmark-only stage")
+    w.add_argument("--expression-group",
+                   help="local multiple PCA: the expression model to use (e.g. happiness)")
     f.set_defaults(func=run_fit)
 
     e = sub.add_parser("evaluate-fit", help="errors of a fit against ground truth",
@@ -147,12 +159,15 @@ def run_align(a: argparse.Namespace) -> int:
 def run_fit(a: argparse.Namespace) -> int:
     from ..fitting.static import FitOptions, fit_multilinear_to_scan
     from ..io import write_mesh
-    from ..models import MultilinearModel, load_model
+    from ..models import (LinearWaveletModel, MultilinearModel, MultilinearWaveletModel,
+                          load_model)
     from ..errors import FacespaceError
 
     model = load_model(a.model)
+    if isinstance(model, (MultilinearWaveletModel, LinearWaveletModel)):
+        return _fit_wavelet(a, model)
     if not isinstance(model, MultilinearModel):
-        raise FacespaceError("fit needs a multilinear model", a.model)
+        raise FacespaceError("fit needs a multilinear or wavelet model", a.model)
     v, t = _load_scan(a.scan)
     lm = _load_landmarks(a.landmarks, model.template)
     opts = FitOptions(coarse_iterations=a.coarse_iterations, fine_iterations=a.fine_iterations,
@@ -174,6 +189,37 @@ def run_fit(a: argparse.Namespace) -> int:
     console.print(f"wrote {a.out}: fit in {res.seconds:.2f} s, {res.evaluations} evaluations; "
                   f"fit-to-scan median {d['median']:.2f} mm, {100 * res.valid_fraction:.0f} % "
                   "of vertices matched")
+    return 0
+
+
+def _fit_wavelet(a: argparse.Namespace, model) -> int:
+    from ..fitting.wavelet import WaveletFitOptions, fit_wavelet_to_scan
+    from ..io import write_mesh
+
+    v, t = _load_scan(a.scan)
+    lm = _load_landmarks(a.landmarks, model.template)
+    opts = WaveletFitOptions(regularization_weight=a.regularization_weight, box=a.wavelet_box,
+                             init=a.wavelet_init, max_distance_mm=a.max_distance,
+                             max_angle_deg=a.max_angle, group=a.expression_group)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = fit_wavelet_to_scan(model, v, t, lm, opts)
+    for w in caught:
+        console.print(f"[yellow]warning[/yellow]: {a.scan}: {w.message}")
+    write_mesh(a.out, res.vertices, model.template.triangles)
+    if a.json:
+        write_json(a.json, {"model": str(a.model), "scan": str(a.scan), "kind": model.kind,
+                            "regularization_weight": a.regularization_weight,
+                            "box": a.wavelet_box, "init": a.wavelet_init,
+                            "scan_to_model": res.scan_to_model.as_dict(),
+                            "model_to_scan": res.scan_to_model.inverse().as_dict(),
+                            "seconds": res.seconds, "valid_fraction": res.valid_fraction,
+                            "distance_to_scan_mm": res.distance_mm,
+                            "landmarks_used": list(res.landmarks_used),
+                            "warnings": res.warnings})
+    d = res.distance_mm
+    console.print(f"wrote {a.out}: {model.kind} fit in {res.seconds:.2f} s; fit-to-scan median "
+                  f"{d['median']:.2f} mm, {100 * res.valid_fraction:.0f} % of grid points matched")
     return 0
 
 
@@ -210,6 +256,8 @@ def run_evaluate(a: argparse.Namespace) -> int:
         curves["scan to fit"] = sf
     if a.model:
         model = load_model(a.model)
+        if not hasattr(model, "project"):
+            raise FacespaceError("the oracle needs a global multilinear model", a.model)
         if model.template.n_vertices != len(gt.vertices):
             raise FacespaceError("model and ground truth have different vertex counts", a.model)
         orc, _ = oracle_projection(model, gt.vertices)

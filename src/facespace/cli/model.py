@@ -16,7 +16,17 @@ def add_parser(sub) -> None:
                      description="Learn a multilinear (Tucker2, thesis eq. 3.15) or PCA "
                      "(eq. 3.3) model. Truncate by component counts or by kept variance.")
     b.add_argument("database")
-    b.add_argument("--kind", choices=["multilinear", "pca"], default="multilinear")
+    b.add_argument("--kind", default="multilinear",
+                   choices=["multilinear", "pca", "wavelet-multilinear", "wavelet-linear",
+                            "local-multiple-pca"],
+                   help="multilinear (eq. 3.15), pca (eq. 3.3), wavelet-multilinear (§5.1: one "
+                   "3 × m2 × m3 model per wavelet coefficient, m2 = m3 = 3 by default), "
+                   "wavelet-linear (§3.3, PCA per coefficient), local-multiple-pca (§5.3: one "
+                   "linear wavelet model per expression)")
+    b.add_argument("--wavelet-basis", choices=["linear", "cubic"], default="linear",
+                   help="lifting basis of wavelet models (default linear, as the author)")
+    b.add_argument("--wavelet-levels", type=int, default=5,
+                   help="refinements of the 5 × 7 base grid (default 5: 129 × 193)")
     b.add_argument("--identity-components", type=int, help="m2 (multilinear)")
     b.add_argument("--expression-components", type=int, help="m3 (multilinear)")
     b.add_argument("--identity-variance", type=float,
@@ -65,6 +75,8 @@ def run_build(a: argparse.Namespace) -> int:
 
     db = FaceDatabase.load(a.database)
     t0 = time.perf_counter()
+    if a.kind.startswith("wavelet") or a.kind == "local-multiple-pca":
+        return _build_wavelet(a, db, t0)
     if a.kind == "pca":
         x = db.shapes[db.present]
         m = PCAModel.from_shapes(x, db.template, a.components, a.variance)
@@ -81,6 +93,27 @@ def run_build(a: argparse.Namespace) -> int:
                   f"{m.n_identity_components} identity × {m.n_expression_components} expression "
                   f"components from {db.n_identities} × {db.n_expressions} shapes "
                   f"({time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
+def _build_wavelet(a: argparse.Namespace, db, t0: float) -> int:
+    from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+
+    kw = dict(levels=a.wavelet_levels, basis=a.wavelet_basis)
+    if a.kind == "wavelet-multilinear":
+        m = MultilinearWaveletModel.from_database(db, a.identity_components or 3,
+                                                  a.expression_components or 3, **kw)
+        what = (f"multilinear wavelet model, {m.space.size} coefficients × "
+                f"{m.n_identity_components} × {m.n_expression_components} ({a.wavelet_basis} "
+                f"basis, {m.space.transform.shape[1]} × {m.space.transform.shape[0]} grid)")
+    else:
+        m = LinearWaveletModel.from_database(db, per_expression=a.kind == "local-multiple-pca",
+                                             **kw)
+        what = (f"linear wavelet model{'s' if len(m.groups) > 1 else ''} "
+                f"({', '.join(m.groups)}), {m.space.size} coefficients")
+    m.save(a.out)
+    console.print(f"wrote {a.out}: {what} from {db.n_identities} × {db.n_expressions} shapes "
+                  f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
 

@@ -93,7 +93,8 @@ def _registration_options(r) -> None:
     r.add_argument("--variant", default="combined",
                    choices=["base", "base-multires", "base-lmks", "combined"],
                    help="Table 4.3 variant (default combined: landmarks + multi-resolution)")
-    r.add_argument("--temporal-weight", type=float, default=1e4, help="w_T (default 10 000)")
+    r.add_argument("--temporal-weight", type=float, default=None,
+                   help="w_T (default 10 000, thesis eq. 4.5; wavelet models: 1, eq. 5.8)")
     r.add_argument("--landmark-weight", type=float, default=0.0,
                    help="w_L during the sequence optimisation (default 0)")
     r.add_argument("--init-landmark-weight", type=float, default=0.2,
@@ -110,7 +111,8 @@ def _registration_options(r) -> None:
 def _options(a):
     from ..fitting.sequence import SequenceOptions
 
-    return SequenceOptions(variant=a.variant, temporal_weight=a.temporal_weight,
+    return SequenceOptions(variant=a.variant,
+                           temporal_weight=1e4 if a.temporal_weight is None else a.temporal_weight,
                            landmark_weight=a.landmark_weight,
                            init_landmark_weight=a.init_landmark_weight,
                            neutral_endpoints=not a.no_neutral_endpoints,
@@ -139,24 +141,35 @@ def run_synth_sequence(a: argparse.Namespace) -> int:
 
 def register_sequence_folder(model_path: str, seq_dir: str, out_dir: str,
                              landmarks_dir: str | None, options, json_path: str | None = None,
-                             progress=None) -> dict:
-    """Register one sequence folder and write its registration folder (JSON last)."""
+                             progress=None, wavelet_temporal_weight: float | None = None) -> dict:
+    """Register one sequence folder and write its registration folder (JSON last). A
+    multilinear wavelet model file is tracked frame by frame (thesis §5.2.2, dynamic)."""
     from ..fitting.sequence import register_sequence
     from ..io import write_mesh
     from ..io.sequences import load_sequence_frames, write_registration_arrays
     from ..models import load_model
+
+    from ..models import MultilinearWaveletModel
 
     model = load_model(model_path)
     meta, frames = load_sequence_frames(seq_dir, landmarks_dir, None)
     if not any(f.landmarks for f in frames):
         raise FacespaceError("no landmarks for any frame: pass --landmarks DIR (from "
                              "`facespace landmarks`)", seq_dir)
-    reg = register_sequence(model, frames, options, progress)
+    if isinstance(model, MultilinearWaveletModel):
+        from ..fitting.wavelet import WaveletFitOptions, register_sequence_wavelet
+        wt = wavelet_temporal_weight if wavelet_temporal_weight is not None else 1.0
+        reg = register_sequence_wavelet(model, frames, WaveletFitOptions(temporal_weight=wt),
+                                        progress=progress)
+        identity, expression = np.zeros(0), np.zeros((len(frames), 0))
+    else:
+        reg = register_sequence(model, frames, options, progress)
+        identity, expression = reg.identity, reg.expression
     outp = Path(out_dir)
     names = [f.name for f in frames]
     for name, v in zip(names, reg.vertices):
         write_mesh(outp / f"{name}.ply", v, model.template.triangles)
-    write_registration_arrays(outp, reg.identity, reg.expression, reg.scan_to_model, names,
+    write_registration_arrays(outp, identity, expression, reg.scan_to_model, names,
                               str(meta.get("expression", "")), str(meta.get("identity_id", "")),
                               reg.variant)
     rep = {"sequence": str(seq_dir), "landmarks_dir": str(landmarks_dir or ""),
@@ -174,7 +187,7 @@ def run_register_sequence(a: argparse.Namespace) -> int:
     model = str(default_model_path()) if a.model == "default" else a.model
     with progress_bar() as update:
         r = register_sequence_folder(model, a.sequence, a.out, a.landmarks, _options(a), a.json,
-                                     update)
+                                     update, a.temporal_weight)
     console.print(f"wrote {a.out}: registered in {r['seconds']:.1f} s, scan distance median "
                   f"{r['distance_median_mm']:.2f} mm")
     return 0

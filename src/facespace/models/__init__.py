@@ -2,6 +2,7 @@
 from ._file import model_format
 from .multilinear import MultilinearModel
 from .pca import PCAModel
+from .wavelet import LinearWaveletModel, MultilinearWaveletModel
 
 
 def default_model_path():
@@ -19,10 +20,13 @@ def load_model(path):
         path = default_model_path()
     fmt = model_format(path)
     for cls, f in ((MultilinearModel, "facespace-multilinear-model"),
-                   (PCAModel, "facespace-pca-model")):
+                   (PCAModel, "facespace-pca-model"),
+                   (MultilinearWaveletModel, "facespace-multilinear-wavelet-model"),
+                   (LinearWaveletModel, "facespace-linear-wavelet-model")):
         if fmt == f:
             return cls.load(path)
     raise FacespaceError(f"not a model file (format {fmt!r})", path)
 
 
-__all__ = ["MultilinearModel", "PCAModel", "default_model_path", "load_model", "model_format"]
+__all__ = ["LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
+           "default_model_path", "load_model", "model_format"]

@@ -238,11 +238,11 @@ class MultilinearModel:
         return lo, hi
 
     # -- files -------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike, quantize: bool = False) -> Path:
-        """Write one versioned ``.npz`` (no pickle), atomically.
+    def to_arrays(self, prefix: str = "", quantize: bool = False) -> dict[str, np.ndarray]:
+        """Plain arrays of the model (names prefixed, for embedding in other files).
 
         ``quantize`` stores the model tensor as int16 with one scale per (identity, expression)
-        component pair (relative error below 2e-5, a quarter of the size), compressed.
+        component pair (relative error below 2e-5, a quarter of the size).
         """
         if quantize:
             scale = np.abs(self.tensor).max(axis=2) / 32767.0
@@ -251,8 +251,7 @@ class MultilinearModel:
                       "tensor_scale": scale}
         else:
             tensor = {"tensor": self.tensor}
-        return save_npz(
-            path, compress=quantize, format=np.array(FORMAT), version=np.array(VERSION),
+        arrays = dict(
             method=np.array(self.method), mean=self.mean.reshape(-1), **tensor,
             identity_coefficients=self.identity_coefficients,
             expression_coefficients=self.expression_coefficients,
@@ -261,19 +260,39 @@ class MultilinearModel:
             identity_eigenvalues=self.identity_eigenvalues,
             expression_eigenvalues=self.expression_eigenvalues,
             expression_labels=np.array(self.expression_labels),
-            identity_ids=np.array(self.identity_ids), **self.template.to_arrays())
+            identity_ids=np.array(self.identity_ids))
+        out = {prefix + k: v for k, v in arrays.items()}
+        if not prefix:
+            out.update(self.template.to_arrays())
+        return out
+
+    @classmethod
+    def from_arrays(cls, a, prefix: str = "", template: Template | None = None
+                    ) -> "MultilinearModel":
+        """Inverse of :meth:`to_arrays`."""
+        p = prefix
+        if p + "tensor_int16" in a:
+            tensor = a[p + "tensor_int16"].astype(np.float64) * a[p + "tensor_scale"][:, :, None]
+        else:
+            tensor = a[p + "tensor"]
+        return cls(a[p + "mean"], tensor, a[p + "identity_coefficients"],
+                   a[p + "expression_coefficients"], a[p + "identity_mean"],
+                   a[p + "expression_mean"], a[p + "neutral_expression"],
+                   a[p + "identity_eigenvalues"], a[p + "expression_eigenvalues"],
+                   str(a[p + "method"]), template or Template.from_arrays(a),
+                   tuple(a[p + "expression_labels"]), tuple(a[p + "identity_ids"]))
+
+    def save(self, path: str | os.PathLike, quantize: bool = False) -> Path:
+        """Write one versioned ``.npz`` (no pickle), atomically (``quantize``: see
+        :meth:`to_arrays`; the file is then compressed)."""
+        return save_npz(path, compress=quantize, format=np.array(FORMAT),
+                        version=np.array(VERSION), **self.to_arrays(quantize=quantize))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearModel":
         a = read_model_arrays(path, FORMAT, VERSION)
-        if "tensor_int16" in a:
-            a["tensor"] = a["tensor_int16"].astype(np.float64) * a["tensor_scale"][:, :, None]
         try:
-            return cls(a["mean"], a["tensor"], a["identity_coefficients"],
-                       a["expression_coefficients"], a["identity_mean"], a["expression_mean"],
-                       a["neutral_expression"], a["identity_eigenvalues"],
-                       a["expression_eigenvalues"], str(a["method"]), Template.from_arrays(a),
-                       tuple(a["expression_labels"]), tuple(a["identity_ids"]))
+            return cls.from_arrays(a)
         except KeyError as e:
             raise FacespaceError(f"model file lacks array {e}", path) from None
         except FacespaceError as e:
