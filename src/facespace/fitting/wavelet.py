@@ -67,28 +67,42 @@ class WaveletOperators:
         self._colours: dict[bool, list[list[np.ndarray]]] = {}
 
     def colours(self, regularised: bool) -> list[list[np.ndarray]]:
-        """Per level, lists of coefficient indices whose supports (dilated by the bi-Laplacian
-        reach when ``regularised``) do not overlap."""
+        """Per level, groups of coefficient indices whose supports (dilated by the reach of the
+        bi-Laplacian, two grid points, when ``regularised``) do not overlap: a greedy colouring
+        of each level's interaction graph in lattice order."""
         if regularised in self._colours:
             return self._colours[regularised]
-        tr = self.space.transform
-        h, w = tr.shape
-        lat = tr.lattice_coordinates()
-        r = self.synthesis
-        rows_of = r.indices
-        col_of = np.repeat(np.arange(r.shape[1]), np.diff(r.indptr))
-        di = np.abs(rows_of // w - col_of // w)
-        dj = np.abs(rows_of % w - col_of % w)
-        reach = np.zeros(r.shape[1], np.int64)
-        np.maximum.at(reach, col_of, np.maximum(di, dj))
+        h, w = self.space.transform.shape
+        pattern = self.synthesis.copy()
+        pattern.data[:] = 1.0
+        if regularised:
+            idx = np.arange(h * w).reshape(h, w)
+            rows, cols = [], []
+            for di in range(-2, 3):
+                for dj in range(-2, 3):
+                    src = idx[max(0, -di):h - max(0, di), max(0, -dj):w - max(0, dj)]
+                    dst = idx[max(0, di):h + min(0, di) or None, max(0, dj):w + min(0, dj) or None]
+                    rows.append(src.ravel())
+                    cols.append(dst.ravel())
+            dil = sp.csr_matrix((np.ones(sum(map(len, rows))),
+                                 (np.concatenate(rows), np.concatenate(cols))), shape=(h * w,) * 2)
+            pattern = (dil @ pattern).tocsc()
+            pattern.data[:] = 1.0
         out = []
-        for lev in range(tr.levels + 1):
-            idx = np.flatnonzero(self.level == lev)
-            s = 2 ** (tr.levels - lev)
-            rad = int(reach[idx].max()) if len(idx) else 0
-            p = (2 * rad + (4 if regularised else 0)) // s + 1
-            key = (lat[idx, 0] % p) * p + lat[idx, 1] % p
-            out.append([idx[key == c] for c in np.unique(key)])
+        for lev in range(self.space.transform.levels + 1):
+            members = np.flatnonzero(self.level == lev)
+            p = pattern[:, members]
+            graph = (p.T @ p).tocsr()
+            colour = np.full(len(members), -1)
+            for i in range(len(members)):
+                nb = graph.indices[graph.indptr[i]:graph.indptr[i + 1]]
+                used = colour[nb]
+                c = 0
+                taken = set(used[used >= 0].tolist())
+                while c in taken:
+                    c += 1
+                colour[i] = c
+            out.append([members[colour == c] for c in range(colour.max() + 1)])
         self._colours[regularised] = out
         return out
 
@@ -207,13 +221,17 @@ def _box_qp_enumerate(h, g, lo, hi):
     return x[np.argmin(f, axis=0), np.arange(k)]
 
 
-def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Exact minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of small problems.
+def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+            x0: np.ndarray | None = None, sweeps: int = 6) -> np.ndarray:
+    """Minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of small problems.
 
     ``h`` (k, 3, 3) positive semi-definite, ``g``, ``lo``, ``hi`` (k, 3). Problems whose
-    unconstrained minimiser lies in the box are done; for the others every pattern of free /
-    lower / upper variables is solved and the best feasible candidate is the optimum (the
-    optimum is one of the candidates, and every candidate is a feasible point).
+    unconstrained minimiser lies in the box are done, then those settled by one active-set
+    step (violated variables fixed at their bounds, KKT conditions checked). The rest are solved
+    exactly by enumerating every pattern of free / lower / upper variables (the optimum is one
+    of the candidates, and every candidate is feasible) — or, given a feasible start ``x0``,
+    by ``sweeps`` of projected coordinate descent from it, which never increases the objective
+    (the fast path of the fits).
     """
     k, d = g.shape
     if d != 3:
@@ -231,8 +249,17 @@ def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.
               & ~np.any((at_lo & (grad < -1e-9)) | (at_hi & (grad > 1e-9)), axis=1))
         x[bad[ok]] = x1[ok]
         rest = bad[~ok]
-        if len(rest):
+        if len(rest) and x0 is None:
             x[rest] = _box_qp_enumerate(h[rest], g[rest], lo[rest], hi[rest])
+        elif len(rest):
+            hr, gr, lr, ur = h[rest], g[rest], lo[rest], hi[rest]
+            xr = np.clip(x0[rest], lr, ur)
+            diag = np.maximum(np.diagonal(hr, axis1=1, axis2=2), 1e-300)
+            for _ in range(sweeps):
+                for i in range(3):
+                    r = gr[:, i] - (hr[:, i] * xr).sum(1) + hr[:, i, i] * xr[:, i]
+                    xr[:, i] = np.clip(r / diag[:, i], lr[:, i], ur[:, i])
+            x[rest] = xr
     return x
 
 
@@ -278,10 +305,10 @@ class _MultilinearState:
             if not fix_identity:
                 p = (flat2 @ w3[:, :, None]).reshape(k, 3, a2)       # c − c̄ = P w2
                 pt = p.transpose(0, 2, 1)
-                w2 = box_qp3(pt @ p, (pt @ base[:, :, None])[..., 0], lo2, hi2)
+                w2 = box_qp3(pt @ p, (pt @ base[:, :, None])[..., 0], lo2, hi2, w2)
             q = (flat3 @ w2[:, :, None]).reshape(k, 3, a3)           # c − c̄ = Q w3
             qt = q.transpose(0, 2, 1)
-            w3 = box_qp3(qt @ q, (qt @ base[:, :, None])[..., 0], lo3, hi3)
+            w3 = box_qp3(qt @ q, (qt @ base[:, :, None])[..., 0], lo3, hi3, w3)
         self.w2[idx], self.w3[idx] = w2, w3
         return mean + (q @ w3[:, :, None])[..., 0]
 
@@ -322,7 +349,10 @@ class WaveletFitOptions:
     box: float = 0.5                     # c2 = c3 during refinement
     regularization_weight: float = 100.0  # w_R (thesis: 100 or 0)
     data_weight: float = 1.0             # w_D
-    landmark_weight: float = 0.5         # w_L in the first pass of each level, then 0
+    landmark_weight: float | None = None  # w_L, first pass of a level: None = 0.5 (author's
+    #                                       tool) after the landmark init, 0 after the global
+    #                                       init (whose fit used the landmarks already)
+    projection_box: float = 3.0          # global init: box of the projection onto local models
     landmark_weight_later: float = 0.0
     temporal_weight: float = 1.0         # w_T (sequences)
     passes: tuple[int, ...] | None = None  # per level; default J + 1 − j (global init: 1)
@@ -333,7 +363,7 @@ class WaveletFitOptions:
     max_tangential_mm: float = 3.0       # in-plane offset of the target clipped (author)
     rigid_refinement: bool = True
     estimate_scale: bool = False
-    alternations: int = 2                # w2 / w3 alternations per coefficient solve
+    alternations: int = 1                # w2 / w3 alternations per coefficient visit
     regularize_deviation: bool = True    # facespace: E_R on U²(f − f̄) (thesis: U²(f))
     group: str | None = None             # linear models: expression group (local multiple PCA)
 
@@ -343,6 +373,12 @@ class WaveletFitOptions:
         if self.init == "global":
             return [1] * (levels + 1)
         return [levels + 1 - j for j in range(levels + 1)]
+
+    def resolved(self) -> "WaveletFitOptions":
+        """The options with the init-dependent defaults filled in."""
+        if self.landmark_weight is None:
+            return replace(self, landmark_weight=0.0 if self.init == "global" else 0.5)
+        return self
 
     def validate(self) -> None:
         if self.init not in ("global", "landmarks"):
@@ -535,6 +571,7 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
     if not landmarks:
         raise FacespaceError("a wavelet model fit needs landmarks for its initialisation")
     opt.validate()
+    opt = opt.resolved()
     ops = operators(model)
     state = _model_state(model, opt)
     glob = opt.init == "global" and getattr(model, "global_model", None) is not None
@@ -549,8 +586,8 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
         pose, used = g.scan_to_model, g.landmarks_used
         notes += list(g.warnings)
         tau = model.space.decompose(g.model_vertices[None])[0]
-        state.solve(np.arange(len(tau)), tau, (opt.init_box, opt.init_box),
-                    alternations=max(opt.alternations, 3))
+        state.solve(np.arange(len(tau)), tau, (opt.projection_box, opt.projection_box),
+                    alternations=2)
     else:
         mean_face = model.space.to_template(ops.synthesis @ state.values())
         pose, used, n2 = align_to_reference(mean_face, model.template, surface, landmarks,
@@ -630,6 +667,7 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
         [res0.distance_mm]
     expr = [state.w3.copy()]
     notes = list(res0.warnings)
+    opt = opt.resolved()
     seq_opt = replace(opt, passes=sequence_passes) if sequence_passes is not None else opt
     levels = model.space.levels
     for f in range(1, len(frames)):
