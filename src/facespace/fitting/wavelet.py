@@ -353,6 +353,7 @@ class WaveletFitOptions:
     #                                       tool) after the landmark init, 0 after the global
     #                                       init (whose fit used the landmarks already)
     projection_box: float = 3.0          # global init: box of the projection onto local models
+    global_box: float = 1.0              # global init: c2 = c3 of the global fit (thesis 1)
     landmark_weight_later: float = 0.0
     temporal_weight: float = 1.0         # w_T (sequences)
     passes: tuple[int, ...] | None = None  # per level; default J + 1 − j (global init: 1)
@@ -423,11 +424,6 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
                 prob.pose = similarity_from_points(prob.lm_scan, model_lm,
                                                    scale=opt.estimate_scale)
             inv = prob.pose.inverse()
-            w_l = opt.landmark_weight if (p == 0 or landmarks_only) else opt.landmark_weight_later
-            if prob.lm_rows is not None and w_l > 0:
-                tgt = prob.pose.apply(prob.lm_scan)
-                terms.append(QuadraticTerm(prob.lm_rows, tgt, np.full(len(tgt), 1 / len(tgt)),
-                                           w_l, "landmarks"))
             if not landmarks_only:
                 vpos = pos[ops.valid]
                 nrm = vertex_normals(pos, ops.triangles)[ops.valid]
@@ -438,21 +434,33 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
                     raise FacespaceError("no scan points within reach of the model (fewer than "
                                          "10 valid correspondences): check the landmarks, units "
                                          "and pose")
+                if p == 0 and lev != levels[0] and opt.rigid_refinement and \
+                        cor.valid.sum() >= 30:
+                    # the rigid refinement after the previous level, from this pass's pairs
+                    scan_pts = prob.pose.apply(surface.vertices[cor.index[cor.valid]])
+                    step = rigid_plane_step(scan_pts, vpos[cor.valid], nrm[cor.valid])
+                    prob.pose = step.compose(prob.pose)
                 # projected target, in-plane offset from the scan point clipped (author: 3 mm)
                 q = surface.vertices[cor.index]
                 off = cor.targets - q
                 ln = np.linalg.norm(off, axis=1, keepdims=True)
                 tg = q + off * np.minimum(1.0, opt.max_tangential_mm / np.maximum(ln, 1e-12))
                 tg = prob.pose.apply(tg)
-                wv = cor.valid / cor.valid.sum()
-                terms.append(QuadraticTerm(ops.data_rows, tg, wv, opt.data_weight, "data",
-                                           cache_key="data"))
+                wv = opt.data_weight * cor.valid / cor.valid.sum()
                 stats = {"valid_fraction": float(cor.valid.mean())}
                 if previous is not None and opt.temporal_weight > 0:
-                    terms.append(QuadraticTerm(ops.data_rows, previous[ops.valid],
-                                               np.full(len(ops.valid), 1 / len(ops.valid)),
-                                               opt.temporal_weight, "temporal",
-                                               cache_key="data"))
+                    # E_D and E_T share the matrix: one term with merged weights and targets,
+                    # ρ_d ‖r − y‖² + ρ_t ‖r − r_prev‖² = (ρ_d + ρ_t) ‖r − ȳ‖² + const
+                    wt = np.full(len(ops.valid), opt.temporal_weight / len(ops.valid))
+                    tg = (wv[:, None] * tg + wt[:, None] * previous[ops.valid]) / \
+                        (wv + wt)[:, None]
+                    wv = wv + wt
+                terms.append(QuadraticTerm(ops.data_rows, tg, wv, 1.0, "data", cache_key="data"))
+            w_l = opt.landmark_weight if (p == 0 or landmarks_only) else opt.landmark_weight_later
+            if prob.lm_rows is not None and w_l > 0:
+                tgt = prob.pose.apply(prob.lm_scan)
+                terms.append(QuadraticTerm(prob.lm_rows, tgt, np.full(len(tgt), 1 / len(tgt)),
+                                           w_l, "landmarks"))
             if w_r > 0:
                 terms.append(QuadraticTerm(ops.smooth_rows, prob.smooth_target,
                                            np.full(len(ops.centres), 1 / len(ops.centres)),
@@ -481,17 +489,6 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
                 c[sub] = new
                 for t, (cols, _) in zip(terms, sl):
                     t.update(cols, delta)
-        if not landmarks_only and opt.rigid_refinement:
-            c, pos = _grid_positions(state, ops)
-            vpos = pos[ops.valid]
-            nrm = vertex_normals(pos, ops.triangles)[ops.valid]
-            inv = prob.pose.inverse()
-            cor = surface.correspond(inv.apply(vpos), inv.apply_vectors(nrm),
-                                     opt.max_distance_mm, opt.max_angle_deg, opt.reject_boundary)
-            if cor.valid.sum() >= 30:
-                scan_pts = prob.pose.apply(surface.vertices[cor.index[cor.valid]])
-                step = rigid_plane_step(scan_pts, vpos[cor.valid], nrm[cor.valid])
-                prob.pose = step.compose(prob.pose)
     return stats
 
 
@@ -580,6 +577,8 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
         # local models (box c = init_box), refine locally
         g = fit_multilinear_to_scan(model.global_model, None, None, landmarks,
                                     FitOptions(estimate_scale=opt.estimate_scale,
+                                               box_identity=opt.global_box,
+                                               box_expression=opt.global_box,
                                                max_distance_mm=opt.max_distance_mm,
                                                max_angle_deg=opt.max_angle_deg),
                                     surface=surface)

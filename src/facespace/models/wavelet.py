@@ -162,6 +162,28 @@ def _left_singular(a: np.ndarray, m: int) -> np.ndarray:
     return np.divide(u, norm, out=np.zeros_like(u), where=norm > 1e-12)
 
 
+def per_coefficient_hosvd(coefficients: np.ndarray, m2: int, m3: int
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HOSVD of many centred ``3 × d2 × d3`` tensors at once (thesis eq. 5.1).
+
+    Parameters
+    ----------
+    coefficients : ndarray, shape (K, 3, d2, d3)
+        Centred coefficients ``C_k``.
+    m2, m3 : kept components per mode.
+
+    Returns
+    -------
+    core (K, 3, m2, m3), u2 (K, d2, m2), u3 (K, d3, m3)
+        ``C_k ≈ M_k ×2 U2,k ×3 U3,k``, exact when ``m2 = rank`` of mode 2 and ``m3`` of mode 3.
+    """
+    t = np.asarray(coefficients, np.float64)
+    k, _, d2, d3 = t.shape
+    u2 = _left_singular(t.transpose(0, 2, 1, 3).reshape(k, d2, 3 * d3), m2)
+    u3 = _left_singular(t.transpose(0, 3, 1, 2).reshape(k, d3, 3 * d2), m3)
+    return np.einsum("kcie,kia,keb->kcab", t, u2, u3), u2, u3
+
+
 @dataclass(frozen=True, eq=False)
 class MultilinearWaveletModel:
     """One ``3 × m2 × m3`` multilinear model per wavelet coefficient (thesis §5.1).
@@ -247,11 +269,7 @@ class MultilinearWaveletModel:
         w2m, w3m, neu = np.empty((k, m2)), np.empty((k, m3)), np.empty((k, m3))
         ni = db.neutral_index
         for s in range(0, k, chunk):
-            t = coef[s:s + chunk].astype(np.float64)              # (b, 3, d2, d3)
-            a2 = t.transpose(0, 2, 1, 3).reshape(len(t), d2, 3 * d3)
-            a3 = t.transpose(0, 3, 1, 2).reshape(len(t), d3, 3 * d2)
-            u2, u3 = _left_singular(a2, m2), _left_singular(a3, m3)
-            core[s:s + chunk] = np.einsum("kcie,kia,keb->kcab", t, u2, u3)
+            core[s:s + chunk], u2, u3 = per_coefficient_hosvd(coef[s:s + chunk], m2, m3)
             w2m[s:s + chunk], w3m[s:s + chunk] = u2.mean(1), u3.mean(1)
             neu[s:s + chunk] = u3[:, ni] if ni is not None else u3.mean(1)
         return cls(space, _ro(mean), _ro(core), _ro(w2m), _ro(w3m), _ro(neu), (d2, d3),
