@@ -7,7 +7,8 @@ import sys
 
 from .. import __version__
 from ..errors import FacespaceError
-from . import batch, db, demo, fit, landmarks, model, motion, sequence, synth
+from . import (batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence,
+               synth)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
         "+x = subject's left, +y up, +z out of the face).")
     p.add_argument("--version", action="version", version=f"facespace {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for mod in (demo, synth, model, db, fit, batch, landmarks, sequence, motion):
+    for mod in (demo, synth, model, db, fit, batch, landmarks, sequence, motion, evaluate_models):
         mod.add_parser(sub)
     return p
 
