@@ -96,7 +96,7 @@ def test_grid_round_trips(kit, small_db):
     assert np.median((gn * tn[grid.valid]).sum(1)) > 0.9
 
 
-# -- models -----------------------------------------------------------------------------------------
+# -- models ---------------------------------------------------------------------------------
 def test_per_coefficient_hosvd_exact_at_full_rank(rng):
     t = rng.normal(size=(7, 3, 4, 5))
     t -= t.mean(axis=(2, 3), keepdims=True)

@@ -16,8 +16,8 @@ coefficient* ``k`` (a 3-vector in mm):
 A face is reconstructed from all coefficients by the inverse wavelet transform (eq. 3.4), then
 mapped from the grid to the template topology. Each file also embeds a global multilinear model
 of the same training data (thesis eq. 3.15, ``30 × 7`` or the full rank if smaller), used by
-the facespace initialisation of a fit (a global fit projected onto the local models). Models are immutable values with ``save`` /
-``load`` (plain ``.npz``, no pickle).
+the facespace initialisation of a fit (a global fit projected onto the local models). Models
+are immutable values with ``save`` / ``load`` (plain ``.npz``, no pickle).
 """
 from __future__ import annotations
 
