@@ -39,7 +39,6 @@ import scipy.sparse as sp
 
 from .._threads import single_threaded
 from ..errors import FacespaceError
-from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .correspondences import ScanSurface
@@ -414,9 +413,10 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
     cache = {} if cache is None else cache
     colours = ops.colours(w_r > 0)
     stats = {}
+    c = state.values()                       # kept up to date below, colour by colour
     for lev, n_pass in zip(levels, passes):
         for p in range(n_pass):
-            c, pos = _grid_positions(state, ops)
+            pos = ops.synthesis @ c
             terms: list[QuadraticTerm] = []
             if prob.lm_rows is not None and landmarks_only:
                 # re-estimate the rigid alignment from the landmarks before each pass
@@ -426,7 +426,7 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
             inv = prob.pose.inverse()
             if not landmarks_only:
                 vpos = pos[ops.valid]
-                nrm = vertex_normals(pos, ops.triangles)[ops.valid]
+                nrm = ops.space.grid.normals(pos)[ops.valid]
                 cor = surface.correspond(inv.apply(vpos), inv.apply_vectors(nrm),
                                          opt.max_distance_mm, opt.max_angle_deg,
                                          opt.reject_boundary)
@@ -516,7 +516,10 @@ def _landmark_setup(model, landmarks: dict, ops: WaveletOperators):
     if not names:
         return None, None, None
     idx = tpl.landmark_indices(names)
-    rows = (ops.space.landmark_rows[idx] @ ops.synthesis).tocsc()
+    key = ("landmark_rows", tuple(int(i) for i in idx))
+    rows = model._cache.get(key)
+    if rows is None:
+        rows = model._cache[key] = (ops.space.landmark_rows[idx] @ ops.synthesis).tocsc()
     return rows, np.array([landmarks[k] for k in names], float), idx
 
 
@@ -669,6 +672,17 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
     opt = opt.resolved()
     seq_opt = replace(opt, passes=sequence_passes) if sequence_passes is not None else opt
     levels = model.space.levels
+    glob = opt.init == "global" and model.global_model is not None
+    if glob:
+        gopt = FitOptions(coarse_iterations=3, fine_iterations=0, landmark_iterations=0,
+                          box_identity=opt.global_box, box_expression=opt.global_box,
+                          max_distance_mm=opt.max_distance_mm, max_angle_deg=opt.max_angle_deg)
+        g = fit_multilinear_to_scan(model.global_model, first.vertices, first.triangles,
+                                    first.landmarks, replace(gopt, coarse_iterations=4,
+                                                             fine_iterations=3,
+                                                             landmark_iterations=1))
+        gstart = (g.identity, g.expression)
+    everything = np.arange(model.space.size)
     for f in range(1, len(frames)):
         if progress:
             progress("frames", f, len(frames))
@@ -676,6 +690,16 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
         v, tri, n_ = validate_scan(fr.vertices, fr.triangles)
         surface = ScanSurface(v, tri)
         _, prev = _grid_positions(state, ops)
+        if glob:
+            # facespace: the global model tracks the frame from the previous one (a few
+            # iterations); its face, projected onto the expression parameters of the local
+            # models (identity kept), starts the local refinement
+            g = fit_multilinear_to_scan(model.global_model, None, None, fr.landmarks, gopt,
+                                        init=pose, start=gstart, surface=surface)
+            gstart, pose = (g.identity, g.expression), g.scan_to_model
+            tau = model.space.decompose(g.model_vertices[None])[0]
+            state.solve(everything, tau, (opt.projection_box, opt.projection_box),
+                        fix_identity=True)
         rows, lm_scan, lm_idx = _landmark_setup(model, dict(fr.landmarks or {}), ops)
         prob = _Problem(model, ops, state, pose, rows, None, lm_scan, lm_idx,
                         _smooth_target(model, ops, opt))

@@ -184,6 +184,23 @@ class SubdivisionGrid:
         return lu.solve(self.to_grid_matrix.T @ g + prior)
 
     @cached_property
+    def _orientation(self) -> float:
+        e = self.uv[self.triangles]
+        area = ((e[:, 1, 0] - e[:, 0, 0]) * (e[:, 2, 1] - e[:, 0, 1])
+                - (e[:, 1, 1] - e[:, 0, 1]) * (e[:, 2, 0] - e[:, 0, 0]))
+        return 1.0 if np.median(area) > 0 else -1.0
+
+    def normals(self, positions: np.ndarray) -> np.ndarray:
+        """Unit normals of grid positions (size, 3) from central differences along the grid
+        axes (one-sided at the border), oriented like the template, (size, 3)."""
+        g = np.asarray(positions, float).reshape(self.shape + (3,))
+        du = np.gradient(g, axis=1)
+        dv = np.gradient(g, axis=0)
+        n = np.cross(du, dv).reshape(-1, 3) * self._orientation
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+
+    @cached_property
     def triangles_grid(self) -> np.ndarray:
         """Triangulation of the grid cells whose four corners are valid, (t, 3)."""
         h, w = self.shape
@@ -193,10 +210,7 @@ class SubdivisionGrid:
         ok = self.valid[a] & self.valid[b] & self.valid[c] & self.valid[d]
         t = np.concatenate([np.stack([a, b, c], 1)[ok], np.stack([b, d, c], 1)[ok]])
         # (a, b, c) runs counter-clockwise in (u, v); follow the template's orientation
-        e = self.uv[self.triangles]
-        area = ((e[:, 1, 0] - e[:, 0, 0]) * (e[:, 2, 1] - e[:, 0, 1])
-                - (e[:, 1, 1] - e[:, 0, 1]) * (e[:, 2, 0] - e[:, 0, 0]))
-        return t if np.median(area) > 0 else t[:, ::-1].copy()
+        return t if self._orientation > 0 else t[:, ::-1].copy()
 
     def bilaplacian(self) -> tuple[sp.csr_matrix, np.ndarray]:
         """Double umbrella operator ``U²`` (thesis eq. 5.7) on the grid's 8-neighbourhood
