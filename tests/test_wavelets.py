@@ -218,18 +218,24 @@ def test_local_multiple_pca(small_db, kit):
 
 
 def test_sequence_tracking_keeps_identity(mwm, small_db, kit):
-    """Frames of one person: identity from the first frame, expression tracked after."""
+    """Frames of one person smoothly going from neutral to happiness: identity from the first
+    frame, expression tracked after (w_T = 1 damps abrupt jumps, so the motion is gradual)."""
+    import trimesh
     from facespace.fitting.sequence import SequenceFrame
     tpl = kit.template
     frames, truth = [], []
-    for e in (0, 4, 4, 0):                      # neutral, happiness ... back
-        face = small_db.shapes[2, e]
+    e = small_db.expression_names.index("happiness")
+    for t in np.linspace(0.0, 1.0, 6):
+        face = (1 - t) * small_db.shapes[2, 0] + t * small_db.shapes[2, e]
         lm = {k: face[i] for k, i in zip(tpl.landmark_names, tpl.landmark_indices(
             tpl.landmark_names))}
-        frames.append(SequenceFrame(face, tpl.triangles, lm, str(len(frames))))
+        dense = trimesh.remesh.subdivide(face, tpl.triangles)
+        frames.append(SequenceFrame(*dense, lm, str(len(frames))))
         truth.append(face)
-    r = W.register_sequence_wavelet(mwm, frames, W.WaveletFitOptions(box=3.0,
-                                                                     regularization_weight=0))
+    r = W.register_sequence_wavelet(mwm, frames, W.WaveletFitOptions(regularization_weight=0))
     err = np.linalg.norm(r.vertices - np.stack(truth), axis=2)
     assert np.median(err) < 0.5
-    assert r.identity.shape == (mwm.space.size, 3) and r.expression.shape[0] == 4
+    # the surface follows the expression: happiness frames differ from the neutral ones
+    assert np.median(np.linalg.norm(r.model_vertices[-1] - r.model_vertices[0], axis=1)) > \
+        0.7 * np.median(np.linalg.norm(truth[-1] - truth[0], axis=1))
+    assert r.identity.shape == (mwm.space.size, 3) and r.expression.shape[0] == 6
