@@ -56,6 +56,14 @@ def test_local_multiple_pca_and_model_comparison(wav, tmp_path):
     assert set(rep["summary"]) == set(rep["models"])
     assert all((tmp_path / "ev" / f"{c}_{k}.png").exists() for c in ("noisy", "hand-eye")
                for k in ("median_error", "cumulative"))
+    # finished conditions are kept: a second run resumes from them and reports the same
+    assert (tmp_path / "ev" / ".noisy_errors.npz").exists()
+    assert main(["evaluate-models", "--database", str(d / "db.npz"), "--mwm", str(d / "mwm.npz"),
+                 "--lmpca", str(tmp_path / "lmpca.npz"), "--test-identities", "2", "--scans", "1",
+                 "--conditions", "noisy", "hand-eye", "--out", str(tmp_path / "ev"), "--json",
+                 str(tmp_path / "ev2.json")]) == 0
+    rep2 = json.loads((tmp_path / "ev2.json").read_text())
+    assert rep2["conditions"] == rep["conditions"] and rep2["seconds"] < rep["seconds"]
 
 
 def test_wavelet_sequence_registration(wav, tmp_path):

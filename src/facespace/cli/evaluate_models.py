@@ -20,7 +20,8 @@ def add_parser(sub) -> None:
         "multilinear model and local multiple PCA to simulated scans of unseen people with "
         "noise, holes and fine detail, one-sided expressions, and four occlusions; write "
         "per-vertex median error maps (Fig. 5.5), cumulative errors in the characteristic "
-        "regions (Fig. 5.6) and in the non-occluded regions (Fig. 5.8) as PNGs, and a JSON table.")
+        "regions (Fig. 5.6) and in the non-occluded regions (Fig. 5.8) as PNGs, and a JSON table. "
+        "Finished conditions are kept in --out, so an interrupted run resumes.")
     p.add_argument("--database", required=True, help="registered training database (.npz)")
     p.add_argument("--mwm", help="multilinear wavelet model file (default: built from "
                    "--database; its embedded global model is the GMM)")
@@ -47,6 +48,45 @@ _MODELS: dict = {}
 def _fit_one(scan):
     from ..fitting.model_evaluation import fit_models, scan_errors
     return scan_errors(scan, fit_models(_MODELS, scan), _MODELS["GMM"][0].template.triangles)
+
+
+def _save_checkpoint(path: Path, errors: list[dict], a: argparse.Namespace) -> None:
+    """Per-condition results, so that an interrupted run resumes after the last condition."""
+    from ..io.atomic import save_npz
+    arrays = {}
+    for k, e in enumerate(errors):
+        for m, r in e.items():
+            for what in ("surface", "vertex", "seconds"):
+                arrays[f"{k}|{m}|{what}"] = np.asarray(r[what])
+    save_npz(path, compress=True, settings=np.array(_settings(a)), **arrays)
+
+
+def _settings(a: argparse.Namespace) -> str:
+    return (f"{a.database}|{a.mwm}|{a.lmpca}|{a.test_database}|{a.test_identities}|"
+            f"{a.test_seed}|{a.preset}|{a.detail_mm}")
+
+
+def _load_checkpoint(path: Path, models: list[str], count: int, settings: str
+                     ) -> list[dict] | None:
+    """The saved results of a condition if they were made with the same settings."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError):
+        return None
+    if str(data.get("settings", "")) != settings:
+        return None
+    errors = [{} for _ in range(count)]
+    try:
+        for k in range(count):
+            for m in models:
+                errors[k][m] = {w: data[f"{k}|{m}|{w}"] for w in ("surface", "vertex")}
+                errors[k][m]["seconds"] = float(data[f"{k}|{m}|seconds"])
+    except KeyError:
+        return None
+    return errors
 
 
 def run_evaluate_models(a: argparse.Namespace) -> int:
@@ -97,13 +137,19 @@ def run_evaluate_models(a: argparse.Namespace) -> int:
               "models": list(_MODELS), "characteristic_regions": list(CHARACTERISTIC),
               "conditions": {}, "plots": []}
     for ci, cond in enumerate(conditions):
-        scans = make_test_scans(test_db, cond, a.scans, seed=a.test_seed + 10 * ci,
-                                preset=a.preset, detail_mm=a.detail_mm)
-        if a.workers > 1:
-            with ProcessPoolExecutor(a.workers, mp_context=get_context("fork")) as ex:
-                errors = list(ex.map(_fit_one, scans))
+        ckpt = out / f".{cond}_errors.npz"
+        errors = _load_checkpoint(ckpt, list(_MODELS), a.scans, _settings(a))
+        if errors is None:
+            scans = make_test_scans(test_db, cond, a.scans, seed=a.test_seed + 10 * ci,
+                                    preset=a.preset, detail_mm=a.detail_mm)
+            if a.workers > 1:
+                with ProcessPoolExecutor(a.workers, mp_context=get_context("fork")) as ex:
+                    errors = list(ex.map(_fit_one, scans))
+            else:
+                errors = [_fit_one(s) for s in scans]
+            _save_checkpoint(ckpt, errors, a)
         else:
-            errors = [_fit_one(s) for s in scans]
+            console.print(f"{cond}: reusing the finished fits in {out}")
         table = summarise(errors, tpl)
         report["conditions"][cond] = table
         console.print(f"{cond}: " + ", ".join(

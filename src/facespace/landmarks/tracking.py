@@ -551,7 +551,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             tb = time.perf_counter()
             res: BPResult = max_product_bp(unary, model.edges, pair,
                                            max_iterations=bp_iterations, damping=damping,
-                                           tol=bp_tol)
+                                           tol=bp_tol, dtype=np.float32)
             secs["labels"] += tb - ta
             secs["frame_bp"] += time.perf_counter() - tb
             return unary, pair, res
