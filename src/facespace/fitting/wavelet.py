@@ -64,6 +64,17 @@ class WaveletOperators:
         self.level = space.coefficient_level
         self.triangles = grid.triangles_grid
         self._colours: dict[bool, list[list[np.ndarray]]] = {}
+        self._data: dict[int, tuple[np.ndarray, sp.csc_matrix]] = {1: (self.valid,
+                                                                       self.data_rows)}
+
+    def data_points(self, stride: int) -> tuple[np.ndarray, sp.csc_matrix]:
+        """Valid grid points on the lattice of ``stride`` and their synthesis rows."""
+        if stride not in self._data:
+            h, w = self.space.transform.shape
+            i, j = self.valid // w, self.valid % w
+            pts = self.valid[(i % stride == 0) & (j % stride == 0)]
+            self._data[stride] = (pts, self.synthesis[pts].tocsc())
+        return self._data[stride]
 
     def colours(self, regularised: bool) -> list[list[np.ndarray]]:
         """Per level, groups of coefficient indices whose supports (dilated by the reach of the
@@ -357,6 +368,8 @@ class WaveletFitOptions:
     temporal_weight: float = 1.0         # w_T (sequences)
     passes: tuple[int, ...] | None = None  # per level; default J + 1 − j (global init: 1)
     refine_cycles: int = 0               # facespace: extra coarse-to-fine sweeps, 1 pass/level
+    coarse_stride: int = 2               # facespace: data term on every 2nd grid row/column
+    #                                       below the two finest levels (1 = all points)
     max_distance_mm: float = 10.0
     max_angle_deg: float = 45.0
     reject_boundary: bool = True
@@ -366,6 +379,11 @@ class WaveletFitOptions:
     alternations: int = 1                # w2 / w3 alternations per coefficient visit
     regularize_deviation: bool = True    # facespace: E_R on U²(f − f̄) (thesis: U²(f))
     group: str | None = None             # linear models: expression group (local multiple PCA)
+
+    def data_stride(self, level: int, levels: int) -> int:
+        """Grid stride of the data term at a level: every point on the finest two levels,
+        every ``coarse_stride``-th row and column below (their bases span many points)."""
+        return 1 if level >= levels - 1 else self.coarse_stride
 
     def level_passes(self, levels: int) -> list[int]:
         if self.passes is not None:
@@ -425,8 +443,10 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
                                                    scale=opt.estimate_scale)
             inv = prob.pose.inverse()
             if not landmarks_only:
-                vpos = pos[ops.valid]
-                nrm = ops.space.grid.normals(pos)[ops.valid]
+                stride = opt.data_stride(lev, ops.space.levels)
+                pts, rows_ = ops.data_points(stride)
+                vpos = pos[pts]
+                nrm = ops.space.grid.normals(pos)[pts]
                 cor = surface.correspond(inv.apply(vpos), inv.apply_vectors(nrm),
                                          opt.max_distance_mm, opt.max_angle_deg,
                                          opt.reject_boundary)
@@ -451,11 +471,12 @@ def _run_levels(prob: _Problem, surface: ScanSurface | None, opt: WaveletFitOpti
                 if previous is not None and opt.temporal_weight > 0:
                     # E_D and E_T share the matrix: one term with merged weights and targets,
                     # ρ_d ‖r − y‖² + ρ_t ‖r − r_prev‖² = (ρ_d + ρ_t) ‖r − ȳ‖² + const
-                    wt = np.full(len(ops.valid), opt.temporal_weight / len(ops.valid))
-                    tg = (wv[:, None] * tg + wt[:, None] * previous[ops.valid]) / \
+                    wt = np.full(len(pts), opt.temporal_weight / len(pts))
+                    tg = (wv[:, None] * tg + wt[:, None] * previous[pts]) / \
                         (wv + wt)[:, None]
                     wv = wv + wt
-                terms.append(QuadraticTerm(ops.data_rows, tg, wv, 1.0, "data", cache_key="data"))
+                terms.append(QuadraticTerm(rows_, tg, wv, 1.0, "data",
+                                           cache_key=f"data{stride}"))
             w_l = opt.landmark_weight if (p == 0 or landmarks_only) else opt.landmark_weight_later
             if prob.lm_rows is not None and w_l > 0:
                 tgt = prob.pose.apply(prob.lm_scan)
