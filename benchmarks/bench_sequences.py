@@ -23,12 +23,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import pickle
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -41,20 +39,9 @@ from facespace.models import load_model  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-CACHE = Path(__file__).parent / ".cache"
+from _cache import cached  # noqa: E402
+
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
-
-
-def cached(name, make):
-    CACHE.mkdir(exist_ok=True)
-    p = CACHE / name
-    if p.exists():
-        with open(p, "rb") as fh:
-            return pickle.load(fh)
-    obj = make()
-    with open(p, "wb") as fh:
-        pickle.dump(obj, fh)
-    return obj
 
 
 def frames_of(seq, lms):

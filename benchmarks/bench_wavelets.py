@@ -17,12 +17,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import platform
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -37,19 +35,7 @@ from facespace.models.wavelet import MultilinearWaveletModel  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-CACHE = Path(__file__).parent / ".cache"
-
-
-def cached(name, make):
-    CACHE.mkdir(exist_ok=True)
-    p = CACHE / name
-    if p.exists():
-        with open(p, "rb") as fh:
-            return pickle.load(fh)
-    obj = make()
-    with open(p, "wb") as fh:
-        pickle.dump(obj, fh)
-    return obj
+from _cache import CACHE, cached  # noqa: E402
 
 
 def main() -> None:

@@ -177,11 +177,7 @@ def run_fit(a: argparse.Namespace) -> int:
                       max_angle_deg=a.max_angle,
                       tangential_weight=None if a.point_to_point else a.tangential_weight,
                       prior_identity=a.prior_identity, prior_expression=a.prior_expression)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = fit_multilinear_to_scan(model, v, t, lm, opts)
-    for w in caught:
-        console.print(f"[yellow]warning[/yellow]: {a.scan}: {w.message}")
+    res = _with_warnings(a.scan, fit_multilinear_to_scan, model, v, t, lm, opts)
     write_mesh(a.out, res.vertices, model.template.triangles)
     if a.json:
         write_json(a.json, {"model": str(a.model), "scan": str(a.scan), **res.report()})
@@ -190,6 +186,16 @@ def run_fit(a: argparse.Namespace) -> int:
                   f"fit-to-scan median {d['median']:.2f} mm, {100 * res.valid_fraction:.0f} % "
                   "of vertices matched")
     return 0
+
+
+def _with_warnings(path, func, *args):
+    """Run a fit, printing its warnings as one line each (naming the scan)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = func(*args)
+    for w in caught:
+        console.print(f"[yellow]warning[/yellow]: {path}: {w.message}")
+    return res
 
 
 def _fit_wavelet(a: argparse.Namespace, model) -> int:
@@ -201,11 +207,7 @@ def _fit_wavelet(a: argparse.Namespace, model) -> int:
     opts = WaveletFitOptions(regularization_weight=a.regularization_weight, box=a.wavelet_box,
                              init=a.wavelet_init, max_distance_mm=a.max_distance,
                              max_angle_deg=a.max_angle, group=a.expression_group)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = fit_wavelet_to_scan(model, v, t, lm, opts)
-    for w in caught:
-        console.print(f"[yellow]warning[/yellow]: {a.scan}: {w.message}")
+    res = _with_warnings(a.scan, fit_wavelet_to_scan, model, v, t, lm, opts)
     write_mesh(a.out, res.vertices, model.template.triangles)
     if a.json:
         write_json(a.json, {"model": str(a.model), "scan": str(a.scan), "kind": model.kind,

@@ -145,6 +145,15 @@ def validate_scan(vertices: np.ndarray, triangles: np.ndarray | None, path=None
     return v, t, notes
 
 
+def prepare_surface(vertices: np.ndarray, triangles: np.ndarray | None,
+                    surface: ScanSurface | None = None) -> tuple[ScanSurface, list[str]]:
+    """The scan checked and prepared for correspondence search (or ``surface`` as given)."""
+    if surface is not None:
+        return surface, []
+    v, tri, notes = validate_scan(vertices, triangles)
+    return ScanSurface(v, tri), notes
+
+
 def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,
                        landmarks: dict[str, np.ndarray], names=None,
                        estimate_scale: bool = False, max_distance: float = 10.0,
@@ -230,11 +239,7 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     """
     opt = options or FitOptions()
     t0 = time.perf_counter()
-    if surface is None:
-        v, tri, notes = validate_scan(vertices, triangles)
-        surface = ScanSurface(v, tri)
-    else:
-        notes = []
+    surface, notes = prepare_surface(vertices, triangles, surface)
     landmarks = dict(landmarks or {})
     tpl = model.template
     if init is None:

@@ -43,7 +43,7 @@ from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .correspondences import ScanSurface
 from .static import (FitOptions, FitResult, align_to_reference, fit_multilinear_to_scan,
-                     rigid_plane_step, validate_scan)
+                     prepare_surface, rigid_plane_step)
 
 
 # -- operators of a wavelet space ------------------------------------------------------------
@@ -583,11 +583,7 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
     """
     opt = options or WaveletFitOptions()
     t0 = time.perf_counter()
-    if surface is None:
-        v, tri, notes = validate_scan(vertices, triangles)
-        surface = ScanSurface(v, tri)
-    else:
-        notes = []
+    surface, notes = prepare_surface(vertices, triangles, surface)
     landmarks = dict(landmarks or {})
     if not landmarks:
         raise FacespaceError("a wavelet model fit needs landmarks for its initialisation")
@@ -708,8 +704,7 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
         if progress:
             progress("frames", f, len(frames))
         fr = frames[f]
-        v, tri, n_ = validate_scan(fr.vertices, fr.triangles)
-        surface = ScanSurface(v, tri)
+        surface, n_ = prepare_surface(fr.vertices, fr.triangles)
         _, prev = _grid_positions(state, ops)
         if glob:
             # facespace: the global model tracks the frame from the previous one (a few

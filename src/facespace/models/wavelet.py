@@ -36,17 +36,11 @@ from ..io.atomic import save_npz
 from ..wavelets.grid import SubdivisionGrid
 from ..wavelets.lifting import WaveletTransform
 from ._file import read_model_arrays
-from .multilinear import MultilinearModel
+from .multilinear import MultilinearModel, _ro
 
 MWM_FORMAT = "facespace-multilinear-wavelet-model"
 LWM_FORMAT = "facespace-linear-wavelet-model"
 VERSION = 1
-
-
-def _ro(a, dtype=np.float64):
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
