@@ -82,6 +82,16 @@ class WaveletOperators:
         of each level's interaction graph in lattice order."""
         if regularised in self._colours:
             return self._colours[regularised]
+        name = "smooth" if regularised else "plain"
+        saved = self.space.colours.get(name)
+        if saved is not None and len(saved) == self.space.size:
+            out = []
+            for lev in range(self.space.transform.levels + 1):
+                members = np.flatnonzero(self.level == lev)
+                col = saved[members]
+                out.append([members[col == c] for c in range(col.max() + 1)])
+            self._colours[regularised] = out
+            return out
         h, w = self.space.transform.shape
         pattern = self.synthesis.copy()
         pattern.data[:] = 1.0
@@ -114,6 +124,11 @@ class WaveletOperators:
                 colour[i] = c
             out.append([members[colour == c] for c in range(colour.max() + 1)])
         self._colours[regularised] = out
+        flat = np.zeros(self.space.size, np.int64)
+        for groups in out:
+            for c, members in enumerate(groups):
+                flat[members] = c
+        self.space.colours[name] = flat                  # saved with the model
         return out
 
 

@@ -53,6 +53,9 @@ class WaveletSpace:
     reference : ndarray, shape (n, 3)
         A face in template topology (the training mean) for the grid → template map.
     base, levels, basis : as :class:`~facespace.wavelets.lifting.WaveletTransform`.
+    colours : dict, optional
+        Saved colourings of the coefficients for the fit (``"plain"``, ``"smooth"``: one
+        colour per coefficient), so that a loaded model need not recompute them.
     """
 
     template: Template
@@ -60,6 +63,7 @@ class WaveletSpace:
     base: tuple[int, int] = (5, 7)
     levels: int = 5
     basis: str = "linear"
+    colours: dict = field(default_factory=dict, compare=False, repr=False)
 
     @cached_property
     def transform(self) -> WaveletTransform:
@@ -117,13 +121,24 @@ class WaveletSpace:
     def to_arrays(self) -> dict:
         return {"wavelet_base": np.array(self.base), "wavelet_levels": np.array(self.levels),
                 "wavelet_basis": np.array(self.basis), "reference": self.reference,
+                **{f"colours_{k}": v.astype(np.int16) for k, v in self.colours.items()},
                 **self.template.to_arrays()}
 
     @classmethod
     def from_arrays(cls, a) -> "WaveletSpace":
+        colours = {k[len("colours_"):]: np.asarray(a[k], np.int64) for k in a
+                   if k.startswith("colours_")}
         return cls(Template.from_arrays(a), _ro(a["reference"]),
                    tuple(int(x) for x in a["wavelet_base"]), int(a["wavelet_levels"]),
-                   str(a["wavelet_basis"]))
+                   str(a["wavelet_basis"]), colours)
+
+
+def _precompute_colours(model) -> None:
+    """Colour the coefficients for the fit once, at build time (saved with the model)."""
+    from ..fitting.wavelet import operators
+    ops = operators(model)
+    ops.colours(False)
+    ops.colours(True)
 
 
 def _global_model(db: FaceDatabase, components: tuple[int, int]) -> MultilinearModel:
@@ -266,9 +281,11 @@ class MultilinearWaveletModel:
             core[s:s + chunk], u2, u3 = per_coefficient_hosvd(coef[s:s + chunk], m2, m3)
             w2m[s:s + chunk], w3m[s:s + chunk] = u2.mean(1), u3.mean(1)
             neu[s:s + chunk] = u3[:, ni] if ni is not None else u3.mean(1)
-        return cls(space, _ro(mean), _ro(core), _ro(w2m), _ro(w3m), _ro(neu), (d2, d3),
-                   tuple(db.expression_labels), tuple(db.identity_ids),
-                   _global_model(db, global_components))
+        model = cls(space, _ro(mean), _ro(core), _ro(w2m), _ro(w3m), _ro(neu), (d2, d3),
+                    tuple(db.expression_labels), tuple(db.identity_ids),
+                    _global_model(db, global_components))
+        _precompute_colours(model)
+        return model
 
     # -- evaluation -------------------------------------------------------------------------
     def coefficient_values(self, w2: np.ndarray, w3: np.ndarray,
@@ -373,8 +390,10 @@ class LinearWaveletModel:
             means.append(mu)
             bases.append(vec[:, :, ::-1])
             sigmas.append(np.sqrt(np.maximum(val[:, ::-1], 0)))
-        return cls(space, _ro(np.stack(means)), _ro(np.stack(bases)), _ro(np.stack(sigmas)),
-                   tuple(faces_by_group), global_model)
+        model = cls(space, _ro(np.stack(means)), _ro(np.stack(bases)), _ro(np.stack(sigmas)),
+                    tuple(faces_by_group), global_model)
+        _precompute_colours(model)
+        return model
 
     @classmethod
     def from_database(cls, db: FaceDatabase, per_expression: bool = False, **kw
