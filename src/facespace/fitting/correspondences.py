@@ -76,7 +76,8 @@ class ScanSurface:
         boundary. The target is the foot of the query point on the scan point's tangent plane.
         """
         p = np.asarray(points, float)
-        dist, idx = self.tree.query(p, workers=-1)
+        # threads pay off only for big queries (starting them costs ~0.5 ms)
+        dist, idx = self.tree.query(p, workers=-1 if len(p) > 20000 else 1)
         q, nq = self.vertices[idx], self.normals[idx]
         valid = dist <= max_distance
         if normals is not None:

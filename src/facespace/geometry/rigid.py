@@ -131,7 +131,8 @@ def icp_point_to_plane(source: np.ndarray, target: np.ndarray, target_normals: n
     rms, frac, it, converged = np.inf, 0.0, 0, False
     for it in range(1, max_iterations + 1):
         p = t.apply(src)
-        dist, idx = tree.query(p, workers=-1)
+        # threads pay off only for big queries (starting them costs ~0.5 ms)
+        dist, idx = tree.query(p, workers=-1 if len(p) > 20000 else 1)
         keep = np.isfinite(dist)
         if max_distance is not None:
             keep &= dist <= max_distance

@@ -261,7 +261,22 @@ class _PDMState:
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def _fit_pdm(model: LandmarkModel, tree: cKDTree, normals: np.ndarray, state: _PDMState,
+class _ModelFrameTree:
+    """The scan's kd-tree seen from the model frame (no second tree per frame): ``data`` are
+    the scan vertices in the model frame, queries are mapped to the scan frame."""
+
+    def __init__(self, tree: cKDTree, model_points: np.ndarray, to_scan: RigidTransform):
+        self.tree, self.data, self.to_scan = tree, model_points, to_scan
+
+    def query(self, x: np.ndarray, distance_upper_bound: float = np.inf):
+        s = float(self.to_scan.scale)
+        d, idx = self.tree.query(self.to_scan.apply(x), distance_upper_bound=s *
+                                 distance_upper_bound)
+        return d / s, idx
+
+
+def _fit_pdm(model: LandmarkModel, tree: "cKDTree | _ModelFrameTree", normals: np.ndarray,
+             state: _PDMState,
              iterations: int, noise_mm: float, max_points: int = 1000,
              max_distance_mm: float = 6.0, trim: float = 0.85, point_weight: float = 0.3
              ) -> np.ndarray:
@@ -534,7 +549,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         prior = None
         if use_pdm:
             tp = time.perf_counter()
-            prior = _fit_pdm(model, cKDTree(pos_model, balanced_tree=False, compact_nodes=False),
+            prior = _fit_pdm(model, _ModelFrameTree(tree, pos_model, to_scan),
                              to_model.apply_vectors(normals), pdm_state,
                              pdm_first_iterations if f == 0 else pdm_iterations, pdm_noise_mm,
                              pdm_points)
