@@ -425,10 +425,8 @@ class _Problem:
     ops: WaveletOperators
     state: object
     pose: RigidTransform                  # scan -> model
-    lm_rows: sp.csc_matrix | None
-    lm_target: np.ndarray | None          # scan frame
-    lm_scan: np.ndarray | None
-    lm_model_idx: np.ndarray | None
+    lm_rows: sp.csc_matrix | None         # landmark rows of the synthesis (model landmarks)
+    lm_scan: np.ndarray | None            # given landmarks, scan frame
     smooth_target: np.ndarray | None = None   # U² of the mean face's grid (or zeros)
 
 
@@ -550,17 +548,17 @@ def _landmark_setup(model, landmarks: dict, ops: WaveletOperators):
     tpl = model.template
     names = [k for k in landmarks if k in tpl.landmarks]
     if not names:
-        return None, None, None
+        return None, None
     idx = tpl.landmark_indices(names)
     key = ("landmark_rows", tuple(int(i) for i in idx))
     rows = model._cache.get(key)
     if rows is None:
         rows = model._cache[key] = (ops.space.landmark_rows[idx] @ ops.synthesis).tocsc()
-    return rows, np.array([landmarks[k] for k in names], float), idx
+    return rows, np.array([landmarks[k] for k in names], float)
 
 
 def _finish(model, prob: _Problem, surface: ScanSurface, t0: float, notes: list,
-            used: tuple, stats: dict, evaluations: int) -> FitResult:
+            used: tuple, stats: dict) -> FitResult:
     c, pos = _grid_positions(prob.state, prob.ops)
     face = model.space.to_template(pos)
     fit_scan = prob.pose.inverse().apply(face)
@@ -570,7 +568,7 @@ def _finish(model, prob: _Problem, surface: ScanSurface, t0: float, notes: list,
     st = prob.state
     w2 = getattr(st, "w2", getattr(st, "r", None))
     w3 = getattr(st, "w3", np.zeros((len(w2), 0)))
-    return FitResult(w2, w3, fit_scan, face, prob.pose, evaluations, evaluations,
+    return FitResult(w2, w3, fit_scan, face, prob.pose, 0, 0,
                      time.perf_counter() - t0, stats.get("valid_fraction", 0.0), dist, used,
                      notes)
 
@@ -627,8 +625,8 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
         pose, used, n2 = align_to_reference(mean_face, model.template, surface, landmarks,
                                             None, opt.estimate_scale, opt.max_distance_mm)
         notes += n2
-    rows, lm_scan, lm_idx = _landmark_setup(model, landmarks, ops)
-    prob = _Problem(model, ops, state, pose, rows, None, lm_scan, lm_idx,
+    rows, lm_scan = _landmark_setup(model, landmarks, ops)
+    prob = _Problem(model, ops, state, pose, rows, lm_scan,
                     _smooth_target(model, ops, opt))
     levels = model.space.levels
     cache = model._cache.setdefault("slices", {})
@@ -644,7 +642,7 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
                             opt.regularization_weight, False, cache=cache)
     for n_ in notes:
         warnings.warn(n_, stacklevel=2)
-    return _finish(model, prob, surface, t0, notes, used, stats, 0)
+    return _finish(model, prob, surface, t0, notes, used, stats)
 
 
 # -- sequences ----------------------------------------------------------------------------------
@@ -731,14 +729,14 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
             tau = model.space.decompose(g.model_vertices[None])[0]
             state.solve(everything, tau, (opt.projection_box, opt.projection_box),
                         fix_identity=True)
-        rows, lm_scan, lm_idx = _landmark_setup(model, dict(fr.landmarks or {}), ops)
-        prob = _Problem(model, ops, state, pose, rows, None, lm_scan, lm_idx,
+        rows, lm_scan = _landmark_setup(model, dict(fr.landmarks or {}), ops)
+        prob = _Problem(model, ops, state, pose, rows, lm_scan,
                         _smooth_target(model, ops, opt))
         _run_levels(prob, surface, seq_opt, range(levels + 1), seq_opt.level_passes(levels),
                     opt.box, opt.regularization_weight, False, fix_identity=True,
                     previous=prev, cache=cache)
         pose = prob.pose
-        r = _finish(model, prob, surface, t0, n_, (), {}, 0)
+        r = _finish(model, prob, surface, t0, n_, (), {})
         out_v.append(r.vertices)
         out_m.append(r.model_vertices)
         poses.append(pose)
