@@ -159,7 +159,8 @@ def main() -> None:
     nicp_move = np.linalg.norm(np.diff(np.array(nicp), axis=0), axis=2)
     ours_move = np.linalg.norm(np.diff(regs_light[0].model_vertices[: len(sub)], axis=0), axis=2)
 
-    # expression recognition at the apex (arc-length middle), trained on the static population
+    # expression recognition at the apex (arc-length middle), trained on the static population;
+    # features: landmark displacements from the sequence's first frame (as `facespace recognize`)
     from facespace.motion import LandmarkExpressionClassifier, sequence_apex
     recog = {}
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
@@ -169,8 +170,8 @@ def main() -> None:
             if not pick:
                 recog[("/".join(classes), label)] = float("nan")
                 continue
-            apex, neutral = zip(*(sequence_apex(model, regs[k].identity, regs[k].expression)
-                                  for k in pick))
+            apex, neutral = zip(*(sequence_apex(model, regs[k].identity, regs[k].expression,
+                                                neutral="first-frame") for k in pick))
             pred = clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
                                clf.landmarks_of(model.template, np.stack(neutral)))
             recog[("/".join(classes), label)] = float(np.mean(
