@@ -21,11 +21,18 @@ bilinear in the coefficient's own ``(w2,k, w3,k)`` (eq. 5.2), so with everything
 one after another with L-BFGS; here the coefficients of a level are *coloured* so that
 coefficients of one colour share no vertex (nor bi-Laplacian stencil): each colour is then
 solved at once, vectorised, exactly as Gauss–Seidel would, and each small problem is solved by
-exact box-constrained alternation (w2 then w3, each a 3-variable box QP solved by enumerating its
-active sets). The schedule follows the author's tools: landmarks only on levels 0–2 × 4 passes
-(box c = 1, regularised), then levels 0..J with ``J + 1 − j`` passes each (box c = 0.5), the
-landmark term at weight 0.5 in the first pass of a level, correspondences recomputed every pass
-and the rigid pose refined after every level.
+box-constrained alternation (w2 then w3, each a 3-variable box QP: closed form, one active-set
+step, then coordinate descent from the current value, so a visit never raises the energy).
+
+Schedules. ``init="landmarks"`` follows the thesis and the author's tools: landmarks only on
+levels 0–2 × 4 passes (box c = 1, regularised), then levels 0..J with ``J + 1 − j`` passes each
+(box c = 0.5), the landmark term at weight 0.5 in the first pass of a level, correspondences
+recomputed every pass and the rigid pose refined after every level. ``init="global"`` (the
+facespace default) fits the model file's embedded global multilinear model first, projects that
+face onto the local models and refines each level once; in sequences every frame after the
+first starts from a short global fit from the previous frame (identity of the local models
+kept). ``E_R`` regularises the deviation from the mean face by default
+(``regularize_deviation``).
 """
 from __future__ import annotations
 
