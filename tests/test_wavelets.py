@@ -174,7 +174,8 @@ def test_box_qp3_is_optimal(rng):
         f = 0.5 * x[i] @ h[i] @ x[i] - g[i] @ x[i]
         assert f <= r.fun + 1e-9
         f_cd = 0.5 * x_cd[i] @ h[i] @ x_cd[i] - g[i] @ x_cd[i]
-        assert f_cd <= 1e-12 or f_cd <= r.fun + 1e-3 * abs(r.fun)   # never worse than x0 = 0
+        assert f_cd <= 1e-12                       # never worse than the start x0 = 0 (f = 0)
+        assert f_cd <= r.fun + 1e-6 * max(1.0, abs(r.fun))   # and converged to the optimum
 
 
 def test_fit_reproduces_a_training_face(mwm, small_db, kit):

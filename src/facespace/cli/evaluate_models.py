@@ -121,14 +121,12 @@ def run_evaluate_models(a: argparse.Namespace) -> int:
     else:
         test_db = synthesize_population(a.test_identities, 1, seed=a.test_seed,
                                         expressions=PROTOTYPICAL + ASYMMETRIC)
-    thesis = dict(init="global")
-    _MODELS.clear()
+    _MODELS.clear()        # every wavelet model with the default (facespace) initialisation
     _MODELS.update({
-        "LMPCA": (lmpca, "lmpca", WaveletFitOptions(regularization_weight=0.0, **thesis)),
+        "LMPCA": (lmpca, "lmpca", WaveletFitOptions(regularization_weight=0.0)),
         "GMM": (mwm.global_model, "global", None),
-        "MWM w_R=0": (mwm, "wavelet", WaveletFitOptions(regularization_weight=0.0, **thesis)),
-        "MWM w_R=100": (mwm, "wavelet", WaveletFitOptions(regularization_weight=100.0,
-                                                          **thesis)),
+        "MWM w_R=0": (mwm, "wavelet", WaveletFitOptions(regularization_weight=0.0)),
+        "MWM w_R=100": (mwm, "wavelet", WaveletFitOptions(regularization_weight=100.0)),
     })
     out = Path(a.out)
     tpl = mwm.template

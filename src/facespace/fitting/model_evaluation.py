@@ -25,7 +25,7 @@ the *characteristic regions* (Fig. 5.6) are the eyes, nose and mouth.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from ..geometry.proximity import MeshProximity
 from .evaluation import error_summary
 from .static import fit_multilinear_to_scan
-from .wavelet import WaveletFitOptions, fit_wavelet_to_scan
+from .wavelet import fit_wavelet_to_scan
 
 CONDITIONS = ("noisy", "asymmetric", "hand-mouth", "hand-eye", "glasses", "hair")
 MODELS = ("LMPCA", "GMM", "MWM w_R=0", "MWM w_R=100")
@@ -90,8 +90,7 @@ def make_test_scans(test_db, condition: str, count: int, seed: int, preset: str 
             regions = [min(vis, key=vis.get)]
         for r in regions:
             mask &= ~tpl.region_mask(r)
-        lm = {n: p for n, p in s.landmarks.items()}
-        out.append(TestScan(condition, s.vertices, s.triangles, lm, s.ground_truth,
+        out.append(TestScan(condition, s.vertices, s.triangles, dict(s.landmarks), s.ground_truth,
                             names[e].split("-")[0], mask))
     return out
 
@@ -104,8 +103,7 @@ def fit_models(models: dict, scan: TestScan) -> dict[str, tuple[np.ndarray, floa
         if kind == "global":
             r = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, scan.landmarks)
         else:
-            o = opt if kind != "lmpca" else WaveletFitOptions(**{**opt.__dict__,
-                                                                  "group": scan.expression})
+            o = opt if kind != "lmpca" else replace(opt, group=scan.expression)
             r = fit_wavelet_to_scan(model, scan.vertices, scan.triangles, scan.landmarks, o)
         out[name] = (r.vertices, time.perf_counter() - t0)
     return out

@@ -69,7 +69,6 @@ class WaveletOperators:
         u2, self.centres = grid.bilaplacian()
         self.smooth_rows = (u2 @ r).tocsc()                   # (C, K)
         self.level = space.coefficient_level
-        self.triangles = grid.triangles_grid
         self._colours: dict[bool, list[list[np.ndarray]]] = {}
         self._data: dict[int, tuple[np.ndarray, sp.csc_matrix]] = {1: (self.valid,
                                                                        self.data_rows)}
@@ -389,7 +388,6 @@ class WaveletFitOptions:
     landmark_weight_later: float = 0.0
     temporal_weight: float = 1.0         # w_T (sequences)
     passes: tuple[int, ...] | None = None  # per level; default J + 1 − j (global init: 1)
-    refine_cycles: int = 0               # facespace: extra coarse-to-fine sweeps, 1 pass/level
     coarse_stride: int = 2               # facespace: data term on every 2nd grid row/column
     #                                       below the two finest levels (1 = all points)
     max_distance_mm: float = 10.0
@@ -601,9 +599,21 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
         (linear models: (K, 3) and an empty array); ``vertices`` the fit in template topology
         in the scan frame.
     """
-    opt = options or WaveletFitOptions()
     t0 = time.perf_counter()
     surface, notes = prepare_surface(vertices, triangles, surface)
+    return _fit_static(model, surface, landmarks, options or WaveletFitOptions(), notes, t0)[0]
+
+
+def _global_options(opt: WaveletFitOptions) -> FitOptions:
+    """Options of the embedded global model's fit (facespace initialisation)."""
+    return FitOptions(estimate_scale=opt.estimate_scale, box_identity=opt.global_box,
+                      box_expression=opt.global_box, max_distance_mm=opt.max_distance_mm,
+                      max_angle_deg=opt.max_angle_deg)
+
+
+def _fit_static(model, surface: ScanSurface, landmarks: dict | None, opt: WaveletFitOptions,
+                notes: list, t0: float) -> tuple[FitResult, FitResult | None]:
+    """The static fit; also returns the global model's fit of the facespace initialisation."""
     landmarks = dict(landmarks or {})
     if not landmarks:
         raise FacespaceError("a wavelet model fit needs landmarks for its initialisation")
@@ -616,18 +626,14 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
         # facespace: fit the embedded global multilinear model, project its face onto the
         # local models (box c = init_box), refine locally
         g = fit_multilinear_to_scan(model.global_model, None, None, landmarks,
-                                    FitOptions(estimate_scale=opt.estimate_scale,
-                                               box_identity=opt.global_box,
-                                               box_expression=opt.global_box,
-                                               max_distance_mm=opt.max_distance_mm,
-                                               max_angle_deg=opt.max_angle_deg),
-                                    surface=surface)
+                                    _global_options(opt), surface=surface)
         pose, used = g.scan_to_model, g.landmarks_used
         notes += list(g.warnings)
         tau = model.space.decompose(g.model_vertices[None])[0]
         state.solve(np.arange(len(tau)), tau, (opt.projection_box, opt.projection_box),
                     alternations=2)
     else:
+        g = None
         mean_face = model.space.to_template(ops.synthesis @ state.values())
         pose, used, n2 = align_to_reference(mean_face, model.template, surface, landmarks,
                                             None, opt.estimate_scale, opt.max_distance_mm)
@@ -643,13 +649,9 @@ def fit_wavelet_to_scan(model, vertices: np.ndarray, triangles: np.ndarray | Non
                     opt.init_box, opt.init_regularization_weight, True, cache=cache)
     stats = _run_levels(prob, surface, opt, range(levels + 1), opt.level_passes(levels),
                         opt.box, opt.regularization_weight, False, cache=cache)
-    for _ in range(opt.refine_cycles):
-        stats = _run_levels(prob, surface, replace(opt, landmark_weight=opt.landmark_weight_later),
-                            range(levels + 1), [1] * (levels + 1), opt.box,
-                            opt.regularization_weight, False, cache=cache)
     for n_ in notes:
-        warnings.warn(n_, stacklevel=2)
-    return _finish(model, prob, surface, t0, notes, used, stats)
+        warnings.warn(n_, stacklevel=3)
+    return _finish(model, prob, surface, t0, notes, used, stats), g
 
 
 # -- sequences ----------------------------------------------------------------------------------
@@ -699,7 +701,8 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
     ops = operators(model)
     cache = model._cache.setdefault("slices", {})
     first = frames[0]
-    res0 = fit_wavelet_to_scan(model, first.vertices, first.triangles, first.landmarks, opt)
+    surface0, notes0 = prepare_surface(first.vertices, first.triangles)
+    res0, g = _fit_static(model, surface0, first.landmarks, opt, notes0, t0)
     state = _MultilinearState(model, res0.identity, res0.expression)
     pose = res0.scan_to_model
     out_v, out_m, poses, dists = [res0.vertices], [res0.model_vertices], [pose], \
@@ -709,15 +712,11 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
     opt = opt.resolved()
     seq_opt = replace(opt, passes=sequence_passes) if sequence_passes is not None else opt
     levels = model.space.levels
-    glob = opt.init == "global" and model.global_model is not None
+    glob = g is not None
     if glob:
-        gopt = FitOptions(coarse_iterations=3, fine_iterations=0, landmark_iterations=0,
-                          box_identity=opt.global_box, box_expression=opt.global_box,
-                          max_distance_mm=opt.max_distance_mm, max_angle_deg=opt.max_angle_deg)
-        g = fit_multilinear_to_scan(model.global_model, first.vertices, first.triangles,
-                                    first.landmarks, replace(gopt, coarse_iterations=4,
-                                                             fine_iterations=3,
-                                                             landmark_iterations=1))
+        # later frames: a short global fit from the previous frame (landmarks not re-fitted)
+        gopt = replace(_global_options(opt), coarse_iterations=3, fine_iterations=0,
+                       landmark_iterations=0)
         gstart = (g.identity, g.expression)
     everything = np.arange(model.space.size)
     for f in range(1, len(frames)):
