@@ -1,4 +1,5 @@
-"""Running many items on dask.distributed, resumable."""
+"""Batches on dask.distributed, resumable: the generic runner and the fit/registration jobs."""
+from .jobs import fit_batch, register_batch, register_scans
 from .runner import BatchItem, run_batch
 
-__all__ = ["BatchItem", "run_batch"]
+__all__ = ["BatchItem", "fit_batch", "register_batch", "register_scans", "run_batch"]

@@ -2,14 +2,14 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 from pathlib import Path
 from typing import Callable, Iterator
 
-import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from ..io.atomic import write_json  # noqa: F401  (re-exported for the commands)
 
 console = Console(stderr=True, highlight=False)
 out = Console(highlight=False)
@@ -33,23 +33,3 @@ def progress_bar() -> Iterator[Callable[[str, int, int], None]]:
 def simple(update: Callable[[str, int, int], None], desc: str) -> Callable[[int, int], None]:
     """Adapt a described progress callback to ``(done, total)``."""
     return lambda done, total: update(desc, done, total)
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (np.floating, float)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    return o
-
-
-def write_json(path: str | os.PathLike, data: dict) -> Path:
-    """Write JSON atomically (NaN becomes null), creating parent folders."""
-    from ..io.atomic import write_text
-    return write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")

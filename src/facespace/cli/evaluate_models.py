@@ -46,7 +46,7 @@ _MODELS: dict = {}
 
 
 def _fit_one(scan):
-    from ..fitting.model_evaluation import fit_models, scan_errors
+    from ..evaluation.models import fit_models, scan_errors
     return scan_errors(scan, fit_models(_MODELS, scan), _MODELS["GMM"][0].template.triangles)
 
 
@@ -92,7 +92,7 @@ def _load_checkpoint(path: Path, models: list[str], count: int, settings: str
 def run_evaluate_models(a: argparse.Namespace) -> int:
     from ..data.database import FaceDatabase
     from ..errors import FacespaceError
-    from ..fitting.model_evaluation import (ASYMMETRIC, CHARACTERISTIC, CONDITIONS,
+    from ..evaluation.models import (ASYMMETRIC, CHARACTERISTIC, CONDITIONS,
                                             _nanmedian, make_test_scans, summarise)
     from ..fitting.wavelet import WaveletFitOptions
     from ..models import load_model

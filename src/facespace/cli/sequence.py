@@ -213,7 +213,7 @@ def _read_sequence_manifest(path) -> list[dict]:
 
 def _ground_truth_errors(out_dir, seq_dir) -> dict:
     """Median vertex error and success of a registration where its sequence has ground truth."""
-    from ..fitting.sequence_evaluation import evaluate_registration
+    from ..evaluation.sequences import evaluate_registration
 
     if not (Path(seq_dir) / "sequence.json").exists():
         return {}
@@ -290,7 +290,7 @@ def run_register_batch(a: argparse.Namespace) -> int:
 
 
 def run_evaluate_sequences(a: argparse.Namespace) -> int:
-    from ..fitting.sequence_evaluation import evaluate_registration, summarise
+    from ..evaluation.sequences import evaluate_registration, summarise
 
     if len(a.ground_truth) != len(a.registrations):
         raise FacespaceError(f"{len(a.registrations)} registrations but {len(a.ground_truth)} "

@@ -39,8 +39,10 @@ from .._threads import single_threaded
 from ..errors import FacespaceError
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import RigidTransform
+from ..io.sequences import SequenceFrame
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
+from .evaluation import error_summary
 from .energies import BilinearQuadraticTerm, MultilinearRows, Objective
 from .optimize import minimize_lbfgsb
 from .static import (FitOptions, align_to_reference, fit_multilinear_to_scan, rigid_plane_step,
@@ -277,16 +279,6 @@ SequenceObjective = Objective
 
 
 @dataclass
-class SequenceFrame:
-    """One frame to register: the scan (mm, any pose) and its landmarks (may be empty)."""
-
-    vertices: np.ndarray
-    triangles: np.ndarray | None = None
-    landmarks: dict = field(default_factory=dict)
-    name: str = ""
-
-
-@dataclass
 class SequenceRegistration:
     """A registered sequence: one identity, an expression curve, per-frame poses and meshes."""
 
@@ -483,9 +475,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     dist = []
     for f in range(F):
         d, _ = surfaces[f].tree.query(faces[f], workers=-1)
-        dist.append({"median": float(np.median(d)), "mean": float(d.mean()),
-                     "p90": float(np.quantile(d, 0.9)),
-                     "fraction_below_1mm": float((d < 1).mean())})
+        dist.append(error_summary(d))
     energies = objective.values(x) if objective is not None else {}
     t1 = time.perf_counter()
     timings = {"prepare_scans": t_prep - t0, "initial_fits": t_init - t_prep,

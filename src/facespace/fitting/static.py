@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,9 +32,11 @@ from ..geometry.rigid import (RigidTransform, icp_point_to_plane, rotation_matri
 from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
+from .evaluation import error_summary
 from .energies import (BilinearQuadraticTerm, GaussianPriorTerm, JointPoseQuadraticTerm,
                        MultilinearRows, Objective, PointTargetTerm)
 from .optimize import minimize_lbfgsb
+from .result import FitResult
 
 
 @dataclass(frozen=True)
@@ -64,34 +66,6 @@ class FitOptions:
     tangential_weight: float | None = 0.03
     prior_identity: float = 0.0           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.0
-
-
-@dataclass
-class FitResult:
-    """A fit: coefficients, the fitted face in scan coordinates and diagnostics."""
-
-    identity: np.ndarray
-    expression: np.ndarray
-    vertices: np.ndarray                 # (n, 3) in the scan frame
-    model_vertices: np.ndarray           # (n, 3) in the model frame
-    scan_to_model: RigidTransform
-    iterations: int
-    evaluations: int
-    seconds: float
-    valid_fraction: float
-    distance_mm: dict = field(default_factory=dict)
-    landmarks_used: tuple[str, ...] = ()
-    warnings: list = field(default_factory=list)
-
-    def report(self) -> dict:
-        return {"identity_coefficients": self.identity.tolist(),
-                "expression_coefficients": self.expression.tolist(),
-                "scan_to_model": self.scan_to_model.as_dict(),
-                "model_to_scan": self.scan_to_model.inverse().as_dict(),
-                "iterations": self.iterations, "evaluations": self.evaluations,
-                "seconds": self.seconds, "valid_fraction": self.valid_fraction,
-                "distance_to_scan_mm": self.distance_mm,
-                "landmarks_used": list(self.landmarks_used), "warnings": self.warnings}
 
 
 def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -349,9 +323,8 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     face = model.reconstruct(w2, w3)
     fit_scan = pose.inverse().apply(face)
     d, _ = surface.tree.query(fit_scan, workers=-1)
-    stats = {"median": float(np.median(d)), "mean": float(d.mean()),
-             "p90": float(np.quantile(d, 0.9)), "fraction_below_1mm": float((d < 1).mean())}
     for n_ in notes:
         warnings.warn(n_, stacklevel=2)
     return FitResult(w2, w3, fit_scan, face, pose, len(schedule), evaluations,
-                     time.perf_counter() - t0, valid_fraction, stats, used, notes)
+                     time.perf_counter() - t0, valid_fraction, error_summary(d), used, notes,
+                     residuals=d)

@@ -49,7 +49,9 @@ from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .correspondences import ScanSurface
-from .static import (FitOptions, FitResult, align_to_reference, fit_multilinear_to_scan,
+from .evaluation import error_summary
+from .result import FitResult
+from .static import (FitOptions, align_to_reference, fit_multilinear_to_scan,
                      prepare_surface, rigid_plane_step)
 
 
@@ -568,14 +570,13 @@ def _finish(model, prob: _Problem, surface: ScanSurface, t0: float, notes: list,
     face = model.space.to_template(pos)
     fit_scan = prob.pose.inverse().apply(face)
     d, _ = surface.tree.query(fit_scan, workers=-1)
-    dist = {"median": float(np.median(d)), "mean": float(d.mean()),
-            "p90": float(np.quantile(d, 0.9)), "fraction_below_1mm": float((d < 1).mean())}
+    dist = error_summary(d)
     st = prob.state
     w2 = getattr(st, "w2", getattr(st, "r", None))
     w3 = getattr(st, "w3", np.zeros((len(w2), 0)))
     return FitResult(w2, w3, fit_scan, face, prob.pose, 0, 0,
                      time.perf_counter() - t0, stats.get("valid_fraction", 0.0), dist, used,
-                     notes)
+                     notes, residuals=d, kind=model.kind)
 
 
 @single_threaded

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -51,3 +52,25 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+def jsonable(o):
+    """``o`` with numpy arrays and scalars as lists and floats, non-finite floats as None."""
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, os.PathLike):
+        return str(o)
+    return o
+
+
+def write_json(path: str | os.PathLike, data: dict) -> Path:
+    """Write JSON atomically (NaN becomes null), creating parent folders."""
+    return write_text(path, json.dumps(jsonable(data), indent=2) + "\n")

@@ -93,3 +93,71 @@ def collection_rows(source: Path) -> list[tuple[str, str, int, Path]]:
         j, i = divmod(k, n_id)
         rows.append((f"Id_{i + 1}", f"Exp{j + 1}", 0, p))
     return rows
+
+
+def safe_name(name: str, path=None) -> str:
+    """``name`` if it is usable as one path component inside an output folder, else an error
+    (no path separators, no ``..``, not absolute, no NUL or control characters)."""
+    n = str(name)
+    if (not n or n in (".", "..") or "/" in n or "\\" in n or "\0" in n or n.startswith("~")
+            or any(ord(c) < 32 for c in n) or os.path.isabs(n)):
+        raise FacespaceError(f"id {n!r} cannot name an output file (no path separators, '..' "
+                             "or control characters)", path)
+    return n
+
+
+def _read_csv(path: Path) -> list[dict]:
+    if not path.exists():
+        raise FacespaceError("no such file", path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise FacespaceError("not a text (UTF-8) CSV file", path) from None
+    try:
+        return list(csv.DictReader(io.StringIO(text)))
+    except csv.Error as e:
+        raise FacespaceError(f"not a readable CSV file ({e})", path) from None
+
+
+def read_scan_manifest(path: str | os.PathLike) -> list[dict]:
+    """Rows of a batch manifest of scans: columns ``scan``, ``landmarks`` and optionally
+    ``id``, ``ground_truth`` (and, for template fitting, ``identity``, ``expression``,
+    ``intensity``); paths relative to the manifest become absolute, ``id`` defaults to the
+    scan's file stem and must be unique and a safe file name."""
+    path = Path(path)
+    rows = _read_csv(path)
+    if not rows or not {"scan", "landmarks"} <= set(rows[0]):
+        raise FacespaceError("manifest needs columns scan,landmarks", path)
+    for k, r in enumerate(rows):
+        if not r.get("scan") or not r.get("landmarks"):
+            raise FacespaceError(f"row {k + 2}: empty scan or landmarks", path)
+        r["id"] = safe_name(r.get("id") or Path(r["scan"]).stem, path)
+        for c in ("scan", "landmarks", "ground_truth"):
+            if r.get(c):
+                r[c] = str(path.parent / r[c])
+        r["row"] = k
+    ids = [r["id"] for r in rows]
+    if len(set(ids)) != len(ids):
+        raise FacespaceError("manifest has repeated ids", path)
+    return rows
+
+
+def read_sequence_manifest(path: str | os.PathLike) -> list[dict]:
+    """Rows of a batch manifest of sequences: column ``sequence`` (a sequence folder) and
+    optionally ``landmarks`` (a landmark folder; default the sequence's
+    ``simulated_landmarks/``) and ``id`` (default the folder's name)."""
+    path = Path(path)
+    rows = _read_csv(path)
+    if not rows or "sequence" not in rows[0]:
+        raise FacespaceError("manifest needs a 'sequence' column (and optionally landmarks, "
+                             "id)", path)
+    for k, r in enumerate(rows):
+        if not r.get("sequence"):
+            raise FacespaceError(f"row {k + 2}: empty sequence", path)
+        r["sequence"] = str(path.parent / r["sequence"])
+        r["id"] = safe_name(r.get("id") or Path(r["sequence"]).name, path)
+        if r.get("landmarks"):
+            r["landmarks"] = str(path.parent / r["landmarks"])
+    if len({r["id"] for r in rows}) != len(rows):
+        raise FacespaceError("manifest has repeated ids", path)
+    return rows

@@ -20,6 +20,7 @@ last, it marks the folder complete).
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,28 @@ from .landmarks import read_landmarks
 from .meshes import read_mesh
 
 REGISTRATION_FORMAT = "facespace-sequence-registration"
+
+
+@dataclass
+class SequenceFrame:
+    """One frame of a 4D sequence: a scan and its named landmarks.
+
+    Attributes
+    ----------
+    vertices : ndarray, shape (m, 3)
+        Scan points, mm, any pose.
+    triangles : ndarray, shape (t, 3), optional
+        None for a point cloud.
+    landmarks : dict
+        Name -> (3,) mm in scan coordinates (may be empty).
+    name : str
+        The frame's name (its scan file's stem).
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray | None = None
+    landmarks: dict = field(default_factory=dict)
+    name: str = ""
 
 
 def read_sequence_meta(seq_dir: str | Path) -> dict:
@@ -65,13 +88,11 @@ def frame_stem(frame: dict) -> str:
 
 def load_sequence_frames(seq_dir: str | Path, landmarks_dir: str | Path | None = None,
                          known_landmarks=None) -> tuple[dict, list]:
-    """Read every frame of a sequence folder as :class:`~facespace.fitting.sequence.SequenceFrame`.
+    """Read every frame of a sequence folder as :class:`SequenceFrame`.
 
     Landmarks come from ``landmarks_dir/<stem>.lmk.txt`` (a frame without a file gets none).
     Returns ``(meta, frames)``.
     """
-    from ..fitting.sequence import SequenceFrame
-
     d = Path(seq_dir)
     meta = read_sequence_meta(d)
     frames = []

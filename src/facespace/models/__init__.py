@@ -12,6 +12,20 @@ def default_model_path():
     return resources.files("facespace.data") / "kit" / "default_model.npz"
 
 
+def default_model() -> MultilinearModel:
+    """The shipped default multilinear model (30 identity × 7 expression components, trained on
+    100 × 25 synthetic faces of the embedded kit; template topology, mm).
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> m = fs.default_model()
+    >>> (m.n_identity_components, m.n_expression_components)
+    (30, 7)
+    """
+    return MultilinearModel.load(default_model_path())
+
+
 def load_model(path):
     """Load any facespace model file, dispatching on its ``format`` entry; ``"default"`` is
     the shipped default multilinear model."""
@@ -29,4 +43,4 @@ def load_model(path):
 
 
 __all__ = ["LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
-           "default_model_path", "load_model", "model_format"]
+           "default_model", "default_model_path", "load_model", "model_format"]

@@ -29,6 +29,7 @@ from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError
 from ..geometry.mesh import edges, vertex_normals
 from ..geometry.rigid import RigidTransform
+from ..io.meshes import Mesh
 from .raster import Camera, look_at, rasterize, ray_hits
 
 OCCLUSIONS = ("hand-mouth", "hand-eye", "glasses", "hair")
@@ -135,6 +136,11 @@ class Scan:
     true_landmarks: dict[str, np.ndarray] = field(default_factory=dict)
     occluded_landmarks: tuple[str, ...] = ()
     info: dict = field(default_factory=dict)
+
+    @property
+    def mesh(self) -> Mesh:
+        """The scan as a :class:`~facespace.io.meshes.Mesh` (mm, scan frame)."""
+        return Mesh(self.vertices, self.triangles)
 
 
 # -- skin detail ---------------------------------------------------------------------------------

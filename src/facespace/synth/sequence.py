@@ -38,7 +38,7 @@ VERSION = 1
 
 
 @dataclass(frozen=True)
-class SequenceOptions:
+class SimulatedSequenceOptions:
     """Seeded options of :func:`synthesize_sequence` (defaults: a BU-4DFE-like sequence)."""
 
     frames: int = 100
@@ -130,7 +130,12 @@ class Sequence:
     identity: int
     identity_id: str
     expression: str
-    options: SequenceOptions
+    options: SimulatedSequenceOptions
+
+    @property
+    def frames(self) -> list[Scan]:
+        """The scans, one per frame (same as ``scans``)."""
+        return self.scans
 
     def write(self, out_dir: str | Path) -> Path:
         """Write the folder layout read by ``facespace landmarks`` and ``register-sequence``:
@@ -165,7 +170,7 @@ class Sequence:
 
 
 def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
-                        options: SequenceOptions | None = None, kit: FaceKit | None = None,
+                        options: SimulatedSequenceOptions | None = None, kit: FaceKit | None = None,
                         progress: Callable[[int, int], None] | None = None,
                         **overrides) -> Sequence:
     """Simulate a 4D sequence of one database subject performing one expression.
@@ -179,10 +184,10 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
         Index or id of the subject.
     expression : str
         Expression name (``surprise``); the apex is the subject's highest intensity of it.
-    options : SequenceOptions
+    options : SimulatedSequenceOptions
         ``overrides`` replace single fields.
     """
-    opt = SequenceOptions(**{**asdict(options or SequenceOptions()), **overrides})
+    opt = SimulatedSequenceOptions(**{**asdict(options or SimulatedSequenceOptions()), **overrides})
     opt.validate()
     kit = kit or load_kit()
     gt = db.ground_truth

@@ -30,10 +30,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..fitting.evaluation import error_summary
+from ..fitting.static import fit_multilinear_to_scan
+from ..fitting.wavelet import fit_wavelet_to_scan
 from ..geometry.proximity import MeshProximity
-from .evaluation import error_summary
-from .static import fit_multilinear_to_scan
-from .wavelet import fit_wavelet_to_scan
+from ..synth.scanner import ScanOptions, simulate_scan
 
 CONDITIONS = ("noisy", "asymmetric", "hand-mouth", "hand-eye", "glasses", "hair")
 MODELS = ("LMPCA", "GMM", "MWM w_R=0", "MWM w_R=100")
@@ -62,7 +63,6 @@ def make_test_scans(test_db, condition: str, count: int, seed: int, preset: str 
                     detail_mm: float = 0.3) -> list[TestScan]:
     """``count`` scans of a condition from a database of unseen people (its expressions are
     drawn at random, one-sided ones for ``asymmetric``)."""
-    from ..synth.scanner import ScanOptions, simulate_scan
 
     rng = np.random.default_rng(seed)
     tpl = test_db.template

@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FacespaceError
+from ..fitting.evaluation import error_summary
 from ..geometry.rigid import RigidTransform
 from ..io.landmarks import read_landmarks
 from ..io.meshes import read_mesh
 from ..io.sequences import frame_stem, read_registration, read_sequence_meta, rigid_from_matrix
-from .evaluation import error_summary
+from ..landmarks.tracking import landmark_errors
 
 SUCCESS_MM = 1.5
 LANDMARK_SUCCESS_MM = 5.0
@@ -38,7 +39,6 @@ def landmark_frame_errors(predicted: list[dict], truth: list[dict],
     Each frame is scored by :func:`facespace.landmarks.tracking.landmark_errors`; landmarks
     missing from a prediction count as failures of that frame.
     """
-    from ..landmarks.tracking import landmark_errors
 
     errs: dict[str, list[float]] = {}
     ok = []

@@ -1,0 +1,303 @@
+"""One entry point for fitting any model to a scan: :func:`fit`.
+
+The scan is prepared once (:func:`prepare_scan`: validation, kd-tree, normals), the options are
+built from a preset and overrides (:func:`fit_options`), and the fit is chosen by the model's
+type (a registry, not ``isinstance`` chains in callers). Every kind returns a
+:class:`~facespace.fitting.result.FitResult`.
+
+Presets: ``"default"`` are facespace's settings (chosen on validation scans, see
+BENCHMARKS.md); ``"thesis"`` are the thesis's constants (Bolkart 2016, §4.2.1/§4.3.1 for the
+global model, §5.2.2 for wavelet models).
+"""
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, fields, replace
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..errors import FacespaceError
+from ..io.landmarks import read_landmarks
+from ..io.meshes import Mesh, read_mesh
+from ..data.template import Template
+from ..models.multilinear import MultilinearModel
+from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+from .correspondences import ScanSurface
+from .evaluation import error_summary
+from .result import FitResult, options_dict
+from .static import FitOptions, fit_multilinear_to_scan, validate_scan
+from .template_fit import TemplateFitOptions, TemplateFitResult, fit_template_to_scan
+from .wavelet import WaveletFitOptions, fit_wavelet_to_scan
+
+PRESETS = ("default", "thesis")
+
+#: The thesis's constants of the static global fit (§4.2.1, §4.3.1 with F = 1; author's tool):
+#: no landmark term after the first iteration, the projected-target data term, pose and shape
+#: alternated.
+THESIS_FIT = {"landmark_weight": 2.0, "landmark_weight_later": 0.0, "tangential_weight": None,
+              "joint_pose": False, "prior_identity": 0.0, "prior_expression": 0.0,
+              "box_identity": 1.0, "box_expression": 1.0, "coarse_iterations": 4,
+              "fine_iterations": 3}
+
+#: The thesis's constants of the wavelet fit (§5.2.2): landmark initialisation on the coarse
+#: levels, ``E_R`` on ``U²(f)``, the data term on every grid point.
+THESIS_WAVELET = {"init": "landmarks", "regularize_deviation": False, "coarse_stride": 1,
+                  "regularization_weight": 100.0, "box": 0.5}
+
+
+@dataclass
+class PreparedScan:
+    """A scan checked and prepared for fitting (once; every fit only queries it).
+
+    Attributes
+    ----------
+    surface : ScanSurface
+        Vertices (m, 3) mm, triangles, normals and kd-tree.
+    landmarks : dict
+        Landmarks that came with the scan (e.g. a simulated scan), name -> (3,) mm.
+    notes : list of str
+        What the validation changed or noticed (dropped triangles, ...).
+    name : str
+        The file name, where the scan came from a file.
+    """
+
+    surface: ScanSurface
+    landmarks: dict
+    notes: list
+    name: str = ""
+
+
+def prepare_scan(scan: Any, triangles: np.ndarray | None = None) -> PreparedScan:
+    """Read (if needed), validate and prepare a scan for fitting.
+
+    Parameters
+    ----------
+    scan : path, Mesh, simulated scan, trimesh.Trimesh, (vertices, triangles), ndarray or
+        PreparedScan
+        A mesh or point cloud in millimetres, any pose. Objects with ``vertices`` (and
+        optionally ``triangles`` or ``faces``) are accepted; a simulated scan brings its
+        landmarks along.
+    triangles : ndarray, shape (t, 3), optional
+        With ``scan`` given as an (m, 3) array.
+
+    Returns
+    -------
+    PreparedScan
+    """
+    if isinstance(scan, PreparedScan):
+        return scan
+    name, lms = "", {}
+    if isinstance(scan, ScanSurface):
+        return PreparedScan(scan, {}, [], "")
+    if isinstance(scan, (str, os.PathLike)):
+        name = str(scan)
+        scan = read_mesh(scan)
+    if isinstance(scan, tuple) and len(scan) == 2:
+        v, t = scan
+    elif isinstance(scan, np.ndarray):
+        v, t = scan, triangles
+    elif hasattr(scan, "vertices"):
+        v = scan.vertices
+        t = getattr(scan, "triangles", None)
+        if t is None and not isinstance(scan, Mesh):
+            t = getattr(scan, "faces", None)
+        lms = dict(getattr(scan, "landmarks", None) or {})
+    else:
+        raise FacespaceError(f"cannot use a {type(scan).__name__} as a scan (give a path, a "
+                             "Mesh, (vertices, triangles) or an (m, 3) array)")
+    v, t, notes = validate_scan(v, t, name or None)
+    try:
+        surface = ScanSurface(v, t)
+    except FacespaceError as e:
+        raise FacespaceError(e.problem, name or None) from None
+    return PreparedScan(surface, lms, list(notes), name)
+
+
+def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None = None) -> dict:
+    """Landmarks as a dict name -> (3,) mm: from a dict, a landmark file, or the scan's own."""
+    if landmarks is None:
+        return dict(scan.landmarks) if scan is not None else {}
+    if isinstance(landmarks, (str, os.PathLike)):
+        return read_landmarks(landmarks, template.landmark_names)
+    if isinstance(landmarks, Mapping):
+        out = {}
+        for k, v in landmarks.items():
+            p = np.asarray(v, float)
+            if p.shape != (3,) or not np.isfinite(p).all():
+                raise FacespaceError(f"landmark {k!r} must be 3 finite coordinates")
+            out[str(k)] = p
+        return out
+    raise FacespaceError(f"landmarks must be a dict or a file, got {type(landmarks).__name__}")
+
+
+def _options(cls, thesis: Mapping[str, Any], preset: str, base, overrides: Mapping[str, Any]):
+    if preset not in PRESETS:
+        raise FacespaceError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    opt = base if base is not None else cls()
+    if preset == "thesis":
+        opt = replace(opt, **thesis)
+    known = {f.name for f in fields(cls)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise FacespaceError(f"unknown option {bad[0]!r} for a {cls.__name__} (known: "
+                             f"{', '.join(sorted(known))})")
+    return replace(opt, **overrides)
+
+
+def fit_options(model, preset: str = "default", options=None, **overrides):
+    """The option object that fits ``model``: the preset's values, then ``overrides``.
+
+    Parameters
+    ----------
+    model : MultilinearModel, MultilinearWaveletModel or LinearWaveletModel
+    preset : {"default", "thesis"}
+    options : FitOptions or WaveletFitOptions, optional
+        Start from these instead of the class defaults.
+    **overrides
+        Fields of the option class (unknown names are an error).
+    """
+    kind = _kind(model)
+    if kind == "multilinear":
+        return _options(FitOptions, THESIS_FIT, preset, options, overrides)
+    return _options(WaveletFitOptions, THESIS_WAVELET, preset, options, overrides)
+
+
+def _kind(model) -> str:
+    for cls, kind in _KINDS.items():
+        if isinstance(model, cls):
+            return kind
+    raise FacespaceError(f"cannot fit a {type(model).__name__} to a scan (fit takes multilinear "
+                         "and wavelet models; a PCA model has no identity/expression split)")
+
+
+_KINDS: dict[type, str] = {MultilinearModel: "multilinear",
+                           MultilinearWaveletModel: "wavelet-multilinear",
+                           LinearWaveletModel: "wavelet-linear"}
+
+
+def _fit_global(model, prepared: PreparedScan, landmarks: dict, opt) -> FitResult:
+    return fit_multilinear_to_scan(model, None, None, landmarks, opt, surface=prepared.surface)
+
+
+def _fit_wavelet(model, prepared: PreparedScan, landmarks: dict, opt) -> FitResult:
+    return fit_wavelet_to_scan(model, None, None, landmarks, opt, surface=prepared.surface)
+
+
+_FITS: dict[str, Callable] = {"multilinear": _fit_global, "wavelet-multilinear": _fit_wavelet,
+                              "wavelet-linear": _fit_wavelet}
+
+
+def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", options=None,
+        **overrides) -> FitResult:
+    """Fit a face model to a scan; the same call for every model kind.
+
+    Parameters
+    ----------
+    model : MultilinearModel, MultilinearWaveletModel or LinearWaveletModel
+        E.g. :func:`facespace.default_model` or :func:`facespace.load_model`.
+    scan : path, Mesh, simulated scan, (vertices, triangles), ndarray or PreparedScan
+        The scan in millimetres, any pose (see :func:`prepare_scan`).
+    landmarks : dict or path, optional
+        Named landmarks in scan coordinates (mm); default: the scan's own (a simulated scan).
+        At least three of the template's landmarks are needed for the initial alignment.
+    preset : {"default", "thesis"}
+        ``"thesis"`` sets every constant to the thesis's.
+    options : FitOptions or WaveletFitOptions, optional
+        A complete option object (the preset and overrides are applied on top).
+    **overrides
+        Single options, e.g. ``box_identity=3.0`` or ``regularization_weight=0.0``.
+
+    Returns
+    -------
+    FitResult
+        The fitted face (template topology, scan frame, mm), coefficients, pose, per-vertex
+        residuals (mm), timings and warnings; ``to_json()`` is what ``facespace fit --json``
+        writes.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
+    >>> model = fs.build_model(db, identity_components=3, expression_components=3)
+    >>> scan = fs.simulate_scan(db, identity=1, expression="happiness", seed=1)
+    >>> result = fs.fit(model, scan.mesh, landmarks=scan.landmarks)
+    >>> result.vertices.shape == (model.template.n_vertices, 3)
+    True
+    >>> result.to_json()["preset"]
+    'default'
+    """
+    kind = _kind(model)
+    opt = fit_options(model, preset, options, **overrides)
+    prepared = prepare_scan(scan)
+    lms = landmarks_for(model.template, landmarks, prepared)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = _FITS[kind](model, prepared, lms, opt)
+    notes = list(dict.fromkeys(list(prepared.notes) + list(res.warnings)
+                               + [str(w.message) for w in caught]))
+    if res.residuals is None:
+        res.residuals = prepared.surface.tree.query(res.vertices)[0]
+        res.distance_mm = error_summary(res.residuals)
+    res.kind, res.preset = kind, preset
+    res.options = options_dict(opt)
+    res.warnings = notes
+    for n in notes:
+        warnings.warn(n, stacklevel=2)
+    return res
+
+
+def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
+                      options: TemplateFitOptions | None = None,
+                      **overrides) -> TemplateFitResult:
+    """Template fitting: deform a template onto a scan by optimal-step non-rigid ICP (Amberg
+    et al. 2007), guided by landmarks; the result is in template topology.
+
+    Parameters
+    ----------
+    template_or_model : Template or a model
+        With a model, its template starts from the model's mean face.
+    scan : path, Mesh, simulated scan, (vertices, triangles) or ndarray
+        Millimetres, any pose.
+    landmarks : dict or path, optional
+        Named landmarks in scan coordinates (default: the scan's own).
+    options : TemplateFitOptions, optional
+    **overrides
+        Single fields of :class:`TemplateFitOptions` (``stiffness``, ``landmark_weight`` …).
+
+    Returns
+    -------
+    TemplateFitResult
+        ``vertices`` (n, 3) in the scan frame, mm; ``seconds``; ``distance_mm``.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> s = fs.simulate_scan(db, identity=0, expression="neutral", seed=2)
+    >>> r = fs.register(fs.default_template(), s, stiffness=(50.0, 5.0))
+    >>> bool(fs.evaluate_fit(r.vertices, s)["surface_error_mm"]["median"] < 1.0)
+    True
+    """
+    if isinstance(template_or_model, Template):
+        template, reference = template_or_model, None
+    elif hasattr(template_or_model, "template") and hasattr(template_or_model, "reconstruct"):
+        template, reference = template_or_model.template, template_or_model.reconstruct()
+    else:
+        raise FacespaceError(f"register needs a Template or a model, not a "
+                             f"{type(template_or_model).__name__}")
+    opt = _options(TemplateFitOptions, {}, "default", options, overrides)
+    prepared = prepare_scan(scan)
+    lms = landmarks_for(template, landmarks, prepared)
+    v = prepared.surface.vertices
+    return fit_template_to_scan(template, v, prepared.surface.triangles, lms, opt, reference)
+
+
+def scan_name(scan: Any) -> str | None:
+    """The file name of a scan given as a path (else None)."""
+    return str(scan) if isinstance(scan, (str, os.PathLike)) else None
+
+
+__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "fit", "fit_options",
+           "landmarks_for", "prepare_scan", "register_template", "scan_name"]

@@ -1,0 +1,138 @@
+"""Building and evaluating any model kind from a database: :func:`build_model`,
+:func:`evaluate_model`."""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from ..data.database import FaceDatabase
+from ..errors import FacespaceError
+from .multilinear import MultilinearModel
+from .pca import PCAModel
+from .quality import evaluate_multilinear, evaluate_pca
+from .wavelet import LinearWaveletModel, MultilinearWaveletModel
+
+KINDS = ("multilinear", "pca", "wavelet-multilinear", "wavelet-linear", "local-multiple-pca")
+
+
+def build_model(database: FaceDatabase, kind: str = "multilinear",
+                identity_components: int | None = None,
+                expression_components: int | None = None, *,
+                identity_variance: float | None = None, expression_variance: float | None = None,
+                components: int | None = None, variance: float | None = None,
+                method: str = "hosvd", max_iter: int = 50, tol: float = 1e-10,
+                wavelet_levels: int = 5, wavelet_basis: str = "linear"):
+    """Learn a face model from a registered database.
+
+    Parameters
+    ----------
+    database : FaceDatabase
+        Registered shapes (identities × expressions × n vertices × 3, mm).
+    kind : {"multilinear", "pca", "wavelet-multilinear", "wavelet-linear", "local-multiple-pca"}
+        Multilinear Tucker2 (thesis eq. 3.15), PCA of all shapes (eq. 3.3), a multilinear model
+        per wavelet coefficient (§5.1), PCA per wavelet coefficient (§3.3), or one linear
+        wavelet model per expression (§5.3).
+    identity_components, expression_components : int, optional
+        m2 and m3 (multilinear: default all; wavelet-multilinear: default 3 each).
+    identity_variance, expression_variance : float, optional
+        Multilinear: keep this fraction (0..1] of each mode's variance instead of a count.
+    components, variance : optional
+        PCA: component count or kept variance fraction.
+    method : {"hosvd", "hooi"}
+    max_iter, tol
+        HOOI sweeps at most, and its stopping change of the captured energy.
+    wavelet_levels : int
+        Refinements of the 5 × 7 base grid (5: 129 × 193).
+    wavelet_basis : {"linear", "cubic"}
+
+    Returns
+    -------
+    MultilinearModel, PCAModel, MultilinearWaveletModel or LinearWaveletModel
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
+    >>> m = fs.build_model(db, identity_components=3, expression_components=4)
+    >>> (m.n_identity_components, m.n_expression_components)
+    (3, 4)
+    >>> fs.build_model(db, kind="pca", components=5).n_components
+    5
+    """
+    if kind not in KINDS:
+        raise FacespaceError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
+    if kind == "pca":
+        return PCAModel.from_shapes(database.shapes[database.present], database.template,
+                                    components, variance)
+    if kind == "multilinear":
+        return MultilinearModel.from_database(
+            database, identity_components, expression_components,
+            identity_variance=identity_variance, expression_variance=expression_variance,
+            method=method, max_iter=max_iter, tol=tol)
+    kw = dict(levels=wavelet_levels, basis=wavelet_basis)
+    if kind == "wavelet-multilinear":
+        return MultilinearWaveletModel.from_database(database, identity_components or 3,
+                                                     expression_components or 3, **kw)
+    return LinearWaveletModel.from_database(database, per_expression=kind == "local-multiple-pca",
+                                            **kw)
+
+
+def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 10000,
+                   curve_samples: int = 1000, curve_points: int = 12, candidates: int | None = 8,
+                   seed: int = 0, progress: Callable[[str, int, int], None] | None = None
+                   ) -> dict:
+    """Compactness, generalisation and specificity of a model on a database (thesis §4.2.2,
+    Fig. 4.5 for multilinear models, §3.2 for PCA).
+
+    Parameters
+    ----------
+    model : MultilinearModel or PCAModel
+    database : FaceDatabase
+        In the model's topology (normally its training database).
+    specificity_samples : int
+        Gaussian samples of the specificity of the model itself.
+    curve_samples, curve_points : int
+        Samples per point and points per curve of the specificity curves.
+    candidates : int or None
+        Training shapes compared exactly per specificity sample, nearest by RMS distance
+        first (None: all, brute force).
+    seed : int
+    progress : callable(stage, done, total), optional
+
+    Returns
+    -------
+    dict
+        The report ``facespace model evaluate`` writes (without its file names and plots):
+        per mode ``compactness``, ``generalization`` and ``specificity`` curves (mm), the
+        model's own ``specificity`` and ``seconds``.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
+    >>> m = fs.build_model(db, identity_components=3, expression_components=3)
+    >>> r = fs.evaluate_model(m, db, specificity_samples=50, curve_samples=20, curve_points=2)
+    >>> sorted(r)[:3]
+    ['expression', 'identity', 'model']
+    """
+    if not model.template.same_topology(database.template):
+        raise FacespaceError("database topology differs from the model's (mismatched "
+                             "topologies)")
+    t0 = time.perf_counter()
+    cand = candidates or None
+    if isinstance(model, MultilinearModel):
+        report = evaluate_multilinear(model, database, specificity_samples=specificity_samples,
+                                      curve_samples=curve_samples, curve_points=curve_points,
+                                      seed=seed, candidates=cand, progress=progress)
+    elif isinstance(model, PCAModel):
+        report = evaluate_pca(model, database.shapes[database.present], seed=seed,
+                              specificity_samples=specificity_samples, candidates=cand,
+                              curve_points=curve_points)
+    else:
+        raise FacespaceError(f"model evaluation takes multilinear and PCA models, not a "
+                             f"{type(model).__name__}")
+    report["seconds"] = time.perf_counter() - t0
+    return report
+
+
+__all__ = ["KINDS", "build_model", "evaluate_model"]

@@ -1,0 +1,118 @@
+"""Simulated scans and sequences of database subjects (the public synthesis entry points)."""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..data.database import FaceDatabase
+from ..errors import FacespaceError
+from .scanner import Scan, ScanOptions, simulate_scan as _scan_face
+from .sequence import Sequence, SimulatedSequenceOptions, synthesize_sequence
+
+
+def _label(expression: str, intensity: int | None) -> str:
+    if intensity is None or expression == "neutral" or "_" in expression:
+        return expression
+    return f"{expression}_{intensity}"
+
+
+def simulate_scan(database: FaceDatabase, identity: int | str, expression: str = "neutral",
+                  intensity: int | None = None, preset: str = "3dmd", seed: int = 0,
+                  **options) -> Scan:
+    """Scan one shape of a synthetic database with a virtual range scanner.
+
+    Parameters
+    ----------
+    database : FaceDatabase
+        A database with ground truth (:func:`synthesize_population`).
+    identity : int or str
+        Row or id of the subject.
+    expression : str
+        Expression name (``"happiness"``) or label (``"happiness_4"``).
+    intensity : int, optional
+        Intensity level with a name; default: the name is a full label (or ``neutral``).
+        Where the database has one level, ``intensity=1`` names it.
+    preset : {"3dmd", "di3d", "kinect"}
+        Scanner.
+    seed : int
+    **options
+        Fields of :class:`~facespace.synth.scanner.ScanOptions` (``occlusion="glasses"``,
+        ``noise_scale``, ``pose`` …).
+
+    Returns
+    -------
+    Scan
+        ``.mesh`` (the scan), ``.landmarks`` (noisy, name -> (3,) mm), ``.ground_truth``
+        ((n, 3) clean face in template topology, scan frame, mm) and ``.pose`` (model ->
+        scan).
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> s = fs.simulate_scan(db, identity=1, expression="surprise", intensity=1, seed=4)
+    >>> s.ground_truth.shape == (db.n_vertices, 3)
+    True
+    >>> len(s.mesh.vertices) > 10000
+    True
+    """
+    i = database.identity_index(identity)
+    label = _label(expression, intensity)
+    if label not in database.expression_labels and intensity is not None \
+            and expression in database.expression_names:
+        raise FacespaceError(f"no intensity {intensity} of {expression!r} in the database "
+                             f"(labels: {', '.join(database.expression_labels)})")
+    j = database.expression_index(label)
+    if not database.present[i, j]:
+        raise FacespaceError(f"shape {database.identity_ids[i]} / {label} is missing")
+    gt = database.ground_truth
+    w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
+    w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
+    opts = ScanOptions(preset=preset, seed=seed, **options)
+    scan = _scan_face(np.asarray(database.shapes[i, j], float), w_id, w_ex, opts)
+    scan.info.update({"identity": database.identity_ids[i], "expression": label})
+    return scan
+
+
+def simulate_sequence(database: FaceDatabase, identity: int | str, expression: str,
+                      frames: int = 100, preset: str = "di3d", seed: int = 0,
+                      progress: Callable[[int, int], None] | None = None,
+                      **options) -> Sequence:
+    """Simulate a 4D sequence (neutral -> apex -> neutral) of one database subject.
+
+    Parameters
+    ----------
+    database : FaceDatabase
+        A database with ground truth (:func:`synthesize_population`).
+    identity : int or str
+    expression : str
+        Expression name, e.g. ``"surprise"``.
+    frames : int
+    preset : {"3dmd", "di3d", "kinect"}
+    seed : int
+    progress : callable(done, total), optional
+    **options
+        Fields of :class:`~facespace.synth.sequence.SimulatedSequenceOptions` (``fast``,
+        ``tongue``, ``noisy_frames``, ``return_to_neutral`` …).
+
+    Returns
+    -------
+    Sequence
+        ``.scans`` (also ``.frames``): one :class:`Scan` per frame, each with ``.mesh``,
+        ``.landmarks``, ``.ground_truth`` and ``.pose``; ``.write(folder)`` writes the
+        sequence folder.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> seq = fs.simulate_sequence(db, identity=0, expression="happiness", frames=3, seed=1)
+    >>> len(seq.frames), seq.frames[0].ground_truth.shape == (db.n_vertices, 3)
+    (3, True)
+    """
+    opts = SimulatedSequenceOptions(frames=frames, preset=preset, seed=seed, **options)
+    return synthesize_sequence(database, identity, expression, opts, progress=progress)
+
+
+__all__ = ["simulate_scan", "simulate_sequence"]
