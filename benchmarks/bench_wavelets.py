@@ -27,7 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from facespace.fitting.model_evaluation import make_test_scans  # noqa: E402
+from facespace.evaluation.models import make_test_scans  # noqa: E402
 from facespace.fitting.sequence import SequenceFrame  # noqa: E402
 from facespace.fitting.wavelet import (WaveletFitOptions, fit_wavelet_to_scan,  # noqa: E402
                                        operators, register_sequence_wavelet)
@@ -63,7 +63,7 @@ def main() -> None:
     ops.colours(True)
     ops_s = time.perf_counter() - t
 
-    from facespace.fitting.model_evaluation import ASYMMETRIC
+    from facespace.evaluation.models import ASYMMETRIC
     from facespace.synth.recipes import PROTOTYPICAL
     test_db = cached("wavelet_test_pop_10.pkl", lambda: synthesize_population(
         10, 1, seed=777, expressions=PROTOTYPICAL + ASYMMETRIC))

@@ -15,8 +15,14 @@ Everything the command line does is a call here::
 __version__ = "0.1.0"
 
 from .batch import fit_batch, register_batch, register_scans  # noqa: E402
-from .data import (FaceDatabase, Template, default_template, export_database,  # noqa: E402
-                   import_database, load_kit)
+from .data import (  # noqa: E402
+    FaceDatabase,
+    Template,
+    default_template,
+    export_database,
+    import_database,
+    load_kit,
+)
 from .errors import FacespaceError  # noqa: E402
 from .evaluation import evaluate_fit  # noqa: E402
 from .fitting.align import AlignResult, align  # noqa: E402
@@ -26,8 +32,14 @@ from .fitting.registration import SequenceResult, register_sequence  # noqa: E40
 from .fitting.result import FitResult  # noqa: E402
 from .io import read_landmarks, read_mesh, write_landmarks, write_mesh  # noqa: E402
 from .landmarks.prediction import track_landmarks, train_landmark_model  # noqa: E402
-from .models import (LinearWaveletModel, MultilinearModel, MultilinearWaveletModel,  # noqa: E402
-                     PCAModel, default_model, load_model)
+from .models import (  # noqa: E402
+    LinearWaveletModel,
+    MultilinearModel,
+    MultilinearWaveletModel,
+    PCAModel,
+    default_model,
+    load_model,
+)
 from .models.build import build_model, evaluate_model  # noqa: E402
 from .synth import synthesize_population  # noqa: E402
 from .synth.scans import simulate_scan, simulate_sequence  # noqa: E402

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-from pathlib import Path
 from typing import Callable, Iterator
 
 from rich.console import Console
@@ -33,3 +32,4 @@ def progress_bar() -> Iterator[Callable[[str, int, int], None]]:
 def simple(update: Callable[[str, int, int], None], desc: str) -> Callable[[int, int], None]:
     """Adapt a described progress callback to ``(done, total)``."""
     return lambda done, total: update(desc, done, total)
+

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..data.database import FaceDatabase
+from ..data.exchange import export_database, import_database
 from ._common import console, out, progress_bar, simple
 
 
@@ -30,8 +32,6 @@ def add_parser(sub) -> None:
 
 
 def run_import(a: argparse.Namespace) -> int:
-    from ..data.exchange import import_database
-
     with progress_bar() as update:
         db = import_database(a.source, progress=simple(update, "reading meshes"))
     db.save(a.out)
@@ -42,9 +42,6 @@ def run_import(a: argparse.Namespace) -> int:
 
 
 def run_export(a: argparse.Namespace) -> int:
-    from ..data.database import FaceDatabase
-    from ..data.exchange import export_database
-
     db = FaceDatabase.load(a.database)
     with progress_bar() as update:
         manifest = export_database(db, a.out, a.format, progress=simple(update, "writing meshes"))
@@ -53,8 +50,6 @@ def run_export(a: argparse.Namespace) -> int:
 
 
 def run_info(a: argparse.Namespace) -> int:
-    from ..data.database import FaceDatabase
-
     db = FaceDatabase.load(a.database)
     out.print(f"{a.database}: {db.n_identities} identities × {db.n_expressions} expressions × "
               f"{db.n_vertices} vertices, {int(db.present.sum())} present")

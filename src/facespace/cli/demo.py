@@ -7,7 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import console, out, progress_bar, simple
+from ..models import MultilinearModel
+from ..models.quality import evaluate_multilinear
+from ..synth.population import synthesize_population
+from ..viz.plots import plot_quality
+from ..viz.render import Panel, render_panels
+from ..viz.variations import render_multilinear_variations
+from ._common import console, out, progress_bar, simple, write_json
+from .model import print_quality
 
 
 def add_parser(sub) -> None:
@@ -24,15 +31,6 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..models import MultilinearModel
-    from ..models.quality import evaluate_multilinear
-    from ..synth.population import synthesize_population
-    from ..viz.plots import plot_quality
-    from ..viz.render import Panel, render_panels
-    from ..viz.variations import render_multilinear_variations
-    from ._common import write_json
-    from .model import print_quality
-
     root = Path(a.out)
     t0 = time.perf_counter()
     files = []

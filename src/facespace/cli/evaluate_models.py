@@ -10,6 +10,26 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.database import FaceDatabase
+from ..errors import FacespaceError
+from ..evaluation.models import (
+    ASYMMETRIC,
+    CHARACTERISTIC,
+    CONDITIONS,
+    _nanmedian,
+    fit_models,
+    make_test_scans,
+    scan_errors,
+    summarise,
+)
+from ..fitting.wavelet import WaveletFitOptions
+from ..io.atomic import save_npz
+from ..models import load_model
+from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+from ..synth import synthesize_population
+from ..synth.recipes import PROTOTYPICAL
+from ..viz.plots import plot_cumulative_errors
+from ..viz.render import Panel, render_panels
 from ._common import console, write_json
 
 
@@ -46,13 +66,11 @@ _MODELS: dict = {}
 
 
 def _fit_one(scan):
-    from ..evaluation.models import fit_models, scan_errors
     return scan_errors(scan, fit_models(_MODELS, scan), _MODELS["GMM"][0].template.triangles)
 
 
 def _save_checkpoint(path: Path, errors: list[dict], a: argparse.Namespace) -> None:
     """Per-condition results, so that an interrupted run resumes after the last condition."""
-    from ..io.atomic import save_npz
     arrays = {}
     for k, e in enumerate(errors):
         for m, r in e.items():
@@ -90,18 +108,6 @@ def _load_checkpoint(path: Path, models: list[str], count: int, settings: str
 
 
 def run_evaluate_models(a: argparse.Namespace) -> int:
-    from ..data.database import FaceDatabase
-    from ..errors import FacespaceError
-    from ..evaluation.models import (ASYMMETRIC, CHARACTERISTIC, CONDITIONS,
-                                            _nanmedian, make_test_scans, summarise)
-    from ..fitting.wavelet import WaveletFitOptions
-    from ..models import load_model
-    from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
-    from ..synth import synthesize_population
-    from ..synth.recipes import PROTOTYPICAL
-    from ..viz.plots import plot_cumulative_errors
-    from ..viz.render import Panel, render_panels
-
     conditions = a.conditions or list(CONDITIONS)
     bad = [c for c in conditions if c not in CONDITIONS]
     if bad:

@@ -13,6 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.database import FaceDatabase
+from ..errors import FacespaceError
+from ..io import read_landmarks, read_mesh, write_landmarks
+from ..io.sequences import read_sequence_meta
+from ..landmarks.model import LandmarkModel
+from ..landmarks.tracking import landmark_errors, track_sequence_landmarks
 from ._common import console, out, progress_bar, simple, write_json
 
 USAGE = ("facespace landmarks train DB --out LMKMODEL [training options]\n"
@@ -87,9 +93,6 @@ def run_landmarks(a: argparse.Namespace) -> int:
 
 
 def run_train(a: argparse.Namespace, db_path: str) -> int:
-    from ..data.database import FaceDatabase
-    from ..landmarks.model import LandmarkModel
-
     t0 = time.perf_counter()
     db = FaceDatabase.load(db_path)
     with progress_bar() as update:
@@ -104,8 +107,6 @@ def run_train(a: argparse.Namespace, db_path: str) -> int:
 
 def _sequence_frames(seq_dir: Path) -> list[dict]:
     """Frame entries (``scan`` and optional ground-truth landmarks ``truth``), paths resolved."""
-    from ..io.sequences import read_sequence_meta
-
     meta = read_sequence_meta(seq_dir)
     return [{"scan": seq_dir / fr["scan"],
              "truth": seq_dir / fr["landmarks_ground_truth"]
@@ -114,11 +115,6 @@ def _sequence_frames(seq_dir: Path) -> list[dict]:
 
 
 def run_predict(a: argparse.Namespace, seq: str) -> int:
-    from ..errors import FacespaceError
-    from ..io import read_landmarks, read_mesh, write_landmarks
-    from ..landmarks.model import LandmarkModel
-    from ..landmarks.tracking import landmark_errors, track_sequence_landmarks
-
     seq_dir, out_dir = Path(seq), Path(a.out)
     rows = _sequence_frames(seq_dir)
     model = LandmarkModel.load(a.model)

@@ -4,11 +4,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 
 from .. import __version__
 from ..errors import FacespaceError
-from . import (batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence,
-               synth)
+from . import batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence, synth
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +27,12 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return int(args.func(args) or 0)
+            finally:
+                _print_warnings(caught)
     except FacespaceError as e:
         print(f"facespace: error: {e}", file=sys.stderr)
         return 2
@@ -40,6 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("facespace: interrupted", file=sys.stderr)
         return 130
+
+
+def _print_warnings(caught) -> None:
+    """The library's warnings, each message once, on stderr."""
+    for msg in dict.fromkeys(str(w.message) for w in caught
+                             if not issubclass(w.category, (DeprecationWarning,
+                                                            PendingDeprecationWarning))):
+        print(f"facespace: warning: {msg}", file=sys.stderr)
 
 
 if __name__ == "__main__":

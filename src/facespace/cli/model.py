@@ -5,7 +5,15 @@ import argparse
 import time
 from pathlib import Path
 
+from rich.table import Table
+
+from ..data.database import FaceDatabase
 from ..errors import FacespaceError
+from ..models import MultilinearModel, PCAModel, load_model
+from ..models.quality import evaluate_multilinear, evaluate_pca
+from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+from ..viz.plots import plot_pca_quality, plot_quality
+from ..viz.variations import render_multilinear_variations, render_pca_variations
 from ._common import console, out, progress_bar, write_json
 
 
@@ -70,9 +78,6 @@ def add_parser(sub) -> None:
 
 
 def run_build(a: argparse.Namespace) -> int:
-    from ..data.database import FaceDatabase
-    from ..models import MultilinearModel, PCAModel
-
     db = FaceDatabase.load(a.database)
     t0 = time.perf_counter()
     if a.kind.startswith("wavelet") or a.kind == "local-multiple-pca":
@@ -97,8 +102,6 @@ def run_build(a: argparse.Namespace) -> int:
 
 
 def _build_wavelet(a: argparse.Namespace, db, t0: float) -> int:
-    from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
-
     kw = dict(levels=a.wavelet_levels, basis=a.wavelet_basis)
     if a.kind == "wavelet-multilinear":
         m = MultilinearWaveletModel.from_database(db, a.identity_components or 3,
@@ -120,11 +123,6 @@ def _build_wavelet(a: argparse.Namespace, db, t0: float) -> int:
 def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=10000,
              curve_samples=1000, curve_points=12, candidates=8, seed=0) -> dict:
     """Evaluate a model file on a database file; write JSON (and plots); return the report."""
-    from ..data.database import FaceDatabase
-    from ..models import MultilinearModel, load_model
-    from ..models.quality import evaluate_multilinear, evaluate_pca
-    from ..viz.plots import plot_pca_quality, plot_quality
-
     model = load_model(model_path)
     db = FaceDatabase.load(db_path)
     if not model.template.same_topology(db.template):
@@ -160,8 +158,6 @@ def run_evaluate(a: argparse.Namespace) -> int:
 
 
 def print_quality(r: dict) -> None:
-    from rich.table import Table
-
     t = Table(title="model quality (mm)")
     if "pca" in r:
         q = r["pca"]
@@ -185,9 +181,6 @@ def print_quality(r: dict) -> None:
 
 
 def run_show(a: argparse.Namespace) -> int:
-    from ..models import MultilinearModel, load_model
-    from ..viz.variations import render_multilinear_variations, render_pca_variations
-
     m = load_model(a.model)
     render = (render_multilinear_variations if isinstance(m, MultilinearModel)
               else render_pca_variations)

@@ -15,6 +15,24 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import FacespaceError
+from ..fitting.engine import landmarks_for, prepare_scan
+from ..fitting.static import FitOptions
+from ..io import write_mesh
+from ..models import MultilinearModel, load_model
+from ..motion import (
+    CombinedPCA,
+    animate_scan,
+    expression_name,
+    frame_coefficients,
+    load_registered_sequence,
+    morph_coefficients,
+    recognize_registrations,
+    select_by_expression,
+    temporally_register,
+)
+from ..viz.animation import write_frame_strip, write_gif
+from ..viz.plots import plot_confusion_matrix
 from ._common import console, out, write_json
 
 
@@ -111,9 +129,6 @@ def add_parser(sub) -> None:
 
 # -- inputs ----------------------------------------------------------------------------------
 def _load_multilinear(path):
-    from ..errors import FacespaceError
-    from ..models import MultilinearModel, load_model
-
     model = load_model(path)
     if not isinstance(model, MultilinearModel):
         raise FacespaceError("motion analyses need a multilinear model", path)
@@ -121,15 +136,11 @@ def _load_multilinear(path):
 
 
 def _read_all(paths, model) -> list:
-    from ..motion import load_registered_sequence
     return [load_registered_sequence(p, model) for p in paths]
 
 
 def _select(regs, expression):
     """:func:`~facespace.motion.select_by_expression` with a note on the skipped sequences."""
-    from ..errors import FacespaceError
-    from ..motion import expression_name, select_by_expression
-
     def note(skipped: int) -> None:
         if expression and skipped:
             console.print(f"[yellow]note[/yellow]: skipped {skipped} sequence(s) that are not "
@@ -150,9 +161,6 @@ def _write_sequence(folder: Path, frames: np.ndarray, triangles, display: np.nda
                     strip: bool = True) -> dict:
     """One PLY per frame (``frames``) into ``folder``, a PNG strip (if ``strip``) and a GIF of
     ``display`` (the same frames, frontal) beside it; returns the paths."""
-    from ..errors import FacespaceError
-    from ..io import write_mesh
-    from ..motion import write_frame_strip, write_gif
 
     if a.strip_frames < 1 or a.gif_size < 32:
         raise FacespaceError("--strip-frames must be at least 1 and --gif-size at least 32")
@@ -168,7 +176,6 @@ def _write_sequence(folder: Path, frames: np.ndarray, triangles, display: np.nda
 
 
 def _positive_frames(n: int, what: str = "--frames") -> int:
-    from ..errors import FacespaceError
     if n < 2:
         raise FacespaceError(f"{what} must be at least 2, got {n}")
     return n
@@ -176,8 +183,6 @@ def _positive_frames(n: int, what: str = "--frames") -> int:
 
 # -- commands ----------------------------------------------------------------------------------
 def run_morph(a: argparse.Namespace) -> int:
-    from ..motion import frame_coefficients, load_registered_sequence, morph_coefficients
-
     model = _load_multilinear(a.model)
     ra, rb = (load_registered_sequence(a.regdir_a, model),
               load_registered_sequence(a.regdir_b, model))
@@ -205,9 +210,6 @@ def run_morph(a: argparse.Namespace) -> int:
 
 
 def run_synthesize(a: argparse.Namespace) -> int:
-    from ..errors import FacespaceError
-    from ..motion import CombinedPCA, temporally_register
-
     model = _load_multilinear(a.model)
     regs = _select(_read_all(a.regdirs, model), a.expression)
     if len(regs) < 2:
@@ -226,7 +228,6 @@ def run_synthesize(a: argparse.Namespace) -> int:
                                 a, strip=False)
         rows.append(frames)
         variations.append({"sigma": s, **files})
-    from ..motion import write_frame_strip
     overview = write_frame_strip(outdir / "synthesis.png", np.stack(rows),
                                  model.template.triangles, a.strip_frames,
                                  row_labels=[f"{s:+g}σ" for s in a.sigmas],
@@ -248,14 +249,11 @@ def run_synthesize(a: argparse.Namespace) -> int:
 
 
 def run_animate(a: argparse.Namespace) -> int:
-    from ..fitting.static import FitOptions
-    from ..motion import animate_scan
-    from .fit import _load_landmarks, _load_scan
-
     model = _load_multilinear(a.model)
     regs = _select(_read_all(a.regdirs, model), a.expression)
-    v, t = _load_scan(a.scan)
-    lm = _load_landmarks(a.landmarks, model.template)
+    scan = prepare_scan(a.scan)
+    v, t = scan.surface.vertices, scan.surface.triangles
+    lm = landmarks_for(model.template, a.landmarks, scan)
     opts = FitOptions(box_identity=a.box_identity, coarse_iterations=a.coarse_iterations,
                       fine_iterations=a.fine_iterations, max_evaluations=a.max_evaluations)
     res = animate_scan(model, v, t, lm, [(r.identity, r.expression) for r in regs], opts)
@@ -286,9 +284,6 @@ def run_animate(a: argparse.Namespace) -> int:
 
 
 def run_recognize(a: argparse.Namespace) -> int:
-    from ..errors import FacespaceError
-    from ..motion import plot_confusion_matrix, recognize_registrations
-
     model = _load_multilinear(a.model)
     intensities = None
     if a.intensities:

@@ -2,10 +2,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
+from ..data.database import FaceDatabase
+from ..data.kit import load_kit
+from ..errors import FacespaceError
+from ..io import write_landmarks, write_mesh
+from ..synth.population import face_from_coefficients
+from ..synth.scanner import ScanOptions, simulate_scan
 from ._common import console, write_json
 
 
@@ -48,9 +55,6 @@ def add_parser(synth_sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..data.database import FaceDatabase
-    from ..errors import FacespaceError
-
     if a.coefficients:
         return _run_from_coefficients(a)
     if a.identity is None:
@@ -72,12 +76,6 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _run_from_coefficients(a: argparse.Namespace) -> int:
-    import json
-
-    from ..data.kit import load_kit
-    from ..errors import FacespaceError
-    from ..synth.population import face_from_coefficients
-
     try:
         spec = json.loads(Path(a.coefficients).read_text())
     except (OSError, ValueError) as e:
@@ -93,9 +91,6 @@ def _run_from_coefficients(a: argparse.Namespace) -> int:
 
 
 def _scan_and_write(a, face, w_id, w_ex, template, source: dict) -> None:
-    from ..io import write_landmarks, write_mesh
-    from ..synth.scanner import ScanOptions, simulate_scan
-
     opts = ScanOptions(preset=a.preset, seed=a.seed, pose=not a.no_pose,
                        max_rotation_deg=a.max_rotation, max_translation_mm=a.max_translation,
                        crop=not a.no_crop, noise_scale=a.noise_scale, dropouts=not a.no_dropouts,

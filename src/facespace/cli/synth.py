@@ -4,6 +4,9 @@ from __future__ import annotations
 import argparse
 import time
 
+from ..synth.population import synthesize_population
+from ..synth.recipes import PROTOTYPICAL
+from . import scan, sequence
 from ._common import console, progress_bar, simple
 
 
@@ -32,7 +35,6 @@ def add_parser(sub) -> None:
     pop.add_argument("--compress", action="store_true", help="write a compressed .npz")
     pop.add_argument("--out", required=True, help="output database (.npz)")
     pop.set_defaults(func=run_population)
-    from . import scan, sequence
     scan.add_parser(s)
     sequence.add_synth_parser(s)
 
@@ -43,9 +45,6 @@ def _expression_list(text: str) -> tuple[str, ...]:
 
 
 def run_population(a: argparse.Namespace) -> int:
-    from ..synth.population import synthesize_population
-    from ..synth.recipes import PROTOTYPICAL
-
     t0 = time.perf_counter()
     expressions = PROTOTYPICAL if a.expressions is None else a.expressions
     with progress_bar() as update:

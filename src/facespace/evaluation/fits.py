@@ -9,8 +9,7 @@ from scipy.spatial import cKDTree
 
 from ..data.kit import default_template
 from ..errors import FacespaceError
-from ..fitting.evaluation import (error_summary, oracle_projection, surface_errors,
-                                  vertex_errors)
+from ..fitting.evaluation import error_summary, oracle_projection, surface_errors, vertex_errors
 from ..fitting.result import FitResult
 from ..io.meshes import check_millimetres, read_mesh
 from ..models.multilinear import MultilinearModel

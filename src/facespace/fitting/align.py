@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,8 +115,10 @@ def align(model, scan: Any, landmarks: Any = None, *, names: list[str] | None = 
                                  surf.normals, max_iterations=icp_iterations, trim=trim,
                                  tree=surf.tree)
         pose = pose.compose(icp.transform.inverse())
-    return AlignResult(pose, pose.apply(surf.vertices), surf.triangles, tuple(used), icp,
-                       list(prepared.notes) + list(notes))
+    notes = list(prepared.notes) + list(notes)
+    for n in notes:
+        warnings.warn(f"{prepared.name}: {n}" if prepared.name else n, stacklevel=2)
+    return AlignResult(pose, pose.apply(surf.vertices), surf.triangles, tuple(used), icp, notes)
 
 
 __all__ = ["AlignResult", "RIGID_REGIONS", "align"]

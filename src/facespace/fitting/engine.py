@@ -18,10 +18,10 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.landmarks import read_landmarks
 from ..io.meshes import Mesh, read_mesh
-from ..data.template import Template
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .correspondences import ScanSurface
@@ -244,7 +244,7 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     res.options = options_dict(opt)
     res.warnings = notes
     for n in notes:
-        warnings.warn(n, stacklevel=2)
+        warnings.warn(f"{prepared.name}: {n}" if prepared.name else n, stacklevel=2)
     return res
 
 

@@ -47,11 +47,3 @@ def oracle_projection(model: MultilinearModel, truth: np.ndarray, iterations: in
             break
         prev = err
     return pose.inverse().apply(rec), pose
-
-
-def cumulative_curve(d: np.ndarray, max_mm: float = 5.0, steps: int = 101
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Thresholds (mm) and the fraction of errors below each (cumulative error curve)."""
-    x = np.linspace(0, max_mm, steps)
-    d = np.sort(np.asarray(d)[np.isfinite(d)])
-    return x, np.searchsorted(d, x, side="right") / max(len(d), 1)

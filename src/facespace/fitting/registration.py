@@ -17,15 +17,16 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ..errors import FacespaceError
+from ..io.atomic import write_json
 from ..io.landmarks import read_landmarks
 from ..io.meshes import write_mesh
-from ..io.atomic import write_json
 from ..io.sequences import SequenceFrame, load_sequence_frames, write_registration_arrays
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import MultilinearWaveletModel
 from .engine import PRESETS
 from .result import options_dict
-from .sequence import SequenceOptions, register_sequence as _register_global
+from .sequence import SequenceOptions
+from .sequence import register_sequence as _register_global
 from .wavelet import WaveletFitOptions, register_sequence_wavelet
 
 #: The thesis's constants of the sequence registration (§4.5.2: w_L = 0.2 in the initial fits,

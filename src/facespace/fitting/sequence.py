@@ -42,11 +42,17 @@ from ..geometry.rigid import RigidTransform
 from ..io.sequences import SequenceFrame
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
-from .evaluation import error_summary
 from .energies import BilinearQuadraticTerm, MultilinearRows, Objective
+from .evaluation import error_summary
 from .optimize import minimize_lbfgsb
-from .static import (FitOptions, align_to_reference, fit_multilinear_to_scan, rigid_plane_step,
-                     subsample_vertices, validate_scan)
+from .static import (
+    FitOptions,
+    align_to_reference,
+    fit_multilinear_to_scan,
+    rigid_plane_step,
+    subsample_vertices,
+    validate_scan,
+)
 
 #: the variants of thesis Table 4.3
 VARIANTS = ("base", "base-multires", "base-lmks", "combined")
@@ -65,7 +71,7 @@ class SequenceOptions:
     variant: str = "combined"
     init_landmark_weight: float = 0.2      # w_L of the per-frame initial fits
     landmark_weight: float = 0.0           # w_L during the sequence optimisation
-    temporal_weight: float = 1e4           # w_T
+    temporal_weight: float = 1000.0        # w_T (thesis 1e4; 1000 measures best on validation)
     neutral_endpoints: bool = True         # E_T pulls frames 1 and F to w3ne; init there
     coarse_iterations: int = 6
     fine_iterations: int = 3

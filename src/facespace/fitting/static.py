@@ -27,14 +27,24 @@ import numpy as np
 from .._threads import single_threaded
 from ..errors import FacespaceError
 from ..geometry.mesh import vertex_normals
-from ..geometry.rigid import (RigidTransform, icp_point_to_plane, rotation_matrix,
-                              similarity_from_points)
+from ..geometry.rigid import (
+    RigidTransform,
+    icp_point_to_plane,
+    rotation_matrix,
+    similarity_from_points,
+)
 from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
+from .energies import (
+    BilinearQuadraticTerm,
+    GaussianPriorTerm,
+    JointPoseQuadraticTerm,
+    MultilinearRows,
+    Objective,
+    PointTargetTerm,
+)
 from .evaluation import error_summary
-from .energies import (BilinearQuadraticTerm, GaussianPriorTerm, JointPoseQuadraticTerm,
-                       MultilinearRows, Objective, PointTargetTerm)
 from .optimize import minimize_lbfgsb
 from .result import FitResult
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
@@ -48,17 +49,23 @@ from .._threads import single_threaded
 from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+from ..wavelets.colouring import colour_groups, support_colouring
 from .correspondences import ScanSurface
 from .evaluation import error_summary
 from .result import FitResult
-from .static import (FitOptions, align_to_reference, fit_multilinear_to_scan,
-                     prepare_surface, rigid_plane_step)
+from .static import (
+    FitOptions,
+    align_to_reference,
+    fit_multilinear_to_scan,
+    prepare_surface,
+    rigid_plane_step,
+)
 
 
 # -- operators of a wavelet space ------------------------------------------------------------
 class WaveletOperators:
-    """Sparse operators and the colouring of one model's wavelet space (built once, cached on
-    the model)."""
+    """Sparse operators and the colouring of one model's wavelet space (built once per model,
+    see :func:`operators`), and the fit's cache of coefficient slices."""
 
     def __init__(self, model):
         space = model.space
@@ -74,6 +81,8 @@ class WaveletOperators:
         self._colours: dict[bool, list[list[np.ndarray]]] = {}
         self._data: dict[int, tuple[np.ndarray, sp.csc_matrix]] = {1: (self.valid,
                                                                        self.data_rows)}
+        self.slices: dict = {}                            # coefficient slices of the fit
+        self.cache: dict = {}                             # landmark rows, smoothing targets
 
     def data_points(self, stride: int) -> tuple[np.ndarray, sp.csc_matrix]:
         """Valid grid points on the lattice of ``stride`` and their synthesis rows."""
@@ -86,64 +95,29 @@ class WaveletOperators:
 
     def colours(self, regularised: bool) -> list[list[np.ndarray]]:
         """Per level, groups of coefficient indices whose supports (dilated by the reach of the
-        bi-Laplacian, two grid points, when ``regularised``) do not overlap: a greedy colouring
-        of each level's interaction graph in lattice order."""
-        if regularised in self._colours:
-            return self._colours[regularised]
-        name = "smooth" if regularised else "plain"
-        saved = self.space.colours.get(name)
-        if saved is not None and len(saved) == self.space.size:
-            out = []
-            for lev in range(self.space.transform.levels + 1):
-                members = np.flatnonzero(self.level == lev)
-                col = saved[members]
-                out.append([members[col == c] for c in range(col.max() + 1)])
-            self._colours[regularised] = out
-            return out
-        h, w = self.space.transform.shape
-        pattern = self.synthesis.copy()
-        pattern.data[:] = 1.0
-        if regularised:
-            idx = np.arange(h * w).reshape(h, w)
-            rows, cols = [], []
-            for di in range(-2, 3):
-                for dj in range(-2, 3):
-                    src = idx[max(0, -di):h - max(0, di), max(0, -dj):w - max(0, dj)]
-                    dst = idx[max(0, di):h + min(0, di) or None, max(0, dj):w + min(0, dj) or None]
-                    rows.append(src.ravel())
-                    cols.append(dst.ravel())
-            dil = sp.csr_matrix((np.ones(sum(map(len, rows))),
-                                 (np.concatenate(rows), np.concatenate(cols))), shape=(h * w,) * 2)
-            pattern = (dil @ pattern).tocsc()
-            pattern.data[:] = 1.0
-        out = []
-        for lev in range(self.space.transform.levels + 1):
-            members = np.flatnonzero(self.level == lev)
-            p = pattern[:, members]
-            graph = (p.T @ p).tocsr()
-            colour = np.full(len(members), -1)
-            for i in range(len(members)):
-                nb = graph.indices[graph.indptr[i]:graph.indptr[i + 1]]
-                used = colour[nb]
-                c = 0
-                taken = set(used[used >= 0].tolist())
-                while c in taken:
-                    c += 1
-                colour[i] = c
-            out.append([members[colour == c] for c in range(colour.max() + 1)])
-        self._colours[regularised] = out
-        flat = np.zeros(self.space.size, np.int64)
-        for groups in out:
-            for c, members in enumerate(groups):
-                flat[members] = c
-        self.space.colours[name] = flat                  # saved with the model
-        return out
+        bi-Laplacian, two grid points, when ``regularised``) do not overlap: the colouring
+        saved with the model, else computed (:func:`~facespace.wavelets.colouring.
+        support_colouring`)."""
+        if regularised not in self._colours:
+            name = "smooth" if regularised else "plain"
+            flat = self.space.colours.get(name)
+            if flat is None or len(flat) != self.space.size:
+                flat = support_colouring(self.synthesis, self.space.transform.shape,
+                                         self.level, 2 if regularised else 0)
+            self._colours[regularised] = colour_groups(flat, self.level,
+                                                       self.space.transform.levels)
+        return self._colours[regularised]
+
+
+_OPERATORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def operators(model) -> WaveletOperators:
-    ops = model._cache.get("operators")
+    """The operators of a model's wavelet space, built once per model and process (the cache
+    belongs to this module; models stay immutable)."""
+    ops = _OPERATORS.get(model)
     if ops is None:
-        ops = model._cache["operators"] = WaveletOperators(model)
+        ops = _OPERATORS[model] = WaveletOperators(model)
     return ops
 
 
@@ -545,10 +519,10 @@ def _smooth_target(model, ops: WaveletOperators, opt: WaveletFitOptions) -> np.n
     """``U²`` of the mean face (deviation form of E_R) or zeros (thesis eq. 5.6)."""
     if not opt.regularize_deviation:
         return np.zeros((len(ops.centres), 3))
-    key = "smooth_target"
-    if key not in model._cache:
-        model._cache[key] = ops.smooth_rows @ _model_state(model, opt).values()
-    return model._cache[key]
+    key = ("smooth_target", opt.group)                    # the mean differs per group
+    if key not in ops.cache:
+        ops.cache[key] = ops.smooth_rows @ _model_state(model, opt).values()
+    return ops.cache[key]
 
 
 def _landmark_setup(model, landmarks: dict, ops: WaveletOperators):
@@ -558,9 +532,9 @@ def _landmark_setup(model, landmarks: dict, ops: WaveletOperators):
         return None, None
     idx = tpl.landmark_indices(names)
     key = ("landmark_rows", tuple(int(i) for i in idx))
-    rows = model._cache.get(key)
+    rows = ops.cache.get(key)
     if rows is None:
-        rows = model._cache[key] = (ops.space.landmark_rows[idx] @ ops.synthesis).tocsc()
+        rows = ops.cache[key] = (ops.space.landmark_rows[idx] @ ops.synthesis).tocsc()
     return rows, np.array([landmarks[k] for k in names], float)
 
 
@@ -643,7 +617,7 @@ def _fit_static(model, surface: ScanSurface, landmarks: dict | None, opt: Wavele
     prob = _Problem(model, ops, state, pose, rows, lm_scan,
                     _smooth_target(model, ops, opt))
     levels = model.space.levels
-    cache = model._cache.setdefault("slices", {})
+    cache = ops.slices
     if rows is not None and opt.init_levels > 0 and not glob:
         n_init = min(opt.init_levels, levels + 1)
         _run_levels(prob, surface, opt, range(n_init), [opt.init_passes] * n_init,
@@ -700,7 +674,7 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
     if not frames:
         raise FacespaceError("sequence has no frames")
     ops = operators(model)
-    cache = model._cache.setdefault("slices", {})
+    cache = ops.slices
     first = frames[0]
     surface0, notes0 = prepare_surface(first.vertices, first.triangles)
     res0, g = _fit_static(model, surface0, first.landmarks, opt, notes0, t0)

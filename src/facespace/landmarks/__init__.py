@@ -8,8 +8,12 @@
 from .bp import BPResult, labelling_score, max_product_bp
 from .graph import LANDMARK_GRAPH_EDGES, LANDMARK_GRAPH_NODES
 from .model import LandmarkModel
-from .tracking import (LandmarkTrack, landmark_errors, predict_sequence_landmarks,
-                       track_sequence_landmarks)
+from .tracking import (
+                       LandmarkTrack,
+                       landmark_errors,
+                       predict_sequence_landmarks,
+                       track_sequence_landmarks,
+)
 
 __all__ = ["BPResult", "LANDMARK_GRAPH_EDGES", "LANDMARK_GRAPH_NODES", "LandmarkModel",
            "LandmarkTrack", "labelling_score", "landmark_errors", "max_product_bp",

@@ -33,6 +33,7 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
+from ..wavelets.colouring import support_colouring
 from ..wavelets.grid import SubdivisionGrid
 from ..wavelets.lifting import WaveletTransform
 from ._file import read_model_arrays
@@ -133,12 +134,12 @@ class WaveletSpace:
                    str(a["wavelet_basis"]), colours)
 
 
-def _precompute_colours(model) -> None:
+def _precompute_colours(space: "WaveletSpace") -> None:
     """Colour the coefficients for the fit once, at build time (saved with the model)."""
-    from ..fitting.wavelet import operators
-    ops = operators(model)
-    ops.colours(False)
-    ops.colours(True)
+    level = space.coefficient_level
+    for name, reach in (("plain", 0), ("smooth", 2)):
+        space.colours[name] = support_colouring(space.synthesis, space.transform.shape, level,
+                                                reach)
 
 
 def _global_model(db: FaceDatabase, components: tuple[int, int]) -> MultilinearModel:
@@ -222,7 +223,6 @@ class MultilinearWaveletModel:
     expression_labels: tuple[str, ...] = ()
     identity_ids: tuple[str, ...] = ()
     global_model: MultilinearModel | None = None
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     kind = "wavelet-multilinear"
 
@@ -284,7 +284,7 @@ class MultilinearWaveletModel:
         model = cls(space, _ro(mean), _ro(core), _ro(w2m), _ro(w3m), _ro(neu), (d2, d3),
                     tuple(db.expression_labels), tuple(db.identity_ids),
                     _global_model(db, global_components))
-        _precompute_colours(model)
+        _precompute_colours(model.space)
         return model
 
     # -- evaluation -------------------------------------------------------------------------
@@ -363,7 +363,6 @@ class LinearWaveletModel:
     sigma: np.ndarray
     groups: tuple[str, ...] = ("all",)
     global_model: MultilinearModel | None = None
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     kind = "wavelet-linear"
 
@@ -392,7 +391,7 @@ class LinearWaveletModel:
             sigmas.append(np.sqrt(np.maximum(val[:, ::-1], 0)))
         model = cls(space, _ro(np.stack(means)), _ro(np.stack(bases)), _ro(np.stack(sigmas)),
                     tuple(faces_by_group), global_model)
-        _precompute_colours(model)
+        _precompute_colours(model.space)
         return model
 
     @classmethod

@@ -3,19 +3,37 @@
 Thesis §4.4 (methods) and §4.5.4-4.5.7 (results). Registered sequences are identity
 coefficients ``w2`` (m2,) and expression curves ``w3,i`` (F, m3) of a multilinear model.
 """
-from .recognition import (DEFAULT_CLASSES, LandmarkExpressionClassifier, confusion_matrix,
-                          default_landmarks, landmarks_from_vertices, plot_confusion_matrix,
-                          recognize_registrations, sequence_apex)
-from .registrations import (RegisteredSequence, expression_name, frame_coefficients,
-                            load_registered_sequence, select_by_expression)
-from .synthesis import (AnimationResult, CombinedPCA, animate_scan, apex_expression,
-                        identity_distance, identity_weights, morph, morph_coefficients,
-                        temporally_register, write_frame_strip, write_gif)
+from .recognition import (
+                          DEFAULT_CLASSES,
+                          LandmarkExpressionClassifier,
+                          confusion_matrix,
+                          default_landmarks,
+                          landmarks_from_vertices,
+                          recognize_registrations,
+                          sequence_apex,
+)
+from .registrations import (
+                          RegisteredSequence,
+                          expression_name,
+                          frame_coefficients,
+                          load_registered_sequence,
+                          select_by_expression,
+)
+from .synthesis import (
+                          AnimationResult,
+                          CombinedPCA,
+                          animate_scan,
+                          apex_expression,
+                          identity_distance,
+                          identity_weights,
+                          morph,
+                          morph_coefficients,
+                          temporally_register,
+)
 
 __all__ = ["AnimationResult", "CombinedPCA", "DEFAULT_CLASSES", "LandmarkExpressionClassifier",
            "RegisteredSequence", "animate_scan", "apex_expression", "confusion_matrix",
            "default_landmarks", "expression_name", "frame_coefficients", "identity_distance",
            "identity_weights", "landmarks_from_vertices", "load_registered_sequence", "morph",
-           "morph_coefficients", "plot_confusion_matrix", "recognize_registrations",
-           "select_by_expression", "sequence_apex", "temporally_register", "write_frame_strip",
-           "write_gif"]
+           "morph_coefficients", "recognize_registrations",
+           "select_by_expression", "sequence_apex", "temporally_register"]

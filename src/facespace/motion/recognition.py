@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -34,7 +33,7 @@ from ..errors import FacespaceError
 from ..models.multilinear import MultilinearModel
 
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
-           "default_landmarks", "landmarks_from_vertices", "plot_confusion_matrix",
+           "default_landmarks", "landmarks_from_vertices",
            "recognize_registrations", "sequence_apex"]
 
 #: The expression subset of thesis Table 4.1.
@@ -417,40 +416,6 @@ def confusion_matrix(true: Sequence[str], predicted: Sequence[str],
     rows = counts.sum(1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(rows > 0, 100.0 * counts / rows, np.nan)
-
-
-def plot_confusion_matrix(path: str | os.PathLike, matrix: np.ndarray, classes: Sequence[str],
-                          title: str | None = None) -> Path:
-    """Write a confusion matrix (percent, rows = true class) as a PNG with the numbers."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from ..io.atomic import atomic_path
-
-    m = np.asarray(matrix, float)
-    c = len(classes)
-    fig = Figure(figsize=(1.2 + 0.9 * c, 1.0 + 0.8 * c), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    im = ax.imshow(np.nan_to_num(m), cmap="Blues", vmin=0, vmax=100)
-    for i in range(c):
-        for j in range(c):
-            txt = "–" if np.isnan(m[i, j]) else f"{m[i, j]:.1f}"
-            ax.text(j, i, txt, ha="center", va="center", fontsize=9,
-                    color="white" if np.nan_to_num(m[i, j]) > 60 else "black",
-                    fontweight="bold" if i == j else "normal")
-    ax.set_xticks(range(c), list(classes), rotation=30, ha="right")
-    ax.set_yticks(range(c), list(classes))
-    ax.set_xlabel("predicted")
-    ax.set_ylabel("true")
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="%")
-    fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    return path
 
 
 def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os.PathLike,

@@ -7,7 +7,8 @@ import numpy as np
 
 from ..data.database import FaceDatabase
 from ..errors import FacespaceError
-from .scanner import Scan, ScanOptions, simulate_scan as _scan_face
+from .scanner import Scan, ScanOptions
+from .scanner import simulate_scan as _scan_face
 from .sequence import Sequence, SimulatedSequenceOptions, synthesize_sequence
 
 

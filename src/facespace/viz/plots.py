@@ -1,10 +1,14 @@
-"""Plots of model quality (thesis Fig. 4.5) written headless to PNG."""
+"""Plots written headless to PNG: model quality (thesis Fig. 4.5), cumulative errors (Fig.
+4.9), confusion matrices (Table 4.4)."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_path
 from .render import _figure
@@ -67,17 +71,53 @@ def plot_pca_quality(report: dict, path: str | os.PathLike) -> Path:
     return path
 
 
+def cumulative_curve(d: np.ndarray, max_mm: float = 5.0, steps: int = 101
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Thresholds (mm) and the fraction of errors below each (cumulative error curve)."""
+    x = np.linspace(0, max_mm, steps)
+    d = np.sort(np.asarray(d)[np.isfinite(d)])
+    return x, np.searchsorted(d, x, side="right") / max(len(d), 1)
+
+
 def plot_cumulative_errors(curves: dict, path: str | os.PathLike, max_mm: float = 5.0) -> Path:
     """Cumulative error curves (fraction of vertices below each error, thesis Fig. 4.9)."""
     fig = _figure(6, 4)
     ax = fig.add_subplot(1, 1, 1)
-    from ..fitting.evaluation import cumulative_curve
     for name, d in curves.items():
         x, frac = cumulative_curve(d, max_mm, 201)
         ax.plot(x, 100 * frac, label=name)
     ax.set(xlabel="error [mm]", ylabel="vertices below [%]", xlim=(0, max_mm), ylim=(0, 100))
     ax.grid(alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def plot_confusion_matrix(path: str | os.PathLike, matrix: np.ndarray, classes: Sequence[str],
+                          title: str | None = None) -> Path:
+    """Write a confusion matrix (percent, rows = true class) as a PNG with the numbers."""
+    m = np.asarray(matrix, float)
+    c = len(classes)
+    fig = Figure(figsize=(1.2 + 0.9 * c, 1.0 + 0.8 * c), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    im = ax.imshow(np.nan_to_num(m), cmap="Blues", vmin=0, vmax=100)
+    for i in range(c):
+        for j in range(c):
+            txt = "–" if np.isnan(m[i, j]) else f"{m[i, j]:.1f}"
+            ax.text(j, i, txt, ha="center", va="center", fontsize=9,
+                    color="white" if np.nan_to_num(m[i, j]) > 60 else "black",
+                    fontweight="bold" if i == j else "normal")
+    ax.set_xticks(range(c), list(classes), rotation=30, ha="right")
+    ax.set_yticks(range(c), list(classes))
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="%")
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:

@@ -21,8 +21,8 @@ SKIN = np.array([0.85, 0.78, 0.72])
 
 
 def _figure(width_in, height_in):
-    from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width_in, height_in), dpi=100)
     FigureCanvasAgg(fig)
