@@ -12,9 +12,8 @@ from ..models.quality import evaluate_multilinear
 from ..synth.population import synthesize_population
 from ..viz.plots import plot_quality
 from ..viz.render import Panel, render_panels
-from ..viz.variations import render_multilinear_variations
 from ._common import console, out, progress_bar, simple, write_json
-from .model import print_quality
+from .model import print_quality, show_model
 
 
 def add_parser(sub) -> None:
@@ -57,7 +56,7 @@ def run(a: argparse.Namespace) -> int:
     files.append(render_panels([Panel(db.shapes[i, 0], tri, title=db.identity_ids[i])
                                 for i in range(k)], root / "identities.png", ncols=4,
                                title="synthetic identities (neutral)"))
-    files += render_multilinear_variations(model, root)
+    files += show_model(model, root)
     print_quality(report)
     out.print(f"[bold]facespace demo[/bold]: {db.n_identities} identities × {db.n_expressions} "
               f"expressions × {db.n_vertices} vertices; model {model.n_identity_components} × "

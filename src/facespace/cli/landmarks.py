@@ -11,15 +11,8 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
-from ..data.database import FaceDatabase
-from ..errors import FacespaceError
-from ..io import read_landmarks, read_mesh, write_landmarks
-from ..io.sequences import read_sequence_meta
-from ..landmarks.model import LandmarkModel
-from ..landmarks.tracking import landmark_errors, track_sequence_landmarks
-from ._common import console, out, progress_bar, simple, write_json
+from ..landmarks.prediction import predict_landmarks_folder, train_landmark_model
+from ._common import console, out, progress_bar, simple
 
 USAGE = ("facespace landmarks train DB --out LMKMODEL [training options]\n"
          "       facespace landmarks SEQDIR --model LMKMODEL --out DIR [prediction options]")
@@ -94,79 +87,29 @@ def run_landmarks(a: argparse.Namespace) -> int:
 
 def run_train(a: argparse.Namespace, db_path: str) -> int:
     t0 = time.perf_counter()
-    db = FaceDatabase.load(db_path)
     with progress_bar() as update:
-        model = LandmarkModel.train(db, smoothing_mm=a.smoothing,
-                                    temporal_min_mm=a.temporal_min,
-                                    progress=simple(update, "curvature descriptors"))
+        model = train_landmark_model(db_path, smoothing_mm=a.smoothing,
+                                     temporal_min_mm=a.temporal_min,
+                                     progress=simple(update, "curvature descriptors"))
     model.save(a.out)
     console.print(f"wrote {a.out}: {model.n_landmarks} landmarks, {len(model.edges)} edges, "
                   f"from {model.n_training} faces ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
-def _sequence_frames(seq_dir: Path) -> list[dict]:
-    """Frame entries (``scan`` and optional ground-truth landmarks ``truth``), paths resolved."""
-    meta = read_sequence_meta(seq_dir)
-    return [{"scan": seq_dir / fr["scan"],
-             "truth": seq_dir / fr["landmarks_ground_truth"]
-             if isinstance(fr.get("landmarks_ground_truth"), str) else None}
-            for fr in meta["frames"]]
-
-
 def run_predict(a: argparse.Namespace, seq: str) -> int:
-    seq_dir, out_dir = Path(seq), Path(a.out)
-    rows = _sequence_frames(seq_dir)
-    model = LandmarkModel.load(a.model)
-    stems = [r["scan"].name.rsplit(".", 1)[0] for r in rows]
-    if len(set(stems)) != len(stems):
-        raise FacespaceError("two frames have the same file name stem", seq_dir)
-    t_read = time.perf_counter()
-    frames = []
-    for r in rows:
-        m = read_mesh(r["scan"])
-        if m.is_point_cloud:
-            raise FacespaceError("landmark prediction needs triangle meshes, got a point "
-                                 "cloud", r["scan"])
-        frames.append((m.vertices, m.triangles))
-    t_read = time.perf_counter() - t_read
     with progress_bar() as update:
-        track = track_sequence_landmarks(
-            frames, model, radius_mm=a.radius, seed=a.seed, search_radius_mm=a.search_radius,
-            max_labels=a.max_labels, temporal=not a.no_temporal,
-            progress=simple(update, "predicting landmarks"))
-    report_frames, errs = [], []
-    for r, stem, lm, pose in zip(rows, stems, track.landmarks, track.poses):
-        path = out_dir / f"{stem}.lmk.txt"
-        write_landmarks(path, lm)
-        entry = {"scan": str(r["scan"].relative_to(seq_dir)), "landmarks_file": path.name,
-                 "landmarks": {k: v for k, v in lm.items()}, "scan_to_model": pose.as_dict()}
-        if r["truth"] is not None:
-            e = landmark_errors(lm, read_landmarks(r["truth"]), a.threshold)
-            entry["landmark_error_mm"] = e["per_landmark"]
-            entry["success"] = e["success"]
-            errs.append(e)
-        report_frames.append(entry)
-    n = len(frames)
-    secs = dict(track.seconds)
-    report = {"sequence": str(seq_dir), "model": str(a.model), "frames": report_frames,
-              "n_frames": n, "seconds": {"reading": t_read, **secs},
-              "seconds_per_frame": secs["total"] / n, "radius_mm": a.radius,
-              "temporal": not a.no_temporal, "sequence_bp": track.sequence_bp}
+        report = predict_landmarks_folder(
+            a.model, seq, a.out, threshold_mm=a.threshold, radius_mm=a.radius, seed=a.seed,
+            search_radius_mm=a.search_radius, max_labels=a.max_labels,
+            temporal=not a.no_temporal, progress=simple(update, "predicting landmarks"))
+    n, secs = report["n_frames"], report["seconds"]
     line = (f"{n} frames: landmarks in {secs['total']:.2f} s "
-            f"({secs['total'] / n:.3f} s/frame, reading {t_read:.2f} s)")
-    if errs:
-        names = list(errs[0]["per_landmark"])
-        table = np.array([[e["per_landmark"].get(k, np.nan) for k in names] for e in errs])
-        success = float(np.mean([e["success"] for e in errs]))
-        report["landmark_error_mm"] = {
-            "median": float(np.nanmedian(table)), "mean": float(np.nanmean(table)),
-            "per_landmark": {k: float(np.nanmedian(table[:, j])) for j, k in enumerate(names)}}
-        report["success_rate"] = success
-        report["success_threshold_mm"] = a.threshold
+            f"({secs['total'] / n:.3f} s/frame, reading {secs['reading']:.2f} s)")
+    if "landmark_error_mm" in report:
         line += (f"; error median {report['landmark_error_mm']['median']:.2f} mm, "
-                 f"{100 * success:.0f} % of frames with all landmarks within {a.threshold:g} mm")
-    write_json(out_dir / "landmarks.json", report)
+                 f"{100 * report['success_rate']:.0f} % of frames with all landmarks within "
+                 f"{a.threshold:g} mm")
     out.print(line)
-    console.print(f"wrote {n} landmark files and {out_dir / 'landmarks.json'}")
+    console.print(f"wrote {n} landmark files and {Path(a.out) / 'landmarks.json'}")
     return 0

@@ -10,10 +10,11 @@ from rich.table import Table
 from ..data.database import FaceDatabase
 from ..errors import FacespaceError
 from ..models import MultilinearModel, PCAModel, load_model
-from ..models.quality import evaluate_multilinear, evaluate_pca
-from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
+from ..models.build import build_model, evaluate_model
+from ..models.variations import multilinear_variations, pca_variations
+from ..models.wavelet import MultilinearWaveletModel
 from ..viz.plots import plot_pca_quality, plot_quality
-from ..viz.variations import render_multilinear_variations, render_pca_variations
+from ..viz.variations import render_variations
 from ._common import console, out, progress_bar, write_json
 
 
@@ -80,43 +81,27 @@ def add_parser(sub) -> None:
 def run_build(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
     t0 = time.perf_counter()
-    if a.kind.startswith("wavelet") or a.kind == "local-multiple-pca":
-        return _build_wavelet(a, db, t0)
-    if a.kind == "pca":
-        x = db.shapes[db.present]
-        m = PCAModel.from_shapes(x, db.template, a.components, a.variance)
-        m.save(a.out)
-        console.print(f"wrote {a.out}: PCA model, {m.n_components} components from {len(x)} "
-                      f"shapes ({time.perf_counter() - t0:.2f} s)")
-        return 0
-    m = MultilinearModel.from_database(db, a.identity_components, a.expression_components,
-                                       identity_variance=a.identity_variance,
-                                       expression_variance=a.expression_variance,
-                                       method=a.method, max_iter=a.max_iter, tol=a.tol)
+    m = build_model(db, a.kind, a.identity_components, a.expression_components,
+                    identity_variance=a.identity_variance,
+                    expression_variance=a.expression_variance, components=a.components,
+                    variance=a.variance, method=a.method, max_iter=a.max_iter, tol=a.tol,
+                    wavelet_levels=a.wavelet_levels, wavelet_basis=a.wavelet_basis)
     m.save(a.out)
-    console.print(f"wrote {a.out}: multilinear model ({m.method}), "
-                  f"{m.n_identity_components} identity × {m.n_expression_components} expression "
-                  f"components from {db.n_identities} × {db.n_expressions} shapes "
-                  f"({time.perf_counter() - t0:.2f} s)")
-    return 0
-
-
-def _build_wavelet(a: argparse.Namespace, db, t0: float) -> int:
-    kw = dict(levels=a.wavelet_levels, basis=a.wavelet_basis)
-    if a.kind == "wavelet-multilinear":
-        m = MultilinearWaveletModel.from_database(db, a.identity_components or 3,
-                                                  a.expression_components or 3, **kw)
+    secs = time.perf_counter() - t0
+    if isinstance(m, PCAModel):
+        what = f"PCA model, {m.n_components} components"
+    elif isinstance(m, MultilinearModel):
+        what = (f"multilinear model ({m.method}), {m.n_identity_components} identity × "
+                f"{m.n_expression_components} expression components")
+    elif isinstance(m, MultilinearWaveletModel):
         what = (f"multilinear wavelet model, {m.space.size} coefficients × "
                 f"{m.n_identity_components} × {m.n_expression_components} ({a.wavelet_basis} "
                 f"basis, {m.space.transform.shape[1]} × {m.space.transform.shape[0]} grid)")
     else:
-        m = LinearWaveletModel.from_database(db, per_expression=a.kind == "local-multiple-pca",
-                                             **kw)
         what = (f"linear wavelet model{'s' if len(m.groups) > 1 else ''} "
                 f"({', '.join(m.groups)}), {m.space.size} coefficients")
-    m.save(a.out)
     console.print(f"wrote {a.out}: {what} from {db.n_identities} × {db.n_expressions} shapes "
-                  f"({time.perf_counter() - t0:.1f} s)")
+                  f"({secs:.2f} s)")
     return 0
 
 
@@ -125,25 +110,13 @@ def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=100
     """Evaluate a model file on a database file; write JSON (and plots); return the report."""
     model = load_model(model_path)
     db = FaceDatabase.load(db_path)
-    if not model.template.same_topology(db.template):
-        raise FacespaceError("database topology differs from the model's (mismatched "
-                             "topologies)", db_path)
-    t0 = time.perf_counter()
-    if isinstance(model, MultilinearModel):
-        with progress_bar() as update:
-            report = evaluate_multilinear(model, db, specificity_samples=specificity_samples,
-                                          curve_samples=curve_samples, curve_points=curve_points,
-                                          seed=seed, candidates=candidates or None,
-                                          progress=update)
-        plot = plot_quality
-    else:
-        report = evaluate_pca(model, db.shapes[db.present], seed=seed,
-                              specificity_samples=specificity_samples,
-                              candidates=candidates or None, curve_points=curve_points)
-        plot = plot_pca_quality
-    report["seconds"] = time.perf_counter() - t0
+    with progress_bar() as update:
+        report = evaluate_model(model, db, specificity_samples=specificity_samples,
+                                curve_samples=curve_samples, curve_points=curve_points,
+                                candidates=candidates or None, seed=seed, progress=update)
     report["model_file"], report["database_file"] = str(model_path), str(db_path)
     if plots:
+        plot = plot_quality if isinstance(model, MultilinearModel) else plot_pca_quality
         report["plots"] = [str(plot(report, Path(plots) / "quality.png"))]
     write_json(json_path, report)
     return report
@@ -181,9 +154,22 @@ def print_quality(r: dict) -> None:
 
 
 def run_show(a: argparse.Namespace) -> int:
-    m = load_model(a.model)
-    render = (render_multilinear_variations if isinstance(m, MultilinearModel)
-              else render_pca_variations)
-    for p in render(m, a.out, a.components, a.sigma):
+    for p in show_model(load_model(a.model), a.out, a.components, a.sigma):
         console.print(f"wrote {p}")
     return 0
+
+
+def show_model(m, out_dir, components: int = 3, sigma: float = 3.0) -> list:
+    """``identity_modes.png`` and ``expression_modes.png`` (multilinear) or ``pca_modes.png``:
+    ±kσ along the components with the largest variation."""
+    out_dir = Path(out_dir)
+    tri = m.template.triangles
+    if isinstance(m, MultilinearModel):
+        return [render_variations(out_dir / f"{mode}_modes.png", base, rows, tri,
+                                  f"{mode} mode variations (±{sigma:g}σ)")
+                for mode, (base, rows) in multilinear_variations(m, components, sigma).items()]
+    if isinstance(m, PCAModel):
+        base, rows = pca_variations(m, components, sigma)
+        return [render_variations(out_dir / "pca_modes.png", base, rows, tri,
+                                  f"principal components (±{sigma:g}σ)")]
+    raise FacespaceError(f"model show draws multilinear and PCA models, not a {m.kind}")

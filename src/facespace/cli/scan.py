@@ -13,6 +13,7 @@ from ..errors import FacespaceError
 from ..io import write_landmarks, write_mesh
 from ..synth.population import face_from_coefficients
 from ..synth.scanner import ScanOptions, simulate_scan
+from ..synth.scans import simulate_scan as simulate_database_scan
 from ._common import console, write_json
 
 
@@ -61,17 +62,10 @@ def run(a: argparse.Namespace) -> int:
         raise FacespaceError("--identity is needed with --database")
     db = FaceDatabase.load(a.database)
     ident = int(a.identity) if a.identity.isdigit() else a.identity
-    i = db.identity_index(ident)
-    label = a.expression if a.intensity is None or a.expression == "neutral" \
-        else f"{a.expression}_{a.intensity}"
-    j = db.expression_index(label)
-    if not db.present[i, j]:
-        raise FacespaceError(f"shape {db.identity_ids[i]} / {label} is missing", a.database)
-    gt = db.ground_truth
-    w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
-    w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
-    _scan_and_write(a, db.shapes[i, j], w_id, w_ex, db.template,
-                    {"identity": db.identity_ids[i], "expression": label})
+    scan = simulate_database_scan(db, ident, a.expression, a.intensity, a.preset, a.seed,
+                                  **_scan_options(a))
+    _write(a, scan, db.template, {"identity": scan.info["identity"],
+                                  "expression": scan.info["expression"]})
     return 0
 
 
@@ -85,18 +79,21 @@ def _run_from_coefficients(a: argparse.Namespace) -> int:
     face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
     w_id = np.zeros(100)
     w_id[: len(spec["identity"])] = spec["identity"]
-    _scan_and_write(a, face, w_id, w_ex, load_kit().template,
-                    {"coefficients": str(a.coefficients)})
+    scan = simulate_scan(face, w_id, w_ex, ScanOptions(preset=a.preset, seed=a.seed,
+                                                       **_scan_options(a)))
+    _write(a, scan, load_kit().template, {"coefficients": str(a.coefficients)})
     return 0
 
 
-def _scan_and_write(a, face, w_id, w_ex, template, source: dict) -> None:
-    opts = ScanOptions(preset=a.preset, seed=a.seed, pose=not a.no_pose,
-                       max_rotation_deg=a.max_rotation, max_translation_mm=a.max_translation,
-                       crop=not a.no_crop, noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
-                       outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
-                       landmark_noise_mm=a.landmark_noise, detail_mm=a.detail_mm)
-    scan = simulate_scan(face, w_id, w_ex, opts)
+def _scan_options(a: argparse.Namespace) -> dict:
+    return dict(pose=not a.no_pose, max_rotation_deg=a.max_rotation,
+                max_translation_mm=a.max_translation, crop=not a.no_crop,
+                noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
+                outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
+                landmark_noise_mm=a.landmark_noise, detail_mm=a.detail_mm)
+
+
+def _write(a, scan, template, source: dict) -> None:
     write_mesh(a.out, scan.vertices, scan.triangles)
     if a.landmarks_out:
         write_landmarks(a.landmarks_out, scan.landmarks)

@@ -1,0 +1,56 @@
+"""Shapes along a model's components (±kσ), largest variation first (thesis Figs. 3.1, 3.4)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .multilinear import MultilinearModel
+from .pca import PCAModel
+
+
+def multilinear_variations(model: MultilinearModel, components: int = 3, sigma: float = 3.0
+                           ) -> dict[str, tuple[np.ndarray, list[tuple[str, np.ndarray]]]]:
+    """Faces at ``±sigma`` training standard deviations along the components of each mode.
+
+    Identity variations are taken at the neutral expression, expression variations at the
+    mean identity. Components are ordered by the displacement (root-mean-square over the
+    vertices, mm) that ``+1σ`` along them produces, largest first: the training spread of the
+    coefficients alone is the same for most components (the factors are orthonormal), the
+    variance lives in the core tensor.
+
+    Returns
+    -------
+    dict
+        ``{"identity": (base (n, 3), [(title, face (n, 3)), ...]), "expression": ...}``.
+    """
+    w2m, w3n = model.identity_mean, model.neutral_expression
+    base = model.reconstruct(w2m, w3n)
+    out = {}
+    for mode, m, std in (("identity", model.n_identity_components, model.identity_std),
+                         ("expression", model.n_expression_components, model.expression_std)):
+        def face(c: int, s: float) -> np.ndarray:
+            w2, w3 = w2m.copy(), w3n.copy()
+            (w2 if mode == "identity" else w3)[c] += s * std[c]
+            return model.reconstruct(w2, w3)
+
+        size = np.array([np.sqrt(((face(c, 1.0) - base) ** 2).sum(1).mean()) for c in range(m)])
+        rows = [(f"{mode} {c + 1}: {s:+g}σ", face(c, s))
+                for c in np.argsort(-size, kind="stable")[:min(components, m)]
+                for s in (-sigma, sigma)]
+        out[mode] = (base, rows)
+    return out
+
+
+def pca_variations(model: PCAModel, components: int = 3, sigma: float = 3.0
+                   ) -> tuple[np.ndarray, list[tuple[str, np.ndarray]]]:
+    """Faces at ``±sigma`` standard deviations along the first principal components (ordered
+    by variance already). Returns ``(mean (n, 3), [(title, face (n, 3)), ...])``."""
+    rows = []
+    for c in range(min(components, model.n_components)):
+        for s in (-sigma, sigma):
+            w = np.zeros(model.n_components)
+            w[c] = s * model.std[c]
+            rows.append((f"PC {c + 1}: {s:+g}σ", model.reconstruct(w)))
+    return model.mean, rows
+
+
+__all__ = ["multilinear_variations", "pca_variations"]
