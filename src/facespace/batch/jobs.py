@@ -74,7 +74,7 @@ def fit_batch(model: str | os.PathLike, manifest: str | os.PathLike, out: str | 
               *, workers: int | None = None, scheduler: str | None = None,
               preset: str = "default", progress: Callable[[int, int], None] | None = None,
               **options) -> dict:
-    """Fit a model to every scan of a manifest on dask.distributed (resumable).
+    r"""Fit a model to every scan of a manifest on dask.distributed (resumable).
 
     Parameters
     ----------
@@ -98,7 +98,22 @@ def fit_batch(model: str | os.PathLike, manifest: str | os.PathLike, out: str | 
     -------
     dict
         ``summary.json``'s content plus ``median_vertex_error`` ((n,) per-vertex median error
-        over the fits with ground truth, mm, or None) and ``triangles``.
+        over the fits with ground truth, mm, or None), ``vertex_errors`` and the template's
+        ``triangles`` and ``template_vertices`` (for pictures).
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile, os
+    >>> d = tempfile.mkdtemp()
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> s = fs.simulate_scan(db, identity=1, expression="surprise", seed=2)
+    >>> _ = fs.write_mesh(os.path.join(d, "s.ply"), s.vertices, s.triangles)
+    >>> _ = fs.write_landmarks(os.path.join(d, "s.lmk.txt"), s.landmarks)
+    >>> _ = open(os.path.join(d, "m.csv"), "w").write("scan,landmarks\ns.ply,s.lmk.txt\n")
+    >>> r = fs.fit_batch("default", os.path.join(d, "m.csv"), os.path.join(d, "out"),
+    ...                  workers=1)
+    >>> r["ok"], os.path.exists(os.path.join(d, "out", "s.json"))
+    (1, True)
     """
     path = _model_file(model)
     m = load_model(path)
@@ -156,7 +171,7 @@ def register_batch(model: str | os.PathLike, manifest: str | os.PathLike,
                    workers: int | None = None, scheduler: str | None = None,
                    preset: str = "default", progress: Callable[[int, int], None] | None = None,
                    **options) -> dict:
-    """Register every sequence of a manifest on dask.distributed (resumable).
+    r"""Register every sequence of a manifest on dask.distributed (resumable).
 
     Parameters
     ----------
@@ -181,6 +196,19 @@ def register_batch(model: str | os.PathLike, manifest: str | os.PathLike,
         ``summary.json``'s content: ``items``, ``variants`` (per variant: sequences, ok,
         registered) and ``records`` (each with ``result``: seconds, distances and, where ground
         truth is known, ``vertex_error_median_mm`` and ``registered``).
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile, os
+    >>> d = tempfile.mkdtemp()
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> _ = fs.simulate_sequence(db, 1, "surprise", frames=4, seed=3).write(
+    ...     os.path.join(d, "seq"))
+    >>> _ = open(os.path.join(d, "m.csv"), "w").write("sequence\nseq\n")
+    >>> r = fs.register_batch("default", os.path.join(d, "m.csv"), os.path.join(d, "out"),
+    ...                       workers=1, coarse_iterations=1, fine_iterations=1)
+    >>> r["variants"]["combined"]["ok"]
+    1
     """
     path = _model_file(model)
     m = load_model(path)

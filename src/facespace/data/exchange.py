@@ -30,6 +30,23 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
         manifest ``.csv`` or a file collection ``.txt``.
     template : Template, optional
         Topology the meshes must have (default: the embedded kit's template).
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    FaceDatabase
+        Shapes (identities, expressions, n, 3) mm; a listed file that does not exist is a
+        missing shape (``present`` False).
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile
+    >>> db = fs.synthesize_population(identities=2, intensities=1, seed=0)
+    >>> folder = tempfile.mkdtemp()
+    >>> _ = fs.export_database(db, folder, fmt="ply")
+    >>> back = fs.import_database(folder)
+    >>> back.shapes.shape == db.shapes.shape
+    True
     """
     source = Path(source)
     if not source.exists():
@@ -76,7 +93,25 @@ def export_database(db: FaceDatabase, out: str | os.PathLike, fmt: str = "off",
     """Write each present shape as ``Id_<i>_Exp<j>.<fmt>`` plus ``manifest.csv`` and the
     author's ``FileCollection.txt`` (missing shapes are listed there but not written).
 
-    Returns the manifest path.
+    Parameters
+    ----------
+    db : FaceDatabase
+    out : path
+        Output folder.
+    fmt : {"off", "obj", "ply"}
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    Path
+        The manifest (``manifest.csv``).
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile
+    >>> db = fs.synthesize_population(identities=2, intensities=1, seed=0)
+    >>> fs.export_database(db, tempfile.mkdtemp()).name
+    'manifest.csv'
     """
     out = Path(out)
     fmt = fmt.lower().lstrip(".")

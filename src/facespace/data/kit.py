@@ -115,5 +115,19 @@ def load_kit() -> FaceKit:
 
 
 def default_template() -> Template:
-    """The template of the embedded kit."""
+    """The template of the embedded ICT-FaceKit face (MIT licence): the default topology.
+
+    Returns
+    -------
+    Template
+        ``vertices`` (6706, 3) mm, ``triangles`` (13 120, 3), named landmarks, regions, UVs,
+        boundary loops.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> tpl = fs.default_template()
+    >>> tpl.n_vertices, "nose_tip" in tpl.landmarks
+    (6706, True)
+    """
     return load_kit().template

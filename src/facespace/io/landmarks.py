@@ -66,8 +66,23 @@ def read_landmarks(path: str | os.PathLike, known: Iterable[str] | None = None
 
     Parameters
     ----------
+    path : path
+        ``name x y z`` lines, the author's 13 × 3 coordinate file or ``.tlmk``; millimetres.
     known : iterable of str, optional
         Allowed names (e.g. ``template.landmark_names``); others raise an error.
+
+    Returns
+    -------
+    dict
+        Name -> ndarray (3,), mm.
+
+    Examples
+    --------
+    >>> import numpy as np, facespace as fs, tempfile, os
+    >>> p = fs.write_landmarks(os.path.join(tempfile.mkdtemp(), "a.lmk.txt"),
+    ...                        {"nose_tip": np.array([0.0, 1.5, 90.0])})
+    >>> fs.read_landmarks(p)["nose_tip"].tolist()
+    [0.0, 1.5, 90.0]
     """
     path = Path(path)
     if not path.exists():
@@ -144,7 +159,26 @@ def _read_tlmk(path, text) -> dict[str, np.ndarray]:
 
 
 def write_landmarks(path: str | os.PathLike, landmarks: Mapping[str, np.ndarray]) -> Path:
-    """Write ``name x y z`` lines (or the author's ``.tlmk`` if the suffix says so)."""
+    """Write ``name x y z`` lines (or the author's ``.tlmk`` if the suffix says so), atomically.
+
+    Parameters
+    ----------
+    path : path
+    landmarks : dict
+        Name -> (3,) mm.
+
+    Returns
+    -------
+    Path
+
+    Examples
+    --------
+    >>> import numpy as np, facespace as fs, tempfile, os
+    >>> p = fs.write_landmarks(os.path.join(tempfile.mkdtemp(), "b.lmk.txt"),
+    ...                        {"chin": np.array([0.0, -60.0, 80.0])})
+    >>> open(p).read().strip()
+    'chin 0 -60 80'
+    """
     path = Path(path)
     if path.suffix.lower() == ".tlmk":
         inv = {v: k for k, v in TLMK_NAMES.items()}

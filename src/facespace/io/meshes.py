@@ -155,11 +155,31 @@ def write_off(path: str | os.PathLike, vertices: np.ndarray,
 def read_mesh(path: str | os.PathLike) -> Mesh:
     """Read a mesh or point cloud (``.off``, ``.obj``, ``.ply``), keeping vertex order.
 
+    Parameters
+    ----------
+    path : path
+        The file; coordinates are expected in millimetres.
+
+    Returns
+    -------
+    Mesh
+        ``vertices`` (n, 3) float64, ``triangles`` (t, 3) int or None for a point cloud.
+
     Raises
     ------
     MeshFormatError
         Missing, empty, truncated or malformed files, NaN/inf coordinates, face indices out of
         range, unknown suffixes.
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile, os
+    >>> tpl = fs.default_template()
+    >>> p = fs.write_mesh(os.path.join(tempfile.mkdtemp(), "face.ply"), tpl.vertices,
+    ...                   tpl.triangles)
+    >>> m = fs.read_mesh(p)
+    >>> m.vertices.shape == (tpl.n_vertices, 3), bool(abs(m.vertices - tpl.vertices).max() < 1e-6)
+    (True, True)
     """
     path = Path(path)
     if not path.exists():
@@ -193,7 +213,29 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
 
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray,
                triangles: np.ndarray | None = None) -> Path:
-    """Write a mesh (or point cloud when ``triangles`` is None) by suffix, atomically."""
+    """Write a mesh (or point cloud when ``triangles`` is None) by suffix, atomically.
+
+    Parameters
+    ----------
+    path : path
+        ``.off``, ``.obj`` or ``.ply`` (the suffix picks the format); parent folders are
+        created; a temporary file is renamed over the target, so nothing half-written remains.
+    vertices : ndarray, shape (n, 3)
+        Millimetres.
+    triangles : ndarray, shape (t, 3), optional
+
+    Returns
+    -------
+    Path
+
+    Examples
+    --------
+    >>> import numpy as np, facespace as fs, tempfile, os
+    >>> p = fs.write_mesh(os.path.join(tempfile.mkdtemp(), "tri.off"),
+    ...                   np.eye(3) * 10.0, np.array([[0, 1, 2]]))
+    >>> fs.read_mesh(p).triangles.tolist()
+    [[0, 1, 2]]
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".off":

@@ -92,6 +92,16 @@ def track_landmarks(model: LandmarkModel | str | os.PathLike, frames: Any,
     -------
     LandmarkTrack
         ``landmarks``: per frame, name -> (3,) mm in scan coordinates; ``poses``; ``seconds``.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=6, intensities=1, seed=0)
+    >>> lmodel = fs.train_landmark_model(db)
+    >>> seq = fs.simulate_sequence(db, identity=1, expression="happiness", frames=3, seed=1)
+    >>> track = fs.track_landmarks(lmodel, seq)
+    >>> len(track.landmarks), "nose_tip" in track.landmarks[0]
+    (3, True)
     """
     fr, _ = _scan_frames(frames)
     return track_sequence_landmarks(fr, _model(model), progress=progress, **options)

@@ -1,4 +1,7 @@
 """Statistical face models and their quality measures."""
+from importlib import resources
+
+from ..errors import FacespaceError
 from ._file import model_format
 from .multilinear import MultilinearModel
 from .pca import PCAModel
@@ -8,7 +11,6 @@ from .wavelet import LinearWaveletModel, MultilinearWaveletModel
 def default_model_path():
     """Path of the shipped default model (30 × 7, trained on a synthetic population of the
     embedded kit by ``tools/build_default_model.py``)."""
-    from importlib import resources
     return resources.files("facespace.data") / "kit" / "default_model.npz"
 
 
@@ -27,9 +29,27 @@ def default_model() -> MultilinearModel:
 
 
 def load_model(path):
-    """Load any facespace model file, dispatching on its ``format`` entry; ``"default"`` is
-    the shipped default multilinear model."""
-    from ..errors import FacespaceError
+    """Load any facespace model file, dispatching on its stored ``format`` entry.
+
+    Parameters
+    ----------
+    path : path or "default"
+        A multilinear, PCA, multilinear wavelet or linear wavelet model file (``.npz`` of plain
+        arrays, no pickle); ``"default"`` is the shipped default multilinear model.
+
+    Returns
+    -------
+    MultilinearModel, PCAModel, MultilinearWaveletModel or LinearWaveletModel
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile, os
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> p = os.path.join(tempfile.mkdtemp(), "pca.npz")
+    >>> _ = fs.build_model(db, kind="pca", components=4).save(p)
+    >>> type(fs.load_model(p)).__name__
+    'PCAModel'
+    """
     if str(path) == "default":
         path = default_model_path()
     fmt = model_format(path)

@@ -112,8 +112,8 @@ def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 
     >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
     >>> m = fs.build_model(db, identity_components=3, expression_components=3)
     >>> r = fs.evaluate_model(m, db, specificity_samples=50, curve_samples=20, curve_points=2)
-    >>> sorted(r)[:3]
-    ['expression', 'identity', 'model']
+    >>> "identity" in r and "expression" in r and r["seconds"] > 0
+    True
     """
     if not model.template.same_topology(database.template):
         raise FacespaceError("database topology differs from the model's (mismatched "

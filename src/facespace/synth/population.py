@@ -137,6 +137,15 @@ def synthesize_population(identities: int = 30, intensities: int = 4, seed: int 
         Shapes (I, 1 + XK, 6706, 3) in mm, and ground truth: ``identity_coefficients``
         (I, 100), ``expression_weights`` (I, E, 53) (kit blendshape activations),
         ``landmarks`` (I, E, L, 3) at the template's named landmarks and ``landmark_names``.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> db = fs.synthesize_population(identities=3, intensities=2, seed=0)
+    >>> db.shapes.shape
+    (3, 13, 6706, 3)
+    >>> db.expression_labels[:3]
+    ('neutral', 'anger_1', 'anger_2')
     """
     spec = PopulationSpec(identities=identities, intensities=intensities, seed=seed, **options)
     spec.validate()
