@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
+from ..io.npzfile import read_versioned
 from .template import Template
 
 FORMAT = "facespace-face-database"
@@ -180,12 +181,7 @@ class FaceDatabase:
     def load(cls, path: str | os.PathLike) -> "FaceDatabase":
         """Read a database written by :meth:`save`."""
         path = Path(path)
-        z = _open_npz(path, FORMAT)
-        with z:
-            a = {k: z[k] for k in z.files}
-        if int(a["version"]) > VERSION:
-            raise FacespaceError(f"database file version {int(a['version'])} is newer than this "
-                                 f"facespace supports ({VERSION})", path)
+        a = read_versioned(path, FORMAT, VERSION)
         try:
             return cls(a["shapes"], a["present"], a["identity_ids"], a["expression_names"],
                        a["expression_intensities"], Template.from_arrays(a),
@@ -195,19 +191,3 @@ class FaceDatabase:
         except KeyError as e:
             raise FacespaceError(f"database file lacks array {e}", path) from None
 
-
-def _open_npz(path: Path, fmt: str):
-    """Open a facespace ``.npz`` file of the given format, with clear errors."""
-    if not path.exists():
-        raise FacespaceError("no such file", path)
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as e:  # zipfile / value errors from numpy
-        raise FacespaceError(f"not a readable .npz file ({type(e).__name__}: {e})", path) from None
-    if not hasattr(z, "files") or "format" not in z.files:
-        raise FacespaceError("not a facespace file (no 'format' entry)", path)
-    got = str(z["format"])
-    if got != fmt:
-        z.close()
-        raise FacespaceError(f"is a {got!r} file, expected {fmt!r}", path)
-    return z

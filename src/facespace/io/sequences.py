@@ -27,11 +27,12 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform
-from .atomic import save_npz
+from .npzfile import read_versioned, write_versioned
 from .landmarks import read_landmarks
 from .meshes import read_mesh
 
 REGISTRATION_FORMAT = "facespace-sequence-registration"
+REGISTRATION_VERSION = 1
 
 
 @dataclass
@@ -117,11 +118,13 @@ def write_registration_arrays(out_dir: str | Path, identity: np.ndarray, express
     """Write ``registration.npz`` (atomically, no pickle)."""
     mats = np.stack([np.vstack([np.hstack([p.scale * p.rotation, p.translation[:, None]]),
                                 [0, 0, 0, 1]]) for p in scan_to_model])
-    return save_npz(Path(out_dir) / "registration.npz", format=np.array(REGISTRATION_FORMAT),
-                    identity=np.asarray(identity, float),
-                    expression=np.asarray(expression, float), scan_to_model=mats,
-                    frames=np.array(frames), expression_label=np.array(expression_label),
-                    subject=np.array(subject), variant=np.array(variant))
+    return write_versioned(Path(out_dir) / "registration.npz", REGISTRATION_FORMAT,
+                           REGISTRATION_VERSION,
+                           dict(identity=np.asarray(identity, float),
+                                expression=np.asarray(expression, float), scan_to_model=mats,
+                                frames=np.array(frames),
+                                expression_label=np.array(expression_label),
+                                subject=np.array(subject), variant=np.array(variant)))
 
 
 def read_registration(reg_dir: str | Path) -> dict:
@@ -130,20 +133,20 @@ def read_registration(reg_dir: str | Path) -> dict:
     p = d / "registration.npz"
     if not p.exists():
         raise FacespaceError("no registration.npz: not a registered sequence folder", d)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            out = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise FacespaceError(f"cannot read ({e})", p) from None
-    if str(out.get("format", "")) != REGISTRATION_FORMAT:
-        raise FacespaceError("not a facespace sequence registration", p)
+    out = read_versioned(p, REGISTRATION_FORMAT, REGISTRATION_VERSION, legacy_unversioned=True)
+    for k in ("identity", "expression", "scan_to_model", "frames"):
+        if k not in out:
+            raise FacespaceError(f"lacks array {k!r}", p)
     for k in ("expression_label", "subject", "variant", "format"):
         if k in out:
             out[k] = str(out[k])
     out["frames"] = [str(f) for f in out["frames"]]
     out["meshes"] = [d / f"{f}.ply" for f in out["frames"]]
     rep = d / "registration.json"
-    out["report"] = json.loads(rep.read_text()) if rep.exists() else {}
+    try:
+        out["report"] = json.loads(rep.read_text(encoding="utf-8")) if rep.exists() else {}
+    except (OSError, ValueError) as e:
+        raise FacespaceError(f"not readable as JSON ({type(e).__name__})", rep) from None
     return out
 
 

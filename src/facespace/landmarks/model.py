@@ -51,6 +51,7 @@ from ..errors import FacespaceError
 from ..geometry.curvature import curvature_descriptors
 from ..geometry.rigid import similarity_from_points
 from ..io.atomic import save_npz
+from ..io.npzfile import read_versioned
 from .graph import LANDMARK_GRAPH_EDGES, LANDMARK_GRAPH_NODES, edge_index_array
 
 __all__ = ["LandmarkModel", "FORMAT", "VERSION"]
@@ -398,10 +399,8 @@ class LandmarkModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LandmarkModel":
         """Read a model written by :meth:`save`."""
-        from ..models._file import read_model_arrays
-
         path = Path(path)
-        a = read_model_arrays(path, FORMAT, VERSION)
+        a = read_versioned(path, FORMAT, VERSION)
         try:
             return cls(tuple(map(str, a["names"])), a["edges"], a["descriptor_mean"],
                        a["descriptor_cov"], a["edge_mean"], a["edge_cov"],

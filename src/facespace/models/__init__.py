@@ -2,7 +2,7 @@
 from importlib import resources
 
 from ..errors import FacespaceError
-from ._file import model_format
+from ..io.npzfile import file_format as model_format
 from .multilinear import MultilinearModel
 from .pca import PCAModel
 from .wavelet import LinearWaveletModel, MultilinearWaveletModel

@@ -11,8 +11,8 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
+from ..io.npzfile import read_versioned
 from ..tensor.tucker import Tucker2, hooi, hosvd, ranks_for_variance
-from ._file import read_model_arrays
 
 FORMAT = "facespace-multilinear-model"
 VERSION = 1
@@ -290,7 +290,7 @@ class MultilinearModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearModel":
-        a = read_model_arrays(path, FORMAT, VERSION)
+        a = read_versioned(path, FORMAT, VERSION)
         try:
             return cls.from_arrays(a)
         except KeyError as e:

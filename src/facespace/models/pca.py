@@ -10,8 +10,8 @@ import numpy as np
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
+from ..io.npzfile import read_versioned
 from ..tensor.tucker import ranks_for_variance
-from ._file import read_model_arrays
 
 FORMAT = "facespace-pca-model"
 VERSION = 1
@@ -126,7 +126,7 @@ class PCAModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PCAModel":
-        a = read_model_arrays(path, FORMAT, VERSION)
+        a = read_versioned(path, FORMAT, VERSION)
         try:
             return cls(a["mean"], a["components"], a["eigenvalues"], Template.from_arrays(a),
                        int(a["n_samples"]))

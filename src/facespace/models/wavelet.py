@@ -33,10 +33,10 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
+from ..io.npzfile import read_versioned
 from ..wavelets.colouring import support_colouring
 from ..wavelets.grid import SubdivisionGrid
 from ..wavelets.lifting import WaveletTransform
-from ._file import read_model_arrays
 from .multilinear import MultilinearModel, _ro
 
 MWM_FORMAT = "facespace-multilinear-wavelet-model"
@@ -326,7 +326,7 @@ class MultilinearWaveletModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearWaveletModel":
-        a = read_model_arrays(path, MWM_FORMAT, VERSION)
+        a = read_versioned(path, MWM_FORMAT, VERSION)
         try:
             space = WaveletSpace.from_arrays(a)
             return cls(space, _ro(a["mean"]), _ro(a["core"]),
@@ -438,7 +438,7 @@ class LinearWaveletModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LinearWaveletModel":
-        a = read_model_arrays(path, LWM_FORMAT, VERSION)
+        a = read_versioned(path, LWM_FORMAT, VERSION)
         try:
             space = WaveletSpace.from_arrays(a)
             return cls(space, _ro(a["mean"]), _ro(a["basis"]), _ro(a["sigma"]),
