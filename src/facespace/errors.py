@@ -6,6 +6,7 @@ status 2, without a traceback; library users can catch the class.
 """
 from __future__ import annotations
 
+import math
 from os import PathLike
 
 
@@ -28,3 +29,21 @@ class FacespaceError(ValueError):
 
 class MeshFormatError(FacespaceError):
     """A mesh, point-cloud or landmark file cannot be read."""
+
+
+def check_numbers(options, nonnegative: tuple[str, ...] = (), positive: tuple[str, ...] = ()
+                  ) -> None:
+    """Raise :class:`FacespaceError` naming the first field of an option object that is not a
+    finite number >= 0 (``nonnegative``) or > 0 (``positive``); None values are skipped."""
+    for names, ok, what in ((nonnegative, lambda x: x >= 0, ">= 0"),
+                            (positive, lambda x: x > 0, "> 0")):
+        for n in names:
+            v = getattr(options, n)
+            if v is None:
+                continue
+            try:
+                good = math.isfinite(float(v)) and ok(float(v))
+            except (TypeError, ValueError):
+                good = False
+            if not good:
+                raise FacespaceError(f"{n} must be a finite number {what}, got {v!r}")

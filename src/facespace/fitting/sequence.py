@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .._threads import single_threaded
-from ..errors import FacespaceError
+from ..errors import FacespaceError, check_numbers
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import RigidTransform
 from ..io.sequences import SequenceFrame
@@ -90,9 +90,19 @@ class SequenceOptions:
     refine_poses: bool = True              # facespace: per-frame rigid updates (thesis: fixed)
     block_sweeps: int = 5                  # exact alternating solves before L-BFGS-B (0: off)
 
+    def __post_init__(self) -> None:
+        self.validate()                  # options check themselves when built
+
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise FacespaceError(f"unknown variant {self.variant!r} (known: {', '.join(VARIANTS)})")
+        check_numbers(self, nonnegative=("init_landmark_weight", "landmark_weight",
+                                         "temporal_weight", "coarse_iterations",
+                                         "fine_iterations", "tangential_weight",
+                                         "init_coarse_iterations", "init_fine_iterations",
+                                         "block_sweeps"),
+                      positive=("coarse_fraction", "box_identity", "box_expression",
+                                "max_distance_mm", "max_angle_deg", "max_evaluations"))
 
     @property
     def uses_landmarks(self) -> bool:

@@ -46,7 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .._threads import single_threaded
-from ..errors import FacespaceError
+from ..errors import FacespaceError, check_numbers
 from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from ..wavelets.colouring import colour_groups, support_colouring
@@ -394,10 +394,20 @@ class WaveletFitOptions:
             return replace(self, landmark_weight=0.0 if self.init == "global" else 0.5)
         return self
 
+    def __post_init__(self) -> None:
+        self.validate()                  # options check themselves when built
+
     def validate(self) -> None:
         if self.init not in ("global", "landmarks"):
             raise FacespaceError(f"unknown wavelet fit initialisation {self.init!r} (known: "
                                  "global, landmarks)")
+        check_numbers(self, nonnegative=("init_levels", "init_passes",
+                                         "init_regularization_weight", "regularization_weight",
+                                         "data_weight", "landmark_weight",
+                                         "landmark_weight_later", "temporal_weight",
+                                         "max_tangential_mm", "alternations"),
+                      positive=("init_box", "box", "projection_box", "global_box",
+                                "coarse_stride", "max_distance_mm", "max_angle_deg"))
 
 
 @dataclass

@@ -38,6 +38,9 @@ class PopulationSpec:
     asymmetry_sd: float = 0.08
     gain_sd: float = 0.12
 
+    def __post_init__(self) -> None:
+        self.validate()                  # options check themselves when built
+
     def validate(self) -> None:
         if self.identities < 1:
             raise FacespaceError("--identities must be at least 1")

@@ -113,6 +113,9 @@ class ScanOptions:
     landmark_noise_mm: float = 1.0
     detail_mm: float = 0.0              # RMS of the skin detail along normals (0 = none)
 
+    def __post_init__(self) -> None:
+        self.validate()                  # options check themselves when built
+
     def validate(self) -> None:
         if not (np.isfinite(self.detail_mm) and self.detail_mm >= 0):
             raise FacespaceError(f"detail_mm must be a finite number >= 0, got {self.detail_mm}")

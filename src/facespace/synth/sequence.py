@@ -53,6 +53,9 @@ class SimulatedSequenceOptions:
     head_translation_mm: float = 4.0
     landmark_noise_mm: float = 1.0
 
+    def __post_init__(self) -> None:
+        self.validate()                  # options check themselves when built
+
     def validate(self) -> None:
         if self.frames < 3:
             raise FacespaceError(f"a sequence needs at least 3 frames, got {self.frames}")
