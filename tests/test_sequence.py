@@ -6,7 +6,7 @@ from facespace.errors import FacespaceError
 from facespace.fitting.optimize import minimize_lbfgsb
 from facespace.fitting.sequence import (SequenceDataTerm, SequenceFrame, SequenceObjective,
                                         SequenceOptions, TemporalSmoothnessTerm, arc_length,
-                                        block_coordinate_solve, box_qp, register_sequence,
+                                        block_coordinate_solve, register_sequence,
                                         resample_arc_length)
 
 
@@ -42,24 +42,6 @@ def test_temporal_term_matches_equation_4_5(rng):
     expect = 7.0 / m3 * (np.sum((w3[0] - ne) ** 2) + np.sum((w3[-1] - ne) ** 2)
                          + np.sum(np.diff(w3, axis=0) ** 2))
     assert np.isclose(t.value_and_grad(x)[0], expect)
-
-
-def test_box_qp_matches_a_bounded_quasi_newton_solution(rng):
-    n = 12
-    r = rng.normal(size=(n, n))
-    h = r @ r.T + 0.5 * np.eye(n)
-    g = rng.normal(size=n) * 3
-    lo, hi = -0.3 * np.ones(n), 0.4 * np.ones(n)
-    x = box_qp(h, g, lo, hi)
-    assert np.all(x >= lo) and np.all(x <= hi)
-    f = lambda z: (0.5 * z @ h @ z - g @ z, h @ z - g)           # noqa: E731
-    ref = minimize_lbfgsb(f, np.zeros(n), (lo, hi), 2000, 1e1, 1e-12)
-    assert f(x)[0] <= ref.value + 1e-9
-    # KKT: free variables have zero gradient, bound ones point out of the box
-    grad = h @ x - g
-    free = (x > lo + 1e-9) & (x < hi - 1e-9)
-    assert np.abs(grad[free]).max(initial=0) < 1e-8
-    assert np.all(grad[np.isclose(x, lo)] >= -1e-8) and np.all(grad[np.isclose(x, hi)] <= 1e-8)
 
 
 def test_block_coordinate_solve_reaches_the_quasi_newton_optimum(rng):

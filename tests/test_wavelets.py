@@ -1,7 +1,6 @@
 """Surface wavelets, the wavelet models and their fitting (issue #5, thesis §3.3 and ch. 5)."""
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 from facespace.fitting import wavelet as W
 from facespace.models.wavelet import (LinearWaveletModel, MultilinearWaveletModel,
@@ -158,24 +157,6 @@ def test_wavelet_energy_gradient_matches_finite_differences(small_db, rng):
     c2[idx] += d
     pred = t.value_and_grad(c)[0] - 2 * (beta * d).sum() + alpha[0] * (d ** 2).sum()
     assert t.value_and_grad(c2)[0] == pytest.approx(pred, rel=1e-9)
-
-
-def test_box_qp3_is_optimal(rng):
-    a = rng.normal(size=(60, 3, 3))
-    h = a @ a.transpose(0, 2, 1)
-    g = rng.normal(size=(60, 3)) * 3
-    lo, hi = -np.ones((60, 3)), np.ones((60, 3))
-    x = W.box_qp3(h, g, lo, hi)
-    x_cd = W.box_qp3(h, g, lo, hi, x0=np.zeros((60, 3)), sweeps=50)
-    for i in range(60):
-        r = minimize(lambda z: 0.5 * z @ h[i] @ z - g[i] @ z, np.zeros(3),
-                     jac=lambda z: h[i] @ z - g[i], bounds=[(-1, 1)] * 3, method="L-BFGS-B",
-                     options=dict(ftol=1e-15, gtol=1e-12))
-        f = 0.5 * x[i] @ h[i] @ x[i] - g[i] @ x[i]
-        assert f <= r.fun + 1e-9
-        f_cd = 0.5 * x_cd[i] @ h[i] @ x_cd[i] - g[i] @ x_cd[i]
-        assert f_cd <= 1e-12                       # never worse than the start x0 = 0 (f = 0)
-        assert f_cd <= r.fun + 1e-6 * max(1.0, abs(r.fun))   # and converged to the optimum
 
 
 def test_fit_reproduces_a_training_face(mwm, small_db, kit):

@@ -43,6 +43,7 @@ from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
 from .energies import BilinearQuadraticTerm, MultilinearRows, Objective
 from .optimize import minimize_lbfgsb
+from .qp import box_qp
 from .static import (FitOptions, align_to_reference, fit_multilinear_to_scan, rigid_plane_step,
                      subsample_vertices, validate_scan)
 
@@ -194,47 +195,6 @@ class TemporalSmoothnessTerm:
         g = np.concatenate([np.zeros(self.m2), g3.ravel()])
         s = self.weight / self.m3
         return s * val, s * g
-
-
-def box_qp(h, g: np.ndarray, lower: np.ndarray, upper: np.ndarray, x0: np.ndarray | None = None,
-           max_rounds: int = 30) -> np.ndarray:
-    """Minimise ``½ xᵀ H x − gᵀ x`` inside a box by a primal active-set method.
-
-    ``H`` (dense or sparse, symmetric positive definite) is factorised on the free variables;
-    variables that leave the box are fixed at their bound, bound variables whose gradient
-    points into the box are released, until the set no longer changes (Nocedal & Wright 2006,
-    §16.5). Exact for the small, well-posed problems of the sequence fit.
-    """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
-    sparse = sp.issparse(h)
-    h = h.tocsc() if sparse else np.asarray(h, float)
-    n = len(g)
-    x = np.clip(np.zeros(n) if x0 is None else np.asarray(x0, float), lower, upper)
-    at_lo = np.zeros(n, bool)
-    at_hi = np.zeros(n, bool)
-    for _ in range(max_rounds):
-        free = ~(at_lo | at_hi)
-        x[at_lo], x[at_hi] = lower[at_lo], upper[at_hi]
-        if free.any():
-            fixed = ~free
-            rhs = g[free] - (h[free][:, fixed] @ x[fixed] if fixed.any() else 0.0)
-            if sparse:
-                hff = h[free][:, free]
-                x[free] = spla.splu(hff.tocsc()).solve(np.asarray(rhs).ravel())
-            else:
-                x[free] = np.linalg.solve(h[np.ix_(free, free)], rhs)
-        lo_v, hi_v = free & (x < lower), free & (x > upper)
-        grad = h @ x - g
-        release = (at_lo & (grad < 0)) | (at_hi & (grad > 0))
-        if not (lo_v.any() or hi_v.any() or release.any()):
-            break
-        at_lo |= lo_v
-        at_hi |= hi_v
-        at_lo &= ~release
-        at_hi &= ~release
-    return np.clip(x, lower, upper)
 
 
 def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessTerm,

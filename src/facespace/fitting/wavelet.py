@@ -49,6 +49,7 @@ from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform, similarity_from_points
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .correspondences import ScanSurface
+from .qp import box_qp3
 from .static import (FitOptions, FitResult, align_to_reference, fit_multilinear_to_scan,
                      prepare_surface, rigid_plane_step)
 
@@ -217,92 +218,6 @@ class WaveletObjective:
 
 
 # -- the small per-coefficient problems -------------------------------------------------------
-_PATTERNS = np.array(np.meshgrid(*[np.arange(3)] * 3, indexing="ij")).reshape(3, -1).T
-
-
-def _solve_sym3(h: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Batched solve of symmetric 3 × 3 systems by the adjugate (no LAPACK call overhead)."""
-    a, b, c = h[:, 0, 0], h[:, 0, 1], h[:, 0, 2]
-    d, e, f = h[:, 1, 1], h[:, 1, 2], h[:, 2, 2]
-    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
-    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * A + b * B + c * C
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-    x0 = (A * g[:, 0] + B * g[:, 1] + C * g[:, 2]) / det
-    x1 = (B * g[:, 0] + D * g[:, 1] + E * g[:, 2]) / det
-    x2 = (C * g[:, 0] + E * g[:, 1] + F * g[:, 2]) / det
-    return np.stack([x0, x1, x2], 1)
-
-
-def _box_qp_enumerate(h, g, lo, hi):
-    """All 27 free / lower / upper patterns of 3 variables at once: each pattern's reduced
-    system is the full one with the fixed rows and columns replaced by the identity; the best
-    feasible candidate wins."""
-    free = (_PATTERNS == 0).astype(float)                            # (P, 3)
-    xc = np.where(_PATTERNS[:, None, :] == 1, lo[None], np.where(
-        _PATTERNS[:, None, :] == 2, hi[None], 0.0))                  # (P, k, 3)
-    ff = free[:, :, None] * free[:, None, :]
-    m = h[None] * ff[:, None] + np.eye(3)[None, None] * (1 - free)[:, None, :, None]
-    rhs = free[:, None, :] * (g[None] - (h[None] @ xc[..., None])[..., 0]) + xc
-    p, k = xc.shape[:2]
-    x = _solve_sym3(m.reshape(p * k, 3, 3), rhs.reshape(p * k, 3)).reshape(p, k, 3)
-    ok = np.all((x >= lo[None] - 1e-9) & (x <= hi[None] + 1e-9), axis=2)
-    f = 0.5 * ((h[None] @ x[..., None])[..., 0] * x).sum(2) - (g[None] * x).sum(2)
-    f = np.where(ok, f, np.inf)
-    return x[np.argmin(f, axis=0), np.arange(k)]
-
-
-def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-            x0: np.ndarray | None = None, sweeps: int = 6) -> np.ndarray:
-    """Minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of small problems.
-
-    ``h`` (k, 3, 3) positive semi-definite, ``g``, ``lo``, ``hi`` (k, 3). Problems whose
-    unconstrained minimiser lies in the box are done, then those settled by one active-set
-    step (violated variables fixed at their bounds, KKT conditions checked). The rest are solved
-    exactly by enumerating every pattern of free / lower / upper variables (the optimum is one
-    of the candidates, and every candidate is feasible) — or, given a feasible start ``x0``,
-    by ``sweeps`` of projected coordinate descent from it, which never increases the objective
-    (the fast path of the fits).
-    """
-    k, d = g.shape
-    if d != 3:
-        raise ValueError("box_qp3 solves problems of 3 variables")
-    h = h + np.eye(d) * (1e-12 + 1e-9 * np.trace(h, axis1=1, axis2=2))[:, None, None]
-    x = _solve_sym3(h, g)
-    bad = np.flatnonzero(((x < lo - 1e-12) | (x > hi + 1e-12)).any(1))
-    if len(bad):
-        # one active-set step (fix the violated variables at their bounds), then KKT check
-        hb, gb, lb, ub, xb = h[bad], g[bad], lo[bad], hi[bad], x[bad]
-        at_lo, at_hi = xb < lb, xb > ub
-        x1 = _masked_solve(hb, gb, lb, ub, at_lo, at_hi)
-        grad = (hb @ x1[..., None])[..., 0] - gb
-        ok = (np.all((x1 >= lb - 1e-9) & (x1 <= ub + 1e-9), axis=1)
-              & ~np.any((at_lo & (grad < -1e-9)) | (at_hi & (grad > 1e-9)), axis=1))
-        x[bad[ok]] = x1[ok]
-        rest = bad[~ok]
-        if len(rest) and x0 is None:
-            x[rest] = _box_qp_enumerate(h[rest], g[rest], lo[rest], hi[rest])
-        elif len(rest):
-            hr, gr, lr, ur = h[rest], g[rest], lo[rest], hi[rest]
-            xr = np.clip(x0[rest], lr, ur)
-            diag = np.maximum(np.diagonal(hr, axis1=1, axis2=2), 1e-300)
-            for _ in range(sweeps):
-                for i in range(3):
-                    r = gr[:, i] - (hr[:, i] * xr).sum(1) + hr[:, i, i] * xr[:, i]
-                    xr[:, i] = np.clip(r / diag[:, i], lr[:, i], ur[:, i])
-            x[rest] = xr
-    return x
-
-
-def _masked_solve(h, g, lo, hi, at_lo, at_hi):
-    """Minimiser with the variables of ``at_lo`` / ``at_hi`` fixed at their bounds."""
-    xc = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
-    free = (~(at_lo | at_hi)).astype(float)
-    m = h * (free[:, :, None] * free[:, None, :]) + np.eye(3)[None] * (1 - free)[:, :, None]
-    rhs = free * (g - (h @ xc[..., None])[..., 0]) + xc
-    return _solve_sym3(m, rhs)
-
-
 class _MultilinearState:
     """Per-coefficient parameters of a :class:`MultilinearWaveletModel` fit."""
 

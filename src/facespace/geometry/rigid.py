@@ -60,13 +60,70 @@ def rotation_matrix(axis_angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
 
 
+def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None,
+           scale: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares rotation, translation and (optionally) scale, for one or many point sets.
+
+    Minimises ``Σ_k w_k ‖s R p_k + t − q_k‖²`` over rotations ``R`` (reflections excluded),
+    translations ``t`` and, with ``scale=True``, a uniform scale ``s > 0``: Kabsch's (1976)
+    SVD solution with Umeyama's (1991) reflection correction and scale, "Least-squares
+    estimation of transformation parameters between two point patterns", IEEE TPAMI 13(4),
+    eqs. 38–42. No degeneracy checks (see :func:`similarity_from_points`).
+
+    Parameters
+    ----------
+    source : ndarray, shape (..., k, 3)
+        Points ``p``; leading axes are a batch of independent problems.
+    target : ndarray, shape (..., k, 3)
+        Points ``q``, broadcast against ``source`` (e.g. one ``(k, 3)`` set for a batch).
+    weights : ndarray, shape (..., k), optional
+        Non-negative weights, broadcast likewise; default all equal.
+    scale : bool
+        Estimate ``s`` (a similarity); otherwise ``s = 1`` (a rigid motion).
+
+    Returns
+    -------
+    rotation : ndarray, shape (..., 3, 3)
+    translation : ndarray, shape (..., 3)
+    scale : ndarray, shape (...)
+        With ``target ≈ scale · source @ rotation.T + translation``.
+    """
+    src = np.asarray(source, float)
+    dst = np.asarray(target, float)
+    shape = np.broadcast_shapes(src.shape, dst.shape)
+    src, dst = np.broadcast_to(src, shape), np.broadcast_to(dst, shape)
+    if weights is None:
+        w = np.full(shape[:-1], 1.0 / shape[-2])
+    else:
+        w = np.broadcast_to(np.asarray(weights, float), shape[:-1])
+        w = w / w.sum(-1, keepdims=True)
+    mu_s = (w[..., None, :] @ src)[..., 0, :]
+    mu_d = (w[..., None, :] @ dst)[..., 0, :]
+    s0, d0 = src - mu_s[..., None, :], dst - mu_d[..., None, :]
+    cov = np.swapaxes(d0 * w[..., None], -1, -2) @ s0
+    u, sv, vt = np.linalg.svd(cov)
+    d = np.where(np.linalg.det(u) * np.linalg.det(vt) < 0, -1.0, 1.0)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    r = u @ vt
+    if scale:
+        var_s = (w * (s0 * s0).sum(-1)).sum(-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c = (sv[..., 0] + sv[..., 1] + d * sv[..., 2]) / var_s
+    else:
+        c = np.ones(shape[:-2])
+    t = mu_d - ((c[..., None, None] * r) @ mu_s[..., None])[..., 0]
+    return r, t, c
+
+
 def similarity_from_points(source: np.ndarray, target: np.ndarray, scale: bool = True,
                            weights: np.ndarray | None = None) -> RigidTransform:
     """Least-squares similarity (or rigid) transform mapping ``source`` onto ``target``.
 
     Umeyama (1991), "Least-squares estimation of transformation parameters between two point
-    patterns", with the reflection correction. (The author's tools instead use an RMS-radius
-    scale and the polar factor of a least-squares linear map, which is not optimal.)
+    patterns", with the reflection correction (:func:`kabsch`), after checks for degenerate
+    point sets. (The author's tools instead use an RMS-radius scale and the polar factor of a
+    least-squares linear map, which is not optimal.)
 
     Parameters
     ----------
@@ -74,6 +131,11 @@ def similarity_from_points(source: np.ndarray, target: np.ndarray, scale: bool =
     scale : bool
         Estimate a uniform scale (similarity) or not (rigid).
     weights : ndarray, shape (k,), optional
+
+    Returns
+    -------
+    RigidTransform
+        With ``transform.apply(source) ≈ target``.
     """
     src, dst = np.asarray(source, float), np.asarray(target, float)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
@@ -82,21 +144,14 @@ def similarity_from_points(source: np.ndarray, target: np.ndarray, scale: bool =
         raise FacespaceError(f"alignment needs at least 3 point pairs, got {len(src)}")
     w = np.ones(len(src)) if weights is None else np.asarray(weights, float)
     w = w / w.sum()
-    mu_s, mu_d = w @ src, w @ dst
-    s0, d0 = src - mu_s, dst - mu_d
-    cov = (d0 * w[:, None]).T @ s0
-    u, sv, vt = np.linalg.svd(cov)
-    d = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        d[2] = -1
-    r = u @ np.diag(d) @ vt
+    s0 = src - w @ src
     var_s = float((w * (s0 ** 2).sum(1)).sum())
     if var_s < 1e-12:
         raise FacespaceError("alignment points are degenerate (all at one place)")
     if np.linalg.matrix_rank(s0, tol=1e-6 * np.sqrt(var_s)) < 2:
         raise FacespaceError("alignment points are collinear")
-    c = float((sv * d).sum() / var_s) if scale else 1.0
-    return RigidTransform(r, mu_d - c * r @ mu_s, c)
+    r, t, c = kabsch(src, dst, weights, scale)
+    return RigidTransform(r, t, float(c))
 
 
 @dataclass

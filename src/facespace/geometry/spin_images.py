@@ -27,7 +27,7 @@ from scipy.spatial.distance import cdist
 
 from ..errors import FacespaceError
 from .mesh import triangle_normals, vertex_normals
-from .rigid import RigidTransform, icp_point_to_plane, similarity_from_points
+from .rigid import RigidTransform, icp_point_to_plane, kabsch, similarity_from_points
 
 __all__ = ["spin_image_shape", "spin_images", "match_spin_images", "ransac_rigid",
            "align_by_spin_images"]
@@ -246,17 +246,6 @@ def match_spin_images(source_images: np.ndarray, target_images: np.ndarray,
 
 
 # -- RANSAC --------------------------------------------------------------------------------------
-def _kabsch_batch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid fits of many small point sets at once: (h, s, 3) -> R (h, 3, 3), t (h, 3)."""
-    ms, md = src.mean(1), dst.mean(1)
-    cov = np.einsum("hsi,hsj->hij", dst - md[:, None], src - ms[:, None])
-    u, _, vt = np.linalg.svd(cov)
-    flip = np.sign(np.linalg.det(u @ vt))
-    u = u * np.stack([np.ones_like(flip), np.ones_like(flip), flip], -1)[:, None, :]
-    r = u @ vt
-    return r, md - np.einsum("hij,hj->hi", r, ms)
-
-
 def _consistent_samples(src: np.ndarray, dst: np.ndarray, draws: np.ndarray,
                         tolerance_mm: float, min_spread_mm: float) -> np.ndarray:
     """Rows of ``draws`` (h, s) whose pairwise distances agree (rigid-motion invariant)."""
@@ -300,7 +289,7 @@ def _best_hypothesis(src: np.ndarray, dst: np.ndarray, samples: np.ndarray, inli
     tau2 = inlier_mm ** 2
     for start in range(0, len(samples), chunk):
         s = samples[start:start + chunk]
-        r, t = _kabsch_batch(src[s], dst[s])
+        r, t, _ = kabsch(src[s], dst[s])
         res = src[None] @ r.transpose(0, 2, 1) + (t[:, None, :] - dst[None])   # (h, c, 3)
         cost = np.minimum((res * res).sum(2), tau2).sum(1)
         k = int(np.argmin(cost))

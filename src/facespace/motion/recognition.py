@@ -31,6 +31,7 @@ import numpy as np
 from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
+from ..geometry.rigid import kabsch
 from ..models.multilinear import MultilinearModel
 
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
@@ -62,22 +63,6 @@ def landmarks_from_vertices(template: Template, vertices: np.ndarray,
         raise FacespaceError(f"faces must be (..., {template.n_vertices}, 3) in template "
                              f"topology, got {v.shape}")
     return v[..., template.landmark_indices(default_landmarks() if names is None else names), :]
-
-
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched rigid Procrustes: rotations (N, 3, 3) and translations (N, 3) with
-    ``src[i] @ R[i].T + t[i] ≈ dst[i]`` in least squares; ``src`` (N, K, 3), ``dst`` (N, K, 3)
-    or (K, 3). Reflections are excluded (Umeyama 1991)."""
-    dst = np.broadcast_to(dst, src.shape)
-    ms, md = src.mean(1, keepdims=True), dst.mean(1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", dst - md, src - ms)
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u @ vt))
-    u = u.copy()
-    u[:, :, 2] *= d[:, None]
-    r = u @ vt
-    t = md[:, 0] - np.einsum("nij,nj->ni", r, ms[:, 0])
-    return r, t
 
 
 def _apply(r: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -260,12 +245,12 @@ class LandmarkExpressionClassifier:
         """Aligned features (N, L, 3): positions, or displacements from the neutral."""
         a = self._alignment_index
         if not self.relative_to_neutral:
-            r, t = _kabsch(landmarks[:, a], self.reference_[a])
+            r, t, _ = kabsch(landmarks[:, a], self.reference_[a])
             return _apply(r, t, landmarks)
         # expression onto the subject's own neutral, then the displacement into the mean frame
-        re, te = _kabsch(landmarks[:, a], neutral[:, a])
+        re, te, _ = kabsch(landmarks[:, a], neutral[:, a])
         disp = _apply(re, te, landmarks) - neutral
-        rn, _ = _kabsch(neutral[:, a], self.reference_[a])
+        rn, _, _ = kabsch(neutral[:, a], self.reference_[a])
         return np.einsum("nij,nkj->nki", rn, disp)
 
     def features(self, landmarks: np.ndarray, neutral_landmarks: np.ndarray | None = None
@@ -353,7 +338,7 @@ def _procrustes_mean(x: np.ndarray, a: np.ndarray, iterations: int = 5) -> np.nd
     """Generalised Procrustes mean (L, 3) of configurations (N, L, 3), rigid, on subset ``a``."""
     ref = x[0]
     for _ in range(iterations):
-        r, t = _kabsch(x[:, a], ref[a])
+        r, t, _ = kabsch(x[:, a], ref[a])
         ref = _apply(r, t, x).mean(0)
     return ref
 
