@@ -20,7 +20,7 @@ from ..geometry.rigid import RigidTransform
 from ..io.landmarks import read_landmarks
 from ..io.meshes import read_mesh
 from ..io.sequences import frame_stem, read_registration, read_sequence_meta, rigid_from_matrix
-from ..landmarks.tracking import landmark_errors
+from ..landmarks.evaluation import landmark_errors
 
 SUCCESS_MM = 1.5
 LANDMARK_SUCCESS_MM = 5.0

@@ -27,9 +27,9 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform
-from .npzfile import read_versioned, write_versioned
 from .landmarks import read_landmarks
 from .meshes import read_mesh
+from .npzfile import read_versioned, write_versioned
 
 REGISTRATION_FORMAT = "facespace-sequence-registration"
 REGISTRATION_VERSION = 1

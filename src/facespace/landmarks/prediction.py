@@ -15,8 +15,9 @@ from ..io.atomic import write_json
 from ..io.landmarks import read_landmarks, write_landmarks
 from ..io.meshes import read_mesh
 from ..io.sequences import read_sequence_meta
+from .evaluation import landmark_errors
 from .model import LandmarkModel
-from .tracking import LandmarkTrack, landmark_errors, track_sequence_landmarks
+from .tracking import LandmarkTrack, track_sequence_landmarks
 
 
 def train_landmark_model(database: FaceDatabase | str | os.PathLike, **options) -> LandmarkModel:

@@ -44,11 +44,7 @@ the previous frame, so it follows fast expression changes), and
   the crop boundary under the chin).
 
 The graph, the potentials' form and the (loopy, exact on trees) max-product propagation are
-unchanged. Measured with a model trained on ``synthesize_population(40, 4, seed=3)`` on 30
-sequences (5 unseen identities × 6 expressions, 60 frames each, DI3D-like scans): median
-error 2.61 → 1.23 mm, success (all 18 landmarks within 5 mm) 17 → 94 % (the fitted PDM
-landmarks alone: 1.16 mm, 98 %); chin 3.98 → 1.81 mm, mouth corners 3.5 → 1.5-1.8 mm, outer
-brows 4.7 → 2.0 mm (medians); about 12 s CPU per 100 frames (10.7 s without the prior).
+unchanged (measurements: BENCHMARKS.md, faces in motion).
 
 Node potentials use the Gaussian's Mahalanobis distance truncated at ``max_mahalanobis`` (robust
 to a descriptor that differs on scans from the registered training faces). All potentials are
@@ -60,21 +56,26 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .._threads import single_threaded
 from ..errors import FacespaceError
-from ..geometry.curvature import curvature_descriptors
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import RigidTransform, icp_point_to_plane
+from .alignment import align_first_frame
 from .bp import BPResult, max_product_bp
+from .labels import (
+    first_frame_labels,
+    frame_potentials,
+    patch_descriptors,
+    sphere_labels,
+    union_sphere_labels,
+)
 from .model import LandmarkModel
-
-__all__ = ["LandmarkTrack", "track_sequence_landmarks", "predict_sequence_landmarks",
-           "landmark_errors"]
+from .shape_prior import ModelFrameTree, PDMState, fit_shape_prior
 
 Frame = tuple[np.ndarray, np.ndarray]
 
@@ -139,267 +140,6 @@ def _check_frame(f: int, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
     if t.min() < 0 or t.max() >= len(v):
         raise FacespaceError(f"frame {f}: triangle index out of range")
     return v, t.astype(np.int64)
-
-
-def _patch_descriptors(v: np.ndarray, t: np.ndarray, tree: cKDTree, centres: np.ndarray,
-                       reach_mm: float, smoothing_mm: float) -> np.ndarray:
-    """Curvature descriptors (m, 3) of the vertices within ``reach_mm`` of any centre.
-
-    Computed on the sub-mesh within ``reach_mm + smoothing_mm + 3`` mm, so that each needed
-    vertex's smoothing ball and one-ring are complete; other rows are NaN.
-    """
-    out = np.full((len(v), 3), np.nan)
-    margin = reach_mm + smoothing_mm + 3.0
-    near = tree.query_ball_point(centres, margin)
-    keep = np.zeros(len(v), bool)
-    for ids in near:
-        keep[ids] = True
-    tri = t[keep[t].all(1)]
-    if len(tri) == 0:
-        return out
-    used = np.unique(tri)
-    remap = -np.ones(len(v), np.int64)
-    remap[used] = np.arange(len(used))
-    out[used] = curvature_descriptors(v[used], remap[tri], smoothing_mm)
-    return out
-
-
-def _subsample(ids: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
-    if len(ids) <= k:
-        return ids
-    return np.sort(rng.choice(ids, k, replace=False))
-
-
-def _first_labels(model: LandmarkModel, j: int, prior: np.ndarray, tree: cKDTree,
-                  desc: np.ndarray, search_radius_mm: float, prior_radius_mm: float,
-                  min_labels: int, max_labels: int, rng: np.random.Generator) -> np.ndarray:
-    """Thesis Fig. 4.4, first frame: descriptor within one σ of node ``j``'s Gaussian.
-
-    Candidates lie within ``search_radius_mm`` of the aligned mean landmark ``prior``; when
-    fewer than ``min_labels`` are within one σ, the ``min_labels`` best are taken. The vertices
-    within ``prior_radius_mm`` of ``prior`` are always added (a landmark whose descriptor on
-    scans differs from the training faces keeps its true position among the labels). At most
-    ``max_labels`` are kept (random subsample).
-    """
-    ids = np.asarray(tree.query_ball_point(prior, search_radius_mm), np.int64)
-    if len(ids) == 0:
-        ids = np.atleast_1d(tree.query(prior, k=min(min_labels, tree.n))[1]).astype(np.int64)
-    maha = model.descriptor_mahalanobis(j, desc[ids])
-    inside = ids[maha <= 1.0]
-    if len(inside) < min_labels:
-        order = np.argsort(maha, kind="stable")
-        inside = ids[order[:min(min_labels, len(ids))]]
-    if prior_radius_mm > 0:
-        near = np.linalg.norm(tree.data[ids] - prior, axis=1) <= prior_radius_mm
-        inside = np.union1d(inside, ids[near & np.isfinite(maha)])
-    return _subsample(np.sort(inside), max_labels, rng)
-
-
-def _sphere_labels(centre: np.ndarray, tree: cKDTree, radius_mm: float,
-                   max_labels: int) -> np.ndarray:
-    """Thesis Fig. 4.4, later frames: all vertices within ``radius_mm`` of the centre."""
-    ids = np.asarray(tree.query_ball_point(centre, radius_mm), np.int64)
-    if len(ids) == 0:                 # a hole: the nearest few vertices instead
-        ids = np.atleast_1d(tree.query(centre, k=min(8, tree.n))[1]).astype(np.int64)
-    if len(ids) > max_labels:         # keep the ones nearest to the centre
-        d = np.linalg.norm(tree.data[ids] - centre, axis=1)
-        ids = ids[np.argsort(d, kind="stable")[:max_labels]]
-    return np.sort(ids)
-
-
-def _align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: cKDTree,
-                       model: LandmarkModel, face_src: np.ndarray,
-                       initial_pose: RigidTransform | None, seed: int, icp_iterations: int,
-                       estimate_scale: bool) -> RigidTransform:
-    """Model → scan pose of the first frame: spin images + RANSAC, then ICP (thesis Fig. 4.3).
-
-    ICP moves the whole (subsampled) mean face onto the scan, trimmed; the rigid motion first,
-    then, optionally, with a uniform scale as well (the scale is unstable far from the optimum).
-    """
-    if initial_pose is not None:
-        to_model = initial_pose
-    else:
-        from ..geometry.spin_images import align_by_spin_images
-        try:
-            to_model = align_by_spin_images(v, t, model.mean_face, model.triangles, seed=seed)
-        except FacespaceError as e:
-            raise FacespaceError(f"frame 0: the initial alignment by spin images failed "
-                                 f"({e.problem})") from None
-    to_scan = to_model.inverse()
-    if icp_iterations > 0:
-        try:
-            to_scan = icp_point_to_plane(face_src, v, normals, init=to_scan,
-                                         max_iterations=icp_iterations, trim=0.8,
-                                         max_distance=10.0, tree=tree).transform
-            if estimate_scale:
-                to_scan = icp_point_to_plane(face_src, v, normals, init=to_scan,
-                                             max_iterations=icp_iterations, trim=0.8,
-                                             max_distance=5.0, tree=tree,
-                                             estimate_scale=True).transform
-        except FacespaceError:
-            raise FacespaceError("frame 0: the initial alignment failed (ICP found no overlap "
-                                 "with the mean face)") from None
-    return to_scan
-
-
-def _rotation_from_vector(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of the axis-angle vector ``w`` (rad), Rodrigues' formula."""
-    a = float(np.linalg.norm(w))
-    if a < 1e-12:
-        return np.eye(3)
-    k = w / a
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(a) * kx + (1.0 - np.cos(a)) * kx @ kx
-
-
-@dataclass
-class _PDMState:
-    """A point-distribution-model fit: coefficients and a rigid correction ``x -> R x + t``."""
-
-    coef: np.ndarray
-    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-
-class _ModelFrameTree:
-    """The scan's kd-tree seen from the model frame (no second tree per frame): ``data`` are
-    the scan vertices in the model frame, queries are mapped to the scan frame."""
-
-    def __init__(self, tree: cKDTree, model_points: np.ndarray, to_scan: RigidTransform):
-        self.tree, self.data, self.to_scan = tree, model_points, to_scan
-
-    def query(self, x: np.ndarray, distance_upper_bound: float = np.inf):
-        s = float(self.to_scan.scale)
-        d, idx = self.tree.query(self.to_scan.apply(x), distance_upper_bound=s *
-                                 distance_upper_bound)
-        return d / s, idx
-
-
-def _fit_pdm(model: LandmarkModel, tree: "cKDTree | _ModelFrameTree", normals: np.ndarray,
-             state: _PDMState,
-             iterations: int, noise_mm: float, max_points: int = 1000,
-             max_distance_mm: float = 6.0, trim: float = 0.85, point_weight: float = 0.3
-             ) -> np.ndarray:
-    """Fit the model's PDM to a scan (in the model frame) and return its landmarks, (L, 3) mm.
-
-    Regularised Gauss-Newton ICP over the PCA coefficients ``c`` and a small rigid correction
-    ``(R, t)`` of the shape ``x(c) = R (μ + B c) + t``: each iteration matches every PDM
-    vertex to its closest scan vertex (matches beyond ``max_distance_mm`` and the worst
-    ``1 − trim`` are dropped) and minimises
-
-    .. math:: \\sum_i [n_i·(x_i − q_i)]² + w_p |x_i − q_i|²\\big/ σ_n² + \\sum_k c_k² / s_k²
-
-    (point-to-plane plus ``point_weight`` × point-to-point, Gaussian prior of the PCA with
-    standard deviations ``s_k``, noise ``σ_n = noise_mm``), linearised in ``δc``, a rotation
-    vector and ``δt``. ``state`` is updated in place (warm start for the next frame).
-
-    Parameters
-    ----------
-    tree : cKDTree
-        Over the scan vertices in the model frame (mm).
-    normals : ndarray, shape (m, 3)
-        Unit scan normals in the model frame.
-    max_points : int
-        The fit uses the landmarks and an even subsample of the other PDM vertices, at most
-        this many in all.
-    """
-    sd = model.pdm_sdev
-    n_c, n_lm = len(sd), model.n_landmarks
-    key = ("pdm_fit", int(max_points))
-    if key not in model._cache:                      # basis as (k', 3, c), contiguous
-        k = len(model.pdm_vertices)
-        step = max(1, int(np.ceil((k - n_lm) / max(1, max_points - n_lm))))
-        rows = np.concatenate([np.arange(n_lm), np.arange(n_lm, k, step)])
-        model._cache[key] = (model.pdm_mean[rows].copy(),
-                             np.ascontiguousarray(model.pdm_basis[:, rows].transpose(1, 2, 0)))
-    mu, bt = model._cache[key]
-    prior = np.concatenate([1.0 / sd ** 2, np.full(6, 1e-6)])
-    pts = tree.data
-    sw = np.sqrt(point_weight)
-    for _ in range(max(0, iterations)):
-        shape = mu + bt @ state.coef
-        x = shape @ state.rotation.T + state.translation
-        d, idx = tree.query(x, distance_upper_bound=max_distance_mm)
-        ok = np.isfinite(d)
-        if ok.sum() < max(20, n_c):
-            break
-        ok &= d <= np.quantile(d[ok], trim)
-        q, n, xo = pts[idx[ok]], normals[idx[ok]], x[ok]
-        m = len(xo)
-        # Jacobian of x_i, rotated back by Rᵀ (lengths and dot products unchanged):
-        # (m, 3, n_c + 6) = [B_i, Rᵀ(−[x_i]×), Rᵀ]
-        rt = state.rotation.T
-        rig = np.zeros((m, 3, 6))
-        rig[:, 0, 1], rig[:, 0, 2], rig[:, 1, 2] = xo[:, 2], -xo[:, 1], xo[:, 0]
-        rig[:, 1, 0], rig[:, 2, 0], rig[:, 2, 1] = -xo[:, 2], xo[:, 1], -xo[:, 0]
-        rig[:, :, 3:] = np.eye(3)
-        rig = np.einsum("ij,mjk->mik", rt, rig)
-        jac = np.concatenate([bt[ok], rig], axis=2)
-        res = (q - xo) @ state.rotation                                 # Rᵀ (q − x), (m, 3)
-        nr = n @ state.rotation                                         # Rᵀ n
-        # stacked rows: point-to-plane (m) and weighted point-to-point (3 m)
-        rows = np.concatenate([(nr[:, :, None] * jac).sum(1), sw * jac.reshape(-1, n_c + 6)])
-        rhs_v = np.concatenate([(nr * res).sum(1), sw * res.reshape(-1)])
-        lhs = rows.T @ rows / noise_mm ** 2
-        rhs = rows.T @ rhs_v / noise_mm ** 2
-        lhs[np.diag_indices_from(lhs)] += prior
-        rhs[:n_c] -= prior[:n_c] * state.coef
-        step = np.linalg.solve(lhs, rhs)
-        state.coef = state.coef + step[:n_c]
-        rot = _rotation_from_vector(step[n_c:n_c + 3])
-        state.rotation = rot @ state.rotation
-        state.translation = rot @ state.translation + step[n_c + 3:]
-        if np.abs(step[n_c:]).max() < 1e-3 and np.abs(step[:n_c]).max() < 1e-2:
-            break
-    lm = mu[:n_lm] + bt[:n_lm] @ state.coef
-    return lm @ state.rotation.T + state.translation
-
-
-def _union_sphere_labels(centres: Sequence[np.ndarray], tree: cKDTree, radius_mm: float,
-                         max_labels: int) -> np.ndarray:
-    """All vertices within ``radius_mm`` of any of the centres (each (3,)), at most
-    ``max_labels`` (those nearest to their closest centre are kept)."""
-    if len(centres) == 1:
-        return _sphere_labels(centres[0], tree, radius_mm, max_labels)
-    c = np.stack(centres)
-    ids = np.unique(np.concatenate([np.asarray(tree.query_ball_point(x, radius_mm), np.int64)
-                                    for x in c]))
-    if len(ids) == 0:
-        return _sphere_labels(c[0], tree, radius_mm, max_labels)
-    if len(ids) > max_labels:
-        d = np.linalg.norm(tree.data[ids, None] - c[None], axis=2).min(1)
-        ids = ids[np.argsort(d, kind="stable")[:max_labels]]
-    return np.sort(ids)
-
-
-def _frame_potentials(model: LandmarkModel, labels: list[np.ndarray], pos_model: np.ndarray,
-                      desc: np.ndarray, max_mahalanobis: float,
-                      prior: np.ndarray | None = None, prior_sigma_mm: float = 2.0,
-                      max_prior_mahalanobis: float = 4.0, conditional_edges: bool = False
-                      ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Unary (node) and pairwise (spatial edge) log-potentials of one frame.
-
-    The node term is the Gaussian's ``−½ m²`` with the Mahalanobis distance ``m`` truncated at
-    ``max_mahalanobis`` (a robust potential: one landmark's unusual descriptor cannot outweigh
-    the whole graph); vertices without a descriptor get the truncated value. With a shape
-    ``prior`` (L, 3) (the fitted PDM's landmarks, model frame, mm) each node also gets
-    ``−½ min(|x − p_j|² / σ², max_prior_mahalanobis²)``, ``σ = prior_sigma_mm``; with
-    ``conditional_edges`` the edge Gaussians are centred on the prior's edge vectors
-    ``p_b − p_a`` instead of the population means (the learned covariances are kept).
-    """
-    unary = []
-    for j, ids in enumerate(labels):
-        m = np.minimum(model.descriptor_mahalanobis(j, desc[ids]), max_mahalanobis)
-        u = -0.5 * m * m
-        if prior is not None:
-            d2 = ((pos_model[ids] - prior[j]) ** 2).sum(1) / prior_sigma_mm ** 2
-            u = u - 0.5 * np.minimum(d2, max_prior_mahalanobis ** 2)
-        unary.append(u)
-    pts = [pos_model[ids] for ids in labels]
-    cond = conditional_edges and prior is not None
-    pair = [model.edge_log_potential(k, pts[a], pts[b], prior[b] - prior[a] if cond else None)
-            for k, (a, b) in enumerate(model.edges)]
-    return unary, pair
 
 
 @single_threaded
@@ -521,7 +261,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     prev_model = None                              # previous prediction, model frame
     reference = None                               # frame 0's rigid part, model frame
     use_pdm = bool(shape_prior and model.has_pdm)
-    pdm_state = _PDMState(np.zeros(len(model.pdm_sdev))) if use_pdm else None
+    pdm_state = PDMState(np.zeros(len(model.pdm_sdev))) if use_pdm else None
     priors: list[np.ndarray] = []                  # fitted PDM landmarks, scan frame
     prior_gap = np.zeros((n_frames, n_lm))         # their distance to the scan, mm
     for f, frame in enumerate(frames):
@@ -531,7 +271,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         normals = vertex_normals(v, t)
         try:
             if f == 0:
-                to_scan = _align_first_frame(v, t, normals, tree, model, face_src,
+                to_scan = align_first_frame(v, t, normals, tree, model, face_src,
                                              initial_pose, seed, icp_iterations,
                                              estimate_scale)
             elif frame_icp_iterations > 0:
@@ -549,7 +289,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         prior = None
         if use_pdm:
             tp = time.perf_counter()
-            prior = _fit_pdm(model, _ModelFrameTree(tree, pos_model, to_scan),
+            prior = fit_shape_prior(model, ModelFrameTree(tree, pos_model, to_scan),
                              to_model.apply_vectors(normals), pdm_state,
                              pdm_first_iterations if f == 0 else pdm_iterations, pdm_noise_mm,
                              pdm_points)
@@ -560,7 +300,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
 
         def solve(labels: list[np.ndarray], desc: np.ndarray, pos_model: np.ndarray):
             ta = time.perf_counter()
-            unary, pair = _frame_potentials(model, labels, pos_model, desc, max_mahalanobis,
+            unary, pair = frame_potentials(model, labels, pos_model, desc, max_mahalanobis,
                                             prior, prior_sigma_mm, max_prior_mahalanobis,
                                             conditional_edges)
             tb = time.perf_counter()
@@ -574,16 +314,16 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         # -- label sets and per-frame belief propagation (no temporal edges) ----------------
         if f == 0:
             centres = to_scan.apply(model.mean_landmarks if prior is None else prior)
-            desc = _patch_descriptors(v, t, tree, centres, search_radius_mm + radius_mm,
+            desc = patch_descriptors(v, t, tree, centres, search_radius_mm + radius_mm,
                                       model.smoothing_mm)      # (+ the refinement's spheres)
-            labels = [_first_labels(model, j, centres[j], tree, desc, search_radius_mm,
+            labels = [first_frame_labels(model, j, centres[j], tree, desc, search_radius_mm,
                                     prior_radius_mm, min_labels, max_labels, rng)
                       for j in range(n_lm)]
             secs["labels"] += time.perf_counter() - t1
             unary, pair, res = solve(labels, desc, pos_model)
             if refine_first_frame:
                 centres = np.stack([v[labels[j][res.labels[j]]] for j in range(n_lm)])
-                labels = [_sphere_labels(centres[j], tree, radius_mm, max_labels_per_frame)
+                labels = [sphere_labels(centres[j], tree, radius_mm, max_labels_per_frame)
                           for j in range(n_lm)]
                 unary, pair, res = solve(labels, desc, pos_model)
             # later frames are aligned to this frame's rigid part (same person: no bias from
@@ -599,8 +339,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                 far = np.linalg.norm(pc - centres, axis=1) > 0.5
                 sets = [[centres[j], pc[j]] if far[j] else [centres[j]] for j in range(n_lm)]
                 centres = np.concatenate([centres, pc[far]])
-            desc = _patch_descriptors(v, t, tree, centres, radius_mm, model.smoothing_mm)
-            labels = [_union_sphere_labels(sets[j], tree, radius_mm, max_labels_per_frame)
+            desc = patch_descriptors(v, t, tree, centres, radius_mm, model.smoothing_mm)
+            labels = [union_sphere_labels(sets[j], tree, radius_mm, max_labels_per_frame)
                       for j in range(n_lm)]
             secs["labels"] += time.perf_counter() - t1
             unary, pair, res = solve(labels, desc, pos_model)
@@ -696,29 +436,4 @@ def predict_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     return track_sequence_landmarks(frames, model, radius_mm, seed, **options).landmarks
 
 
-def landmark_errors(predicted: Mapping[str, np.ndarray], truth: Mapping[str, np.ndarray],
-                    threshold_mm: float = 5.0) -> dict:
-    """Euclidean errors of predicted landmarks against ground truth, mm.
-
-    Parameters
-    ----------
-    predicted, truth : dict str -> ndarray (3,)
-        Landmark positions in the same frame, mm. Only names in both are compared.
-    threshold_mm : float
-        A frame is a success when every compared landmark is within this distance.
-
-    Returns
-    -------
-    dict
-        ``per_landmark`` (name -> error mm), ``mean``, ``median``, ``max`` (mm), ``success``
-        (bool) and ``missing`` (names of ``truth`` without a prediction).
-    """
-    names = [k for k in truth if k in predicted]
-    if not names:
-        raise FacespaceError("no landmark names in common between prediction and ground truth")
-    err = {k: float(np.linalg.norm(np.asarray(predicted[k], float)
-                                   - np.asarray(truth[k], float))) for k in names}
-    vals = np.array(list(err.values()))
-    return {"per_landmark": err, "mean": float(vals.mean()), "median": float(np.median(vals)),
-            "max": float(vals.max()), "success": bool((vals <= threshold_mm).all()),
-            "missing": [k for k in truth if k not in predicted]}
+__all__ = ["LandmarkTrack", "predict_sequence_landmarks", "track_sequence_landmarks"]
