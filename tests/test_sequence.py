@@ -4,7 +4,8 @@ import pytest
 
 from facespace.errors import FacespaceError
 from facespace.fitting.optimize import minimize_lbfgsb
-from facespace.fitting.sequence import (SequenceDataTerm, SequenceFrame, SequenceObjective,
+from facespace.fitting.energies import Objective
+from facespace.fitting.sequence import (SequenceDataTerm, SequenceFrame,
                                         SequenceOptions, TemporalSmoothnessTerm, arc_length,
                                         block_coordinate_solve, register_sequence,
                                         resample_arc_length)
@@ -23,7 +24,7 @@ def _random_problem(rng, m2=4, m3=3, F=12):
 def test_sequence_energy_gradient_matches_finite_differences(rng, endpoints):
     data, temporal, x = _random_problem(rng)
     temporal.endpoints = endpoints
-    obj = SequenceObjective([data, temporal])
+    obj = Objective([data, temporal])
     f0, g = obj(x)
     eps = 1e-6
     num = np.array([(obj(x + eps * e)[0] - obj(x - eps * e)[0]) / (2 * eps)
@@ -47,7 +48,7 @@ def test_temporal_term_matches_equation_4_5(rng):
 def test_block_coordinate_solve_reaches_the_quasi_newton_optimum(rng):
     data, temporal, x0 = _random_problem(rng, F=30)
     temporal.weight = 1e4           # the stiff chain of the thesis's w_T
-    obj = SequenceObjective([data, temporal])
+    obj = Objective([data, temporal])
     lo, hi = -np.ones_like(x0), np.ones_like(x0)
     xb = block_coordinate_solve(data, temporal, x0, lo, hi, sweeps=6)
     ref = minimize_lbfgsb(obj, x0, (lo, hi), 400, 1e3, 1e-8)

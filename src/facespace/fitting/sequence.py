@@ -251,7 +251,6 @@ def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessT
 
 
 #: the sequence energy is a plain sum of terms over ``x = (w2, w3,1, …, w3,F)``
-SequenceObjective = Objective
 
 
 @dataclass
@@ -433,7 +432,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                     "landmarks"))
             per_frame.append(terms)
         data = SequenceDataTerm.from_terms(per_frame, m2, m3)
-        objective = SequenceObjective([data, temporal])
+        objective = Objective([data, temporal])
         if opt.block_sweeps:
             x = block_coordinate_solve(data, temporal, x, lo, hi, opt.block_sweeps)
         res = minimize_lbfgsb(objective, x, (lo, hi), opt.max_evaluations, opt.factr, opt.pgtol)
@@ -496,11 +495,6 @@ def resample_arc_length(curve: np.ndarray, count: int) -> np.ndarray:
     return np.stack([np.interp(q, s, c[:, j]) for j in range(c.shape[1])], axis=1)
 
 
-def expression_magnitude(curve: np.ndarray, neutral: np.ndarray) -> np.ndarray:
-    """Distance of each expression vector from the neutral expression, (F,)."""
-    return np.linalg.norm(np.asarray(curve, float) - np.asarray(neutral, float), axis=1)
-
-
 __all__ = ["VARIANTS", "SequenceOptions", "SequenceFrame", "SequenceRegistration",
-           "SequenceDataTerm", "TemporalSmoothnessTerm", "SequenceObjective", "register_sequence",
-           "arc_length", "resample_arc_length", "expression_magnitude"]
+           "SequenceDataTerm", "TemporalSmoothnessTerm", "register_sequence",
+           "arc_length", "resample_arc_length"]
