@@ -290,8 +290,8 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
     opt = _options(TemplateFitOptions, {}, "default", options, overrides)
     prepared = prepare_scan(scan)
     lms = landmarks_for(template, landmarks, prepared)
-    v = prepared.surface.vertices
-    return fit_template_to_scan(template, v, prepared.surface.triangles, lms, opt, reference)
+    return fit_template_to_scan(template, None, None, lms, opt, reference,
+                                surface=prepared.surface)
 
 
 def scan_name(scan: Any) -> str | None:

@@ -43,7 +43,8 @@ from ..data.template import Template
 from ..errors import FacespaceError
 from ..geometry.mesh import edges, vertex_normals
 from .correspondences import ScanSurface
-from .static import align_to_reference, validate_scan
+from .evaluation import error_summary
+from .static import align_to_reference, prepare_surface
 
 SOLVERS = ("symmetric", "lu")
 
@@ -302,7 +303,8 @@ class NicpSystem:
 def fit_template_to_scan(template: Template, vertices: np.ndarray,
                          triangles: np.ndarray | None, landmarks: dict[str, np.ndarray],
                          options: TemplateFitOptions | None = None,
-                         reference: np.ndarray | None = None) -> TemplateFitResult:
+                         reference: np.ndarray | None = None,
+                         surface: ScanSurface | None = None) -> TemplateFitResult:
     """Deform the template onto a scan by optimal-step non-rigid ICP (Amberg et al. 2007).
 
     Parameters
@@ -319,6 +321,9 @@ def fit_template_to_scan(template: Template, vertices: np.ndarray,
     reference : ndarray, shape (n, 3), mm, optional
         The starting shape (default: the template's own vertices; e.g. a model's mean face is
         a better start).
+    surface : ScanSurface, optional
+        The scan already prepared (validated, kd-tree, normals); ``vertices`` and
+        ``triangles`` are then ignored.
 
     Returns
     -------
@@ -330,8 +335,7 @@ def fit_template_to_scan(template: Template, vertices: np.ndarray,
     """
     opt = options or TemplateFitOptions()
     t0 = time.perf_counter()
-    v, tri, _ = validate_scan(vertices, triangles)
-    surface = ScanSurface(v, tri)
+    surface, _ = prepare_surface(vertices, triangles, surface)
     ref = template.vertices if reference is None else np.asarray(reference, float)
     pose, _, _ = align_to_reference(ref, template, surface, landmarks)
     src = pose.inverse().apply(ref)                       # template in the scan frame
@@ -367,5 +371,4 @@ def fit_template_to_scan(template: Template, vertices: np.ndarray,
                 break
     dist, _ = surface.tree.query(cur, workers=-1)
     return TemplateFitResult(cur, float(valid.mean()), solves, time.perf_counter() - t0,
-                             {"median": float(np.median(dist)), "mean": float(dist.mean()),
-                              "p90": float(np.quantile(dist, 0.9))})
+                             error_summary(dist))
