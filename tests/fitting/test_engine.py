@@ -1,0 +1,89 @@
+"""The fitting engine: scan preparation from every input type, option presets, dispatch on the
+model, warnings, and alignment — against ground truth."""
+import warnings
+
+import numpy as np
+import pytest
+
+import facespace as fs
+from facespace.fitting.engine import PreparedScan, fit_options, prepare_scan
+
+
+@pytest.fixture(scope="module")
+def world(small_db):
+    model = fs.build_model(small_db, identity_components=6, expression_components=6)
+    scan = fs.simulate_scan(small_db, 3, "happiness_1", seed=11)
+    return small_db, model, scan
+
+
+def test_every_scan_input_gives_the_same_prepared_scan(world, tmp_path):
+    _, _, scan = world
+    p = fs.write_mesh(tmp_path / "s.ply", scan.vertices, scan.triangles)
+    inputs = [scan, scan.mesh, (scan.vertices, scan.triangles), str(p), p, fs.read_mesh(p)]
+    ref = prepare_scan(scan)
+    assert isinstance(ref, PreparedScan) and ref.landmarks      # a simulated scan's own
+    for x in inputs:
+        s = prepare_scan(x)
+        assert np.allclose(s.surface.vertices, ref.surface.vertices)
+        assert len(s.surface.triangles) == len(ref.surface.triangles)
+    assert prepare_scan(p).name == str(p)
+    assert prepare_scan(scan.vertices).surface.triangles is None          # a point cloud
+    with pytest.raises(fs.FacespaceError, match="cannot use a dict as a scan"):
+        prepare_scan({"a": 1})
+    with pytest.raises(fs.FacespaceError, match="NaN"):
+        prepare_scan(np.full((50, 3), np.nan))
+
+
+def test_presets_and_overrides():
+    m = fs.default_model()
+    d, t = fit_options(m), fit_options(m, "thesis")
+    assert d.landmark_weight_later == 0.05 and d.tangential_weight == 0.03 and d.joint_pose
+    assert t.landmark_weight_later == 0.0 and t.tangential_weight is None and not t.joint_pose
+    assert fit_options(m, "thesis", box_identity=3.0).box_identity == 3.0
+    with pytest.raises(fs.FacespaceError, match="unknown preset"):
+        fit_options(m, "fast")
+
+
+def test_fit_matches_the_ground_truth_and_reports_once(world):
+    db, model, scan = world
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = fs.fit(model, scan.mesh, scan.landmarks)
+    assert isinstance(r, fs.FitResult) and r.kind == "multilinear"
+    e = fs.evaluate_fit(r, scan.ground_truth)
+    assert e["vertex_error_mm"]["median"] < 1.6 and e["surface_error_mm"]["median"] < 0.6
+    # residuals are the fit-to-scan distances the summary reports
+    assert np.isclose(np.median(r.residuals), r.distance_mm["median"])
+    assert len({str(w.message) for w in caught}) == len(caught)         # each warning once
+    js = r.to_json()
+    assert js["identity_coefficients"] == list(r.identity) and js["seconds"] == r.seconds
+    # model frame and scan frame agree through the pose
+    assert np.allclose(r.scan_to_model.apply(r.vertices), r.model_vertices, atol=1e-6)
+
+
+def test_fit_landmarks_from_a_file_and_missing_landmarks(world, tmp_path):
+    _, model, scan = world
+    lm = fs.write_landmarks(tmp_path / "s.lmk.txt", scan.landmarks)
+    r = fs.fit(model, scan.mesh, lm)
+    assert r.distance_mm["median"] < 1.0
+    with pytest.raises(fs.FacespaceError, match="no landmarks given"):
+        fs.fit(model, scan.mesh, {})
+
+
+def test_align_recovers_the_pose(world):
+    db, model, scan = world
+    face = db.shapes[3, db.expression_index("happiness_1")]        # model frame
+    a = fs.align(model, scan.mesh, scan.landmarks, reference=face)
+    # the ground truth (scan frame) goes back onto the database face
+    err = np.linalg.norm(a.scan_to_model.apply(scan.ground_truth) - face, axis=1)
+    assert np.median(err) < 0.3
+    assert a.to_json()["icp"]["iterations"] > 0
+
+
+def test_register_nicp_against_ground_truth(world):
+    _, model, scan = world
+    r = fs.register(model, scan)
+    e = fs.evaluate_fit(r.vertices, scan)
+    assert e["surface_error_mm"]["median"] < 0.3
+    with pytest.raises(fs.FacespaceError, match="unknown option"):
+        fs.register(model, scan, stifness=(1.0,))
