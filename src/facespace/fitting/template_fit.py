@@ -17,8 +17,8 @@ symmetric positive definite. Their unknowns are numbered once per template by a 
 ordering of the template's vertex graph (multiple minimum degree, Liu 1985, as implemented in
 SuperLU, renumbered in a postorder of its elimination tree; the four unknowns of a vertex stay
 adjacent), and every solve factorises ``A`` in SuperLU's symmetric mode (no column ordering of
-its own, diagonal pivots only) — about 3 × faster per factorisation than SuperLU's general LU
-with a per-call COLAMD ordering and partial pivoting, with the same solution to rounding.
+its own, diagonal pivots only) — faster than SuperLU's general LU with a per-call COLAMD
+ordering and partial pivoting (BENCHMARKS.md), with the same solution to rounding.
 
 References
 ----------

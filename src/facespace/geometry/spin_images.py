@@ -544,8 +544,7 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
     Notes
     -----
     Matching uses plain normalised correlation by default: on simulated face scans it gave
-    more correct matches than Johnson's overlap similarity and is cheaper. Typical run time
-    for a 35 000-vertex scan against the 6 706-vertex template: about 0.3 s on one core.
+    more correct matches than Johnson's overlap similarity and is cheaper.
     Aligning faces of different people gives a plausible rigid fit, not a unique one.
 
     Examples

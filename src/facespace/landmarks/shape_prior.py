@@ -2,6 +2,7 @@
 fitted to a frame by regularised, trimmed ICP."""
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,23 @@ class ModelFrameTree:
         return d / s, idx
 
 
+_PDM_ROWS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _pdm_rows(model: LandmarkModel, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """The PDM's mean (k', 3) and basis (k', 3, c) on the landmarks and an even subsample of the
+    other PDM vertices (at most ``max_points`` in all), contiguous; cached per model by this
+    module (the model itself stays immutable)."""
+    per_model = _PDM_ROWS.setdefault(model, {})
+    if max_points not in per_model:
+        n_lm, k = model.n_landmarks, len(model.pdm_vertices)
+        step = max(1, int(np.ceil((k - n_lm) / max(1, max_points - n_lm))))
+        rows = np.concatenate([np.arange(n_lm), np.arange(n_lm, k, step)])
+        per_model[max_points] = (model.pdm_mean[rows].copy(), np.ascontiguousarray(
+            model.pdm_basis[:, rows].transpose(1, 2, 0)))
+    return per_model[max_points]
+
+
 def fit_shape_prior(model: LandmarkModel, tree: "cKDTree | ModelFrameTree", normals: np.ndarray,
              state: PDMState,
              iterations: int, noise_mm: float, max_points: int = 1000,
@@ -65,14 +83,7 @@ def fit_shape_prior(model: LandmarkModel, tree: "cKDTree | ModelFrameTree", norm
     """
     sd = model.pdm_sdev
     n_c, n_lm = len(sd), model.n_landmarks
-    key = ("pdm_fit", int(max_points))
-    if key not in model._cache:                      # basis as (k', 3, c), contiguous
-        k = len(model.pdm_vertices)
-        step = max(1, int(np.ceil((k - n_lm) / max(1, max_points - n_lm))))
-        rows = np.concatenate([np.arange(n_lm), np.arange(n_lm, k, step)])
-        model._cache[key] = (model.pdm_mean[rows].copy(),
-                             np.ascontiguousarray(model.pdm_basis[:, rows].transpose(1, 2, 0)))
-    mu, bt = model._cache[key]
+    mu, bt = _pdm_rows(model, int(max_points))
     prior = np.concatenate([1.0 / sd ** 2, np.full(6, 1e-6)])
     pts = tree.data
     sw = np.sqrt(point_weight)
