@@ -115,8 +115,9 @@ def run_evaluate_models(a: argparse.Namespace) -> int:
                              f"{', '.join(CONDITIONS)})")
     t0 = time.perf_counter()
     db = FaceDatabase.load(a.database)
-    mwm = load_model(a.mwm) if a.mwm else MultilinearWaveletModel.from_database(db)
-    if not isinstance(mwm, MultilinearWaveletModel) or mwm.global_model is None:
+    mwm = load_model(a.mwm, kinds=("wavelet-multilinear",)) if a.mwm else \
+        MultilinearWaveletModel.from_database(db)
+    if mwm.global_model is None:
         raise FacespaceError("needs a multilinear wavelet model with an embedded global model",
                              a.mwm)
     lmpca = load_model(a.lmpca) if a.lmpca else LinearWaveletModel.from_database(

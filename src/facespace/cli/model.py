@@ -8,11 +8,9 @@ from pathlib import Path
 from rich.table import Table
 
 from ..data.database import FaceDatabase
-from ..errors import FacespaceError
-from ..models import MultilinearModel, PCAModel, load_model
-from ..models.build import build_model, evaluate_model
-from ..models.variations import multilinear_variations, pca_variations
-from ..models.wavelet import MultilinearWaveletModel
+from ..models import load_model
+from ..models.build import build_model, describe_model, evaluate_model
+from ..models.variations import variations
 from ..viz.plots import plot_pca_quality, plot_quality
 from ..viz.variations import render_variations
 from ._common import console, out, progress_bar, write_json
@@ -88,18 +86,7 @@ def run_build(a: argparse.Namespace) -> int:
                     wavelet_levels=a.wavelet_levels, wavelet_basis=a.wavelet_basis)
     m.save(a.out)
     secs = time.perf_counter() - t0
-    if isinstance(m, PCAModel):
-        what = f"PCA model, {m.n_components} components"
-    elif isinstance(m, MultilinearModel):
-        what = (f"multilinear model ({m.method}), {m.n_identity_components} identity × "
-                f"{m.n_expression_components} expression components")
-    elif isinstance(m, MultilinearWaveletModel):
-        what = (f"multilinear wavelet model, {m.space.size} coefficients × "
-                f"{m.n_identity_components} × {m.n_expression_components} ({a.wavelet_basis} "
-                f"basis, {m.space.transform.shape[1]} × {m.space.transform.shape[0]} grid)")
-    else:
-        what = (f"linear wavelet model{'s' if len(m.groups) > 1 else ''} "
-                f"({', '.join(m.groups)}), {m.space.size} coefficients")
+    what = describe_model(m)
     console.print(f"wrote {a.out}: {what} from {db.n_identities} × {db.n_expressions} shapes "
                   f"({secs:.2f} s)")
     return 0
@@ -116,7 +103,7 @@ def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=100
                                 candidates=candidates or None, seed=seed, progress=update)
     report["model_file"], report["database_file"] = str(model_path), str(db_path)
     if plots:
-        plot = plot_quality if isinstance(model, MultilinearModel) else plot_pca_quality
+        plot = plot_quality if "identity" in report else plot_pca_quality
         report["plots"] = [str(plot(report, Path(plots) / "quality.png"))]
     write_json(json_path, report)
     return report
@@ -163,13 +150,8 @@ def show_model(m, out_dir, components: int = 3, sigma: float = 3.0) -> list:
     """``identity_modes.png`` and ``expression_modes.png`` (multilinear) or ``pca_modes.png``:
     ±kσ along the components with the largest variation."""
     out_dir = Path(out_dir)
-    tri = m.template.triangles
-    if isinstance(m, MultilinearModel):
-        return [render_variations(out_dir / f"{mode}_modes.png", base, rows, tri,
-                                  f"{mode} mode variations (±{sigma:g}σ)")
-                for mode, (base, rows) in multilinear_variations(m, components, sigma).items()]
-    if isinstance(m, PCAModel):
-        base, rows = pca_variations(m, components, sigma)
-        return [render_variations(out_dir / "pca_modes.png", base, rows, tri,
-                                  f"principal components (±{sigma:g}σ)")]
-    raise FacespaceError(f"model show draws multilinear and PCA models, not a {m.kind}")
+    titles = {"identity": "identity mode variations", "expression": "expression mode variations",
+              "pca": "principal components"}
+    return [render_variations(out_dir / f"{name}_modes.png", base, rows, m.template.triangles,
+                              f"{titles[name]} (±{sigma:g}σ)")
+            for name, (base, rows) in variations(m, components, sigma).items()]

@@ -19,7 +19,7 @@ from ..errors import FacespaceError
 from ..fitting.engine import landmarks_for, prepare_scan
 from ..fitting.static import FitOptions
 from ..io import write_mesh
-from ..models import MultilinearModel, load_model
+from ..models import load_model
 from ..motion import (
     CombinedPCA,
     animate_scan,
@@ -129,10 +129,7 @@ def add_parser(sub) -> None:
 
 # -- inputs ----------------------------------------------------------------------------------
 def _load_multilinear(path):
-    model = load_model(path)
-    if not isinstance(model, MultilinearModel):
-        raise FacespaceError("motion analyses need a multilinear model", path)
-    return model
+    return load_model(path, kinds=("multilinear",))
 
 
 def _read_all(paths, model) -> list:

@@ -28,7 +28,23 @@ def default_model() -> MultilinearModel:
     return MultilinearModel.load(default_model_path())
 
 
-def load_model(path):
+#: model kind -> (class, stored format)
+KINDS = {"multilinear": (MultilinearModel, "facespace-multilinear-model"),
+         "pca": (PCAModel, "facespace-pca-model"),
+         "wavelet-multilinear": (MultilinearWaveletModel, "facespace-multilinear-wavelet-model"),
+         "wavelet-linear": (LinearWaveletModel, "facespace-linear-wavelet-model")}
+
+
+def model_kind(model) -> str:
+    """The kind of a model value (``"multilinear"``, ``"pca"``, ``"wavelet-multilinear"``,
+    ``"wavelet-linear"``)."""
+    for kind, (cls, _) in KINDS.items():
+        if isinstance(model, cls):
+            return kind
+    raise FacespaceError(f"not a facespace model: {type(model).__name__}")
+
+
+def load_model(path, kinds: tuple[str, ...] | None = None):
     """Load any facespace model file, dispatching on its stored ``format`` entry.
 
     Parameters
@@ -36,6 +52,8 @@ def load_model(path):
     path : path or "default"
         A multilinear, PCA, multilinear wavelet or linear wavelet model file (``.npz`` of plain
         arrays, no pickle); ``"default"`` is the shipped default multilinear model.
+    kinds : tuple of str, optional
+        The kinds the caller accepts (see :data:`KINDS`); another kind is a clear error.
 
     Returns
     -------
@@ -53,14 +71,15 @@ def load_model(path):
     if str(path) == "default":
         path = default_model_path()
     fmt = model_format(path)
-    for cls, f in ((MultilinearModel, "facespace-multilinear-model"),
-                   (PCAModel, "facespace-pca-model"),
-                   (MultilinearWaveletModel, "facespace-multilinear-wavelet-model"),
-                   (LinearWaveletModel, "facespace-linear-wavelet-model")):
+    for kind, (cls, f) in KINDS.items():
         if fmt == f:
+            if kinds is not None and kind not in kinds:
+                raise FacespaceError(f"is a {kind} model; this needs a {' or '.join(kinds)} "
+                                     "model", path)
             return cls.load(path)
     raise FacespaceError(f"not a model file (format {fmt!r})", path)
 
 
-__all__ = ["LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
-           "default_model", "default_model_path", "load_model", "model_format"]
+__all__ = ["KINDS", "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel",
+           "PCAModel", "default_model", "default_model_path", "load_model", "model_format",
+           "model_kind"]

@@ -135,4 +135,20 @@ def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 
     return report
 
 
-__all__ = ["KINDS", "build_model", "evaluate_model"]
+def describe_model(model) -> str:
+    """One line on a model: kind and sizes."""
+    if isinstance(model, PCAModel):
+        return f"PCA model, {model.n_components} components"
+    if isinstance(model, MultilinearModel):
+        return (f"multilinear model ({model.method}), {model.n_identity_components} identity × "
+                f"{model.n_expression_components} expression components")
+    if isinstance(model, MultilinearWaveletModel):
+        h, w = model.space.transform.shape
+        return (f"multilinear wavelet model, {model.space.size} coefficients × "
+                f"{model.n_identity_components} × {model.n_expression_components} "
+                f"({model.space.basis} basis, {w} × {h} grid)")
+    return (f"linear wavelet model{'s' if len(model.groups) > 1 else ''} "
+            f"({', '.join(model.groups)}), {model.space.size} coefficients")
+
+
+__all__ = ["KINDS", "build_model", "describe_model", "evaluate_model"]

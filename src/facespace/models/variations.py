@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FacespaceError
 from .multilinear import MultilinearModel
 from .pca import PCAModel
 
@@ -53,4 +54,16 @@ def pca_variations(model: PCAModel, components: int = 3, sigma: float = 3.0
     return model.mean, rows
 
 
-__all__ = ["multilinear_variations", "pca_variations"]
+def variations(model, components: int = 3, sigma: float = 3.0
+               ) -> dict[str, tuple[np.ndarray, list[tuple[str, np.ndarray]]]]:
+    """``{name: (base, rows)}`` for any model that has them: a multilinear model's
+    ``identity`` and ``expression`` modes, a PCA model's ``pca`` components."""
+    if isinstance(model, MultilinearModel):
+        return multilinear_variations(model, components, sigma)
+    if isinstance(model, PCAModel):
+        return {"pca": pca_variations(model, components, sigma)}
+    raise FacespaceError(f"variations are drawn for multilinear and PCA models, not a "
+                         f"{type(model).__name__}")
+
+
+__all__ = ["multilinear_variations", "pca_variations", "variations"]

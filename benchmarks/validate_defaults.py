@@ -1,0 +1,135 @@
+#!/usr/bin/env python
+"""Choosing the defaults on a validation set (issue #10 §4): the static fit's and the sequence
+registration's settings that measure best on *validation* people.
+
+Validation data: population seed 555 — neither the default model's training people (seed 2016)
+nor the test people whose numbers BENCHMARKS.md reports (seed 777). Fitted with the shipped
+default 30 × 7 model, errors against the ground truth in template topology.
+
+* ``static``: ``--scans`` 3dmd scans (unseen people, training expressions), a grid over the
+  landmark weight after the first iteration and the tangential pull (``None`` = the author's
+  projected-target term); the thesis preset as a row. Ranked by the median over scans of the
+  per-scan median vertex error.
+* ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
+  turn) with landmarks predicted by the landmark model, over the temporal weight w_T. Ranked by
+  the fraction registered (median vertex error ≤ 1.5 mm), then the median vertex error.
+
+Usage: ``python benchmarks/validate_defaults.py [static|sequence|all]``. Data are cached in
+``benchmarks/.cache/``.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import platform
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+import facespace as fs  # noqa: E402
+from facespace.io.sequences import SequenceFrame  # noqa: E402
+from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
+
+from _cache import cached  # noqa: E402
+
+SEED = 555
+EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
+
+
+def static(scans: int) -> None:
+    model = fs.default_model()
+    db = cached(f"val_pop_{SEED}_10.pkl",
+                lambda: fs.synthesize_population(10, 4, seed=SEED))
+    labels = [lab for lab in db.expression_labels]
+    rng = np.random.default_rng(SEED)
+    picks = [(int(rng.integers(db.n_identities)), labels[int(rng.integers(len(labels)))])
+             for _ in range(scans)]
+    data = [cached(f"val_scan_{SEED}_{k}.pkl",
+                   lambda i=i, e=e, k=k: fs.simulate_scan(db, i, e, preset="3dmd", seed=900 + k))
+            for k, (i, e) in enumerate(picks)]
+    grid = [("default", {})] + [("thesis preset", "thesis")] + [
+        (f"w_L later {wl:g}, tangential {tw}", {"landmark_weight_later": wl,
+                                               "tangential_weight": tw})
+        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15), (None, 0.01, 0.03, 0.1))]
+    rows = []
+    for name, opts in grid:
+        errs, secs = [], []
+        for s in data:
+            if opts == "thesis":
+                r = fs.fit(model, s, preset="thesis")
+            else:
+                r = fs.fit(model, s, **opts)
+            errs.append(np.median(np.linalg.norm(r.vertices - s.ground_truth, axis=1)))
+            secs.append(r.seconds)
+        rows.append((float(np.median(errs)), name, float(np.median(secs))))
+        print(f"  {name}: {rows[-1][0]:.3f} mm", flush=True)
+    print(f"\nStatic fit, validation ({scans} scans, seed {SEED}, {platform.processor() or ''}):")
+    print("| setting | median vertex error mm | median s/scan |\n|---|---:|---:|")
+    for e, name, sec in sorted(rows):
+        print(f"| {name} | {e:.3f} | {sec:.2f} |")
+
+
+def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
+    model = fs.default_model()
+    n_ids = int(np.ceil(count / len(EXPRESSIONS)))
+    db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
+                lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
+    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
+    seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
+                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
+                                                              seed=500 + k))
+            for k, (i, e) in enumerate(cases)]
+    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}.pkl",
+                        lambda s=s: predict_sequence_landmarks(
+                            [(f.vertices, f.triangles) for f in s.scans], lmk))
+                 for k, s in enumerate(seqs)]
+    rows = []
+    for wt in weights:
+        med, ok, move, secs = [], [], [], []
+        for s, lm in zip(seqs, predicted):
+            fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
+                  for j, (f, p) in enumerate(zip(s.scans, lm))]
+            reg = fs.register_sequence(model, fr, temporal_weight=wt)
+            err = np.array([np.linalg.norm(v - f.ground_truth, axis=1)
+                            for v, f in zip(reg.vertices, s.scans)])
+            mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
+            med.append(float(np.median(err)))
+            ok.append(med[-1] <= 1.5)
+            move.append(float((mv < 1).mean()))
+            secs.append(reg.seconds)
+        rows.append((-np.mean(ok), float(np.median(med)), wt, float(np.mean(move)),
+                     float(np.median(secs))))
+        print(f"  w_T {wt:g}: registered {100 * np.mean(ok):.0f} %, median {np.median(med):.3f} mm",
+              flush=True)
+    print(f"\nSequence registration, validation ({count} sequences × {frames} frames, seed "
+          f"{SEED}):")
+    print("| w_T | registered (≤ 1.5 mm) | median vertex error mm | movements < 1 mm | s/seq |")
+    print("|---:|---:|---:|---:|---:|")
+    for neg_ok, m, wt, mv, sec in sorted(rows):
+        print(f"| {wt:g} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", nargs="?", default="all", choices=["static", "sequence", "all"])
+    ap.add_argument("--scans", type=int, default=20)
+    ap.add_argument("--sequences", type=int, default=12)
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
+    a = ap.parse_args()
+    t0 = time.perf_counter()
+    if a.what in ("static", "all"):
+        static(a.scans)
+    if a.what in ("sequence", "all"):
+        sequence(a.sequences, a.frames, tuple(a.weights))
+    print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
+
+
+if __name__ == "__main__":
+    main()
