@@ -132,7 +132,11 @@ def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None 
     raise FacespaceError(f"landmarks must be a dict or a file, got {type(landmarks).__name__}")
 
 
-def _options(cls, thesis: Mapping[str, Any], preset: str, base, overrides: Mapping[str, Any]):
+def build_options(cls, thesis: Mapping[str, Any], preset: str, base,
+                  overrides: Mapping[str, Any]):
+    """An option object of dataclass ``cls``: ``base`` (or the defaults), the ``thesis`` values
+    if ``preset == "thesis"``, then ``overrides`` (unknown names are an error naming the
+    known ones). The object validates itself when built."""
     if preset not in PRESETS:
         raise FacespaceError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     opt = base if base is not None else cls()
@@ -160,8 +164,8 @@ def fit_options(model, preset: str = "default", options=None, **overrides):
     """
     kind = _kind(model)
     if kind == "multilinear":
-        return _options(FitOptions, THESIS_FIT, preset, options, overrides)
-    return _options(WaveletFitOptions, THESIS_WAVELET, preset, options, overrides)
+        return build_options(FitOptions, THESIS_FIT, preset, options, overrides)
+    return build_options(WaveletFitOptions, THESIS_WAVELET, preset, options, overrides)
 
 
 def _kind(model) -> str:
@@ -287,7 +291,7 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
     else:
         raise FacespaceError(f"register needs a Template or a model, not a "
                              f"{type(template_or_model).__name__}")
-    opt = _options(TemplateFitOptions, {}, "default", options, overrides)
+    opt = build_options(TemplateFitOptions, {}, "default", options, overrides)
     prepared = prepare_scan(scan)
     lms = landmarks_for(template, landmarks, prepared)
     return fit_template_to_scan(template, None, None, lms, opt, reference,
@@ -299,5 +303,5 @@ def scan_name(scan: Any) -> str | None:
     return str(scan) if isinstance(scan, (str, os.PathLike)) else None
 
 
-__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "fit", "fit_options",
+__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "build_options", "fit", "fit_options",
            "landmarks_for", "prepare_scan", "register_template", "scan_name"]

@@ -10,7 +10,7 @@ Both return a :class:`SequenceResult` whose :meth:`~SequenceResult.to_json` is t
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -23,7 +23,7 @@ from ..io.meshes import write_mesh
 from ..io.sequences import SequenceFrame, load_sequence_frames, write_registration_arrays
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import MultilinearWaveletModel
-from .engine import PRESETS
+from .engine import build_options
 from .result import options_dict
 from .sequence import SequenceOptions
 from .sequence import register_sequence as _register_global
@@ -178,8 +178,6 @@ def sequence_options(model, preset: str = "default", options=None, **overrides):
     """The option object for registering a sequence with ``model``: the preset's values, then
     ``overrides`` (fields of :class:`SequenceOptions` for a global model, of
     :class:`WaveletFitOptions` for a wavelet model)."""
-    if preset not in PRESETS:
-        raise FacespaceError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     if isinstance(model, MultilinearWaveletModel):
         cls, thesis = WaveletFitOptions, THESIS_WAVELET_SEQUENCE
     elif isinstance(model, MultilinearModel):
@@ -187,15 +185,7 @@ def sequence_options(model, preset: str = "default", options=None, **overrides):
     else:
         raise FacespaceError(f"cannot register a sequence with a {type(model).__name__} (use a "
                              "multilinear or multilinear wavelet model)")
-    opt = options if options is not None else cls()
-    if preset == "thesis":
-        opt = replace(opt, **thesis)
-    known = {f.name for f in fields(cls)}
-    bad = sorted(set(overrides) - known)
-    if bad:
-        raise FacespaceError(f"unknown option {bad[0]!r} for a {cls.__name__} (known: "
-                             f"{', '.join(sorted(known))})")
-    return replace(opt, **overrides)
+    return build_options(cls, thesis, preset, options, overrides)
 
 
 def register_sequence(model, frames: Any, landmarks: Any = None, *, preset: str = "default",
