@@ -9,7 +9,9 @@ of the ground truth onto the model after rigid alignment), their ratio and the f
 vertices below 1 mm (thesis: 56 % on motion data, 62 % for the global model on Bosphorus). Two
 fit settings: the thesis/author defaults (box c = 1) and a wider box (c = 3). Occlusion errors
 are measured on all vertices (the occluded regions included). Template fitting (non-rigid ICP)
-runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20]``.
+runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20]
+[--clean-only] [--no-nicp]``; ``--clean-only`` runs only the main row (clean 3dmd, thesis
+defaults), without the floor and the template fitting.
 """
 from __future__ import annotations
 
@@ -33,6 +35,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--no-nicp", action="store_true")
+    ap.add_argument("--clean-only", action="store_true",
+                    help="only the clean 3dmd row with the thesis defaults (no floor, no NICP)")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     model = load_model("default")
@@ -45,6 +49,8 @@ def main() -> None:
                   ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
     settings = [("thesis defaults (c = 1)", FitOptions()),
                 ("wide box (c = 3)", FitOptions(box_identity=3.0, box_expression=3.0))]
+    if a.clean_only:
+        conditions, settings = conditions[:1], settings[:1]
     rows = []
     oracle_cache = {}
     for preset, occ in conditions:
@@ -75,7 +81,7 @@ def main() -> None:
     # (subdivided twice) with exact landmarks; vertex error against the vertex oracle
     floor = []
     tpl = load_kit().template
-    for k, (i, j) in enumerate(cases):
+    for k, (i, j) in enumerate([] if a.clean_only else cases):
         s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
                           gt["expression_weights"][i, j], preset="3dmd", seed=100 + k)
         v2, f2 = trimesh.remesh.subdivide(s.ground_truth, tpl.triangles)
@@ -84,7 +90,7 @@ def main() -> None:
                                     FitOptions(reject_boundary=False))
         floor.append(np.median(vertex_errors(r.vertices, s.ground_truth)) / oracle_cache[k][0])
     nicp = None
-    if not a.no_nicp:
+    if not (a.no_nicp or a.clean_only):
         t, v, sf = [], [], []
         for k, (i, j) in enumerate(cases):
             s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
@@ -106,8 +112,9 @@ def main() -> None:
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.2f} | "
               f"{100 * r[6]:.1f} % | {r[7]:.3f} | {r[8]:.3f} | {r[9]:.2f} |")
-    print(f"\nfloor of surface fitting (complete noise-free ground-truth surface, exact "
-          f"landmarks): median vertex error {np.median(floor):.2f} × the oracle's")
+    if floor:
+        print(f"\nfloor of surface fitting (complete noise-free ground-truth surface, exact "
+              f"landmarks): median vertex error {np.median(floor):.2f} × the oracle's")
     if nicp:
         print(f"\ntemplate fitting (optimal-step NICP, clean 3dmd): median {nicp[0]:.2f} s/scan, "
               f"correspondence (vertex) error median {nicp[1]:.3f} mm, surface error median "

@@ -5,9 +5,15 @@ Reproducible: a synthetic BU-3DFE-sized population of the embedded kit (100 iden
 (neutral + 6 expressions × 4 intensities), seed 2016), a 30 × 7 HOSVD model as chosen in the
 thesis (§4.2.2), stored with an int16-quantised tensor in
 ``src/facespace/data/kit/default_model.npz``. Run from the repository root.
+
+``--convert`` rewrites the shipped file in the current model file format instead (e.g. version
+2: the tensor vertex-major with its Gram matrix) without rebuilding: the quantised tensor
+survives the round trip exactly, so the model's numbers stay bit-identical (a rebuild agrees
+only to rounding, ~1e-9 mm, as BLAS summation orders differ between machines).
 """
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -19,9 +25,16 @@ from facespace.synth import synthesize_population  # noqa: E402
 
 
 def main() -> None:
-    db = synthesize_population(100, 4, seed=2016)
-    model = MultilinearModel.from_database(db, 30, 7)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--convert", action="store_true",
+                    help="rewrite the shipped model in the current file format, no rebuild")
+    a = ap.parse_args()
     out = root / "src/facespace/data/kit/default_model.npz"
+    if a.convert:
+        model = MultilinearModel.load(out)
+    else:
+        db = synthesize_population(100, 4, seed=2016)
+        model = MultilinearModel.from_database(db, 30, 7)
     model.save(out, quantize=True)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
 

@@ -418,7 +418,6 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     n_steps = opt.coarse_iterations + opt.fine_iterations
     schedule = ([coarse] * opt.coarse_iterations + [full] * opt.fine_iterations
                 if opt.multi_resolution else [full] * n_steps)
-    rows_cache = model._cache.setdefault("fit_rows", {})
     temporal = TemporalSmoothnessTerm(m2, m3, np.asarray(model.neutral_expression, float),
                                       opt.temporal_weight, opt.neutral_endpoints)
     w_l = opt.landmark_weight if opt.uses_landmarks else 0.0
@@ -428,9 +427,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     evaluations = 0
     objective = None
     for step, subset in enumerate(schedule):
-        if len(subset) not in rows_cache:
-            rows_cache[len(subset)] = MultilinearRows(model.mean, model.tensor, subset)
-        rows = rows_cache[len(subset)]
+        rows = MultilinearRows.of_model(model, subset)   # a view for all vertices, else a gather
         w2 = x[:m2]
         w3 = x[m2:].reshape(F, m3)
         per_frame = []

@@ -7,14 +7,24 @@ projected targets), (2) a rigid refinement of the scan pose on those pairs and (
 the identity and expression coefficients minimising ``E_D + w_L E_L`` inside the box prior
 ``w̄ ± c/√d`` around the mean coefficients.
 
+For fixed correspondences every term is quadratic in ``z = w2 ⊗ w3`` (and the pose step), so
+each iteration merges the data, landmark, tangential and prior terms into one quadratic form
+(:class:`~facespace.fitting.energies.QuadraticForm`, assembled from the model's vertex-major
+tensor and stored Gram matrix) and runs L-BFGS-B on variables scaled by that form's
+Gauss-Newton diagonal (``x = D^{-1/2} y``, the box scaled alike), where it reaches the
+projected-gradient tolerance ``pgtol`` (on the unscaled gradient) in some tens to a hundred
+and fifty evaluations per iteration instead of stopping at the evaluation cap
+(:attr:`FitResult.evaluations_per_call`).
+
 Departures from the author's tool, each an option: from the third iteration the pose is
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
-quadratic terms, :class:`JointPoseQuadraticTerm`; ``joint_pose``), which removed most of the
-1-3° pose error that noisy landmarks leave; the landmark term (weight 2 in the first iteration,
-as the author's tool) stays on with weight 0.15 afterwards (``landmark_weight_later``; thesis 0),
-which reduces tangential sliding; the data term is point-to-plane with a small pull to the
-projected targets (``tangential_weight``; ``None`` = the author's projected-target form).
-Multi-resolution: 4 iterations on about 10 % of the template vertices, then 3 on all.
+quadratic form, :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``joint_pose``),
+which removed most of the 1-3° pose error that noisy landmarks leave; the landmark term
+(weight 2 in the first iteration, as the author's tool) stays on with weight 0.05 afterwards
+(``landmark_weight_later``; thesis 0), which reduces tangential sliding; the data term is
+point-to-plane with a small pull to the projected targets (``tangential_weight``, 0.03;
+``None`` = the author's projected-target form). Multi-resolution: 4 iterations on about 10 %
+of the template vertices, then 3 on all.
 """
 from __future__ import annotations
 
@@ -33,13 +43,20 @@ from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
 from .energies import (BilinearQuadraticTerm, GaussianPriorTerm, JointPoseQuadraticTerm,
-                       MultilinearRows, Objective, PointTargetTerm)
+                       MultilinearRows, QuadraticForm)
 from .optimize import minimize_lbfgsb
 
 
 @dataclass(frozen=True)
 class FitOptions:
-    """Parameters of :func:`fit_multilinear_to_scan` (defaults: thesis / author's tool)."""
+    """Parameters of :func:`fit_multilinear_to_scan`.
+
+    Defaults are the thesis's / author's tool's except where commented "facespace" (the joint
+    pose, the later landmark weight, the tangential weight; see the module docstring).
+    Distances in mm, angles in degrees; ``max_evaluations``, ``factr`` and ``pgtol`` are the
+    limits of each L-BFGS-B call (``pgtol`` on each component of the projected gradient w.r.t.
+    the coefficients and pose unknowns, whatever the scaling the optimiser runs on).
+    """
 
     coarse_iterations: int = 4
     fine_iterations: int = 3
@@ -59,16 +76,23 @@ class FitOptions:
     rigid_refinement: bool = True
     rigid_regions: tuple[str, ...] = ()      # template regions for the pose update; () = all
     rigid_from_iteration: int = 2
-    joint_pose: bool = True               # optimise pose with shape (else alternate)
+    joint_pose: bool = True               # facespace: optimise pose with shape (else alternate)
     landmark_names: tuple[str, ...] | None = None
-    tangential_weight: float | None = 0.03
+    tangential_weight: float | None = 0.03   # facespace (None: the author's point-to-point)
     prior_identity: float = 0.0           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.0
 
 
 @dataclass
 class FitResult:
-    """A fit: coefficients, the fitted face in scan coordinates and diagnostics."""
+    """A fit: coefficients, the fitted face in scan coordinates and diagnostics.
+
+    ``vertices`` (n, 3) mm in the scan frame, ``model_vertices`` (n, 3) mm in the model frame;
+    ``evaluations`` is the total of ``evaluations_per_call``, the L-BFGS-B evaluations of each
+    iteration (one call per iteration, each capped at ``FitOptions.max_evaluations``);
+    ``seconds`` the wall time of the fit; ``distance_mm`` fit-to-scan distances (median, mean,
+    p90, fraction below 1 mm).
+    """
 
     identity: np.ndarray
     expression: np.ndarray
@@ -82,6 +106,7 @@ class FitResult:
     distance_mm: dict = field(default_factory=dict)
     landmarks_used: tuple[str, ...] = ()
     warnings: list = field(default_factory=list)
+    evaluations_per_call: tuple[int, ...] = ()   # L-BFGS-B evaluations of each iteration
 
     def report(self) -> dict:
         return {"identity_coefficients": self.identity.tolist(),
@@ -89,21 +114,28 @@ class FitResult:
                 "scan_to_model": self.scan_to_model.as_dict(),
                 "model_to_scan": self.scan_to_model.inverse().as_dict(),
                 "iterations": self.iterations, "evaluations": self.evaluations,
+                "evaluations_per_call": list(self.evaluations_per_call),
                 "seconds": self.seconds, "valid_fraction": self.valid_fraction,
                 "distance_to_scan_mm": self.distance_mm,
                 "landmarks_used": list(self.landmarks_used), "warnings": self.warnings}
 
 
 def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
-    """About ``fraction`` of the points, spread evenly (one per cell of a voxel grid)."""
+    """About ``fraction`` of the points (n, 3), spread evenly: the first point of each
+    occupied cell of a voxel grid whose cell size is adapted to the fraction; sorted indices
+    (k,)."""
     p = np.asarray(points, float)
     if fraction >= 1:
         return np.arange(len(p))
     ext = np.ptp(p, axis=0).prod() / max(len(p) * fraction, 1)
     cell = max(ext ** (1 / 3) * 0.6, 1e-6)
     for _ in range(20):
+        # one integer key per cell (lexicographic in the cell indices), first point of each
         keys = np.floor(p / cell).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
+        keys -= keys.min(axis=0)
+        span = keys.max(axis=0) + 1
+        _, first = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2],
+                             return_index=True)
         if len(first) > len(p) * fraction * 1.15:
             cell *= 1.1
         elif len(first) < len(p) * fraction * 0.85:
@@ -111,6 +143,16 @@ def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
         else:
             break
     return np.sort(first)
+
+
+def gauss_newton_scale(form: QuadraticForm, x: np.ndarray) -> np.ndarray:
+    """``√D``, ``D`` the Gauss-Newton diagonal of ``form`` at ``x`` (len(x),), floored at
+    1e-12 of its largest entry: the variable scaling ``y = √D · x`` of the fit's L-BFGS-B."""
+    d = form.gauss_newton_diagonal(x)
+    top = float(d.max()) if len(d) else 0.0
+    if not top > 0:
+        return np.ones(len(x))
+    return np.sqrt(np.maximum(d, 1e-12 * top))
 
 
 def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray
@@ -242,15 +284,16 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     surface, notes = prepare_surface(vertices, triangles, surface)
     landmarks = dict(landmarks or {})
     tpl = model.template
+    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
     if init is None:
         if not landmarks:
             raise FacespaceError("no landmarks given and no initial pose: cannot align the scan")
-        pose, used, n2 = align_scan_to_model(model, surface, landmarks, opt.landmark_names,
-                                             opt.estimate_scale, opt.max_distance_mm)
+        pose, used, n2 = align_to_reference(mean_face, tpl, surface, landmarks,
+                                            opt.landmark_names, opt.estimate_scale,
+                                            opt.max_distance_mm)
         notes += n2
     else:
         pose, used = init, ()
-    mean_face = model.reconstruct(model.identity_mean, model.expression_mean)
     lm_names = [k for k in landmarks if k in tpl.landmarks or k.startswith("mp68_")]
     if lm_names:   # the landmark term leaves out landmarks that contradict the alignment
         off = np.linalg.norm(pose.apply(np.array([landmarks[k] for k in lm_names]))
@@ -259,14 +302,15 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     lm_idx = tpl.landmark_indices(lm_names) if lm_names else np.zeros(0, int)
     lm_scan = np.array([landmarks[k] for k in lm_names]).reshape(-1, 3)
 
+    m2 = model.n_identity_components
     x = (np.concatenate([model.identity_mean, model.expression_mean]) if start is None
          else np.concatenate([np.asarray(start[0], float), np.asarray(start[1], float)]))
     lo, hi = model.box_bounds(opt.box_identity, opt.box_expression)
-    key = ("coarse", opt.coarse_fraction)
-    if key not in model._cache:
-        model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction)
-    coarse = model._cache[key]
-    full = np.arange(tpl.n_vertices)
+    # the model rows of both resolutions, owned by this fit: the full ones are a view of the
+    # model's vertex-major tensor with its stored Gram matrix, the coarse ones one gather
+    full = MultilinearRows.of_model(model, np.arange(tpl.n_vertices))
+    coarse = (MultilinearRows.of_model(model, subsample_vertices(mean_face, opt.coarse_fraction))
+              if opt.coarse_iterations else None)
     schedule = [coarse] * opt.coarse_iterations + [full] * opt.fine_iterations
     rigid_region = np.zeros(tpl.n_vertices, bool)
     for r in opt.rigid_regions:
@@ -274,21 +318,17 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             rigid_region |= tpl.region_mask(r)
     if not rigid_region.any():
         rigid_region[:] = True
-    rows_cache = model._cache.setdefault("fit_rows", {})   # sub-tensors, reused across fits
-    lm_rows = MultilinearRows(model.mean, model.tensor, lm_idx) if len(lm_idx) else None
-    evaluations, valid_fraction = 0, 0.0
+    lm_rows = MultilinearRows.of_model(model, lm_idx) if len(lm_idx) else None
+    calls, valid_fraction = [], 0.0
     d2, d3 = model.training_shape
     prior = GaussianPriorTerm(
         np.concatenate([model.identity_mean, model.expression_mean]),
-        np.r_[np.full(model.n_identity_components, opt.prior_identity * d2),
+        np.r_[np.full(m2, opt.prior_identity * d2),
               np.full(model.n_expression_components, opt.prior_expression * d3)])
-    for it, subset in enumerate(schedule):
-        key = len(subset)
-        if key not in rows_cache:
-            rows_cache[key] = MultilinearRows(model.mean, model.tensor, subset)
-        rows = rows_cache[key]
-        w2, w3 = x[: model.n_identity_components], x[model.n_identity_components:]
-        face = model.reconstruct(w2, w3)
+    step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]   # pose step per iteration
+    for it, rows in enumerate(schedule):
+        subset = rows.vertices
+        face = model.reconstruct(x[:m2], x[m2:])
         normals = vertex_normals(face, tpl.triangles)
         inv = pose.inverse()
         c = surface.correspond(inv.apply(face[subset]), inv.apply_vectors(normals[subset]),
@@ -300,27 +340,10 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         targets = pose.apply(c.targets)               # model frame
         sel = c.valid
         w_l = opt.landmark_weight if it < opt.landmark_iterations else opt.landmark_weight_later
-        if opt.joint_pose and it >= opt.rigid_from_iteration and opt.tangential_weight is not None:
-            # pose and shape together: 6 more unknowns, bounded per iteration
-            terms = [JointPoseQuadraticTerm(
-                rows, sel, pose.apply(surface.vertices[c.index[sel]]),
-                pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
-                opt.tangential_weight)]
-            if lm_rows is not None and w_l > 0:
-                terms.append(JointPoseQuadraticTerm(lm_rows, np.ones(len(lm_idx), bool),
-                                                    pose.apply(lm_scan), None, None, 1.0, w_l,
-                                                    "landmarks"))
-            if prior.precision.any():
-                terms.append(prior)
-            step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]
-            res = minimize_lbfgsb(Objective(terms), np.r_[x, np.zeros(6)],
-                                  (np.r_[lo, -step_lim], np.r_[hi, step_lim]),
-                                  opt.max_evaluations, opt.factr, opt.pgtol)
-            x, xi = res.x[:-6], res.x[-6:]
-            pose = RigidTransform(rotation_matrix(xi[:3]), xi[3:]).compose(pose)
-            evaluations += res.evaluations
-            continue
-        if opt.rigid_refinement and it >= opt.rigid_from_iteration:
+        # pose and shape together from the third iteration: 6 more unknowns, bounded per step
+        joint = (opt.joint_pose and it >= opt.rigid_from_iteration
+                 and opt.tangential_weight is not None)
+        if not joint and opt.rigid_refinement and it >= opt.rigid_from_iteration:
             # rigid update of the scan pose: move scan targets onto the model's tangent planes
             # (from the third iteration on: earlier, the pose would absorb the shape misfit)
             use = c.valid & rigid_region[subset]
@@ -329,22 +352,30 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             step = rigid_plane_step(targets[use], face[subset][use], normals[subset][use])
             pose = step.compose(pose)
             targets = step.apply(targets)
-        if opt.tangential_weight is None:
-            terms = [PointTargetTerm(rows, targets, 1.0, "data",
-                                     point_weights=sel.astype(float) * len(sel) / sel.sum())]
+        term = JointPoseQuadraticTerm if joint else BilinearQuadraticTerm.point_plane
+        if opt.tangential_weight is None:     # the author's projected-target form
+            terms = [term(rows, sel, targets[sel], None, None)]
         else:
-            terms = [BilinearQuadraticTerm.point_plane(
-                rows, sel, pose.apply(surface.vertices[c.index[sel]]),
-                pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
-                opt.tangential_weight)]
+            terms = [term(rows, sel, pose.apply(surface.vertices[c.index[sel]]),
+                          pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
+                          opt.tangential_weight)]
         if lm_rows is not None and w_l > 0:
-            terms.append(PointTargetTerm(lm_rows, pose.apply(lm_scan), w_l, "landmarks"))
-        if prior.precision.any():
-            terms.append(prior)
-        res = minimize_lbfgsb(Objective(terms), x, (lo, hi), opt.max_evaluations, opt.factr,
-                              opt.pgtol)
-        x = res.x
-        evaluations += res.evaluations
+            terms.append(term(lm_rows, np.ones(len(lm_idx), bool), pose.apply(lm_scan), None,
+                              None, 1.0, w_l, "landmarks"))
+        terms.append(prior)
+        # one merged quadratic form per iteration, solved in variables scaled by its
+        # Gauss-Newton diagonal (unit curvatures: L-BFGS-B converges before its cap)
+        form = QuadraticForm.merge(terms, m2, model.n_expression_components)
+        x0, bounds = x, (lo, hi)
+        if joint:
+            x0, bounds = np.r_[x, np.zeros(6)], (np.r_[lo, -step_lim], np.r_[hi, step_lim])
+        res = minimize_lbfgsb(form, x0, bounds, opt.max_evaluations, opt.factr, opt.pgtol,
+                              scale=gauss_newton_scale(form, np.clip(x0, *bounds)))
+        calls.append(res.evaluations)
+        x = res.x[: len(x)]
+        if joint:
+            xi = res.x[len(x):]
+            pose = RigidTransform(rotation_matrix(xi[:3]), xi[3:]).compose(pose)
     w2, w3 = x[: model.n_identity_components], x[model.n_identity_components:]
     face = model.reconstruct(w2, w3)
     fit_scan = pose.inverse().apply(face)
@@ -353,5 +384,5 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
              "p90": float(np.quantile(d, 0.9)), "fraction_below_1mm": float((d < 1).mean())}
     for n_ in notes:
         warnings.warn(n_, stacklevel=2)
-    return FitResult(w2, w3, fit_scan, face, pose, len(schedule), evaluations,
-                     time.perf_counter() - t0, valid_fraction, stats, used, notes)
+    return FitResult(w2, w3, fit_scan, face, pose, len(schedule), sum(calls),
+                     time.perf_counter() - t0, valid_fraction, stats, used, notes, tuple(calls))

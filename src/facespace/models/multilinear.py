@@ -15,13 +15,34 @@ from ..tensor.tucker import Tucker2, hooi, hosvd, ranks_for_variance
 from ._file import read_model_arrays
 
 FORMAT = "facespace-multilinear-model"
-VERSION = 1
+VERSION = 2      # 2: the tensor stored vertex-major, with its Gram matrix (1: (m2, m3, 3n))
 
 
 def _ro(a, dtype=np.float64):
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a
+
+
+def _ro_shared(a):
+    """``a`` as a read-only C-contiguous float64 array; shared (no copy) when it already is
+    one, e.g. a model's own array passed on by ``dataclasses.replace`` or a loaded array."""
+    a = np.asarray(a)
+    if a.dtype == np.float64 and a.flags.c_contiguous and not a.flags.writeable:
+        return a
+    return _ro(np.ascontiguousarray(a, np.float64))
+
+
+def _is_tensor_view(tensor, vertex_tensor) -> bool:
+    """Whether ``tensor`` is exactly the (m2, m3, 3n) view of ``vertex_tensor`` (n, 3, m2, m3)
+    that :class:`MultilinearModel` exposes as ``tensor``."""
+    t, vt = np.asarray(tensor), np.asarray(vertex_tensor)
+    if vt.ndim != 4 or t.ndim != 3 or not vt.flags.c_contiguous:
+        return False
+    n, _, m2, m3 = vt.shape
+    view = vt.reshape(3 * n, m2, m3).transpose(1, 2, 0)
+    return (t.shape == view.shape and t.strides == view.strides and t.dtype == view.dtype
+            and t.__array_interface__["data"][0] == view.__array_interface__["data"][0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,7 +56,9 @@ class MultilinearModel:
     mean : ndarray, shape (n, 3)
         Mean of all training faces ``x̄``.
     tensor : ndarray, shape (m2, m3, 3n)
-        The multilinear model ``M`` (core tensor times the identity in mode 1).
+        The multilinear model ``M`` (core tensor times the identity in mode 1), mm: a read-only
+        view of :attr:`vertex_tensor` (not contiguous). Construct with either this or
+        ``vertex_tensor``.
     identity_coefficients : ndarray, shape (d2, m2)
         Rows of ``U2``: the training identities in identity space.
     expression_coefficients : ndarray, shape (d3, m3)
@@ -51,10 +74,18 @@ class MultilinearModel:
     template : Template
     expression_labels, identity_ids : tuple of str
         Training labels of the rows of ``U3`` and ``U2``.
+    vertex_tensor : ndarray, shape (n, 3, m2, m3)
+        ``M`` vertex-major, C-contiguous, mm: the rows of any vertex subset are one contiguous
+        gather, and ``vertex_tensor.reshape(3n, m2·m3)`` is ``M_(1)ᵀ`` with column
+        ``a·m3 + b`` for ``w2[a]·w3[b]``. Stored in the model file (version 2); computed from
+        ``tensor`` when not given.
+    gram : ndarray, shape (m2·m3, m2·m3)
+        ``M_(1) M_(1)ᵀ`` over all vertices, mm² (the point-to-point part of the fit's quadratic
+        forms). Stored in the model file; computed when not given.
     """
 
     mean: np.ndarray
-    tensor: np.ndarray
+    tensor: np.ndarray | None
     identity_coefficients: np.ndarray
     expression_coefficients: np.ndarray
     identity_mean: np.ndarray
@@ -66,20 +97,42 @@ class MultilinearModel:
     template: Template
     expression_labels: tuple[str, ...] = ()
     identity_ids: tuple[str, ...] = ()
+    vertex_tensor: np.ndarray | None = field(default=None, repr=False)
+    gram: np.ndarray | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         s = object.__setattr__
-        for k in ("mean", "tensor", "identity_coefficients", "expression_coefficients",
+        for k in ("mean", "identity_coefficients", "expression_coefficients",
                   "identity_mean", "expression_mean", "neutral_expression",
                   "identity_eigenvalues", "expression_eigenvalues"):
             s(self, k, _ro(getattr(self, k)))
         s(self, "mean", self.mean.reshape(-1, 3))
         s(self, "expression_labels", tuple(map(str, self.expression_labels)))
         s(self, "identity_ids", tuple(map(str, self.identity_ids)))
-        m2, m3, p = self.tensor.shape
-        if p != 3 * len(self.mean) or self.identity_coefficients.shape[1] != m2 \
-                or self.expression_coefficients.shape[1] != m3:
+        vt, gram = self.vertex_tensor, self.gram
+        # a given vertex-major tensor (and its Gram matrix) is used unless ``tensor`` is another
+        # array than its view (e.g. dataclasses.replace(model, tensor=...)): then both are
+        # derived again
+        if vt is None or (self.tensor is not None and not _is_tensor_view(self.tensor, vt)):
+            if self.tensor is None:
+                raise FacespaceError("a multilinear model needs its tensor")
+            t = np.asarray(self.tensor, np.float64)
+            if t.ndim != 3 or t.shape[2] % 3:
+                raise FacespaceError("inconsistent multilinear model arrays")
+            vt = np.moveaxis(t, 2, 0).reshape(t.shape[2] // 3, 3, t.shape[0], t.shape[1])
+            gram = None
+        vt = _ro_shared(vt)
+        if vt.ndim != 4 or vt.shape[1] != 3:
+            raise FacespaceError("inconsistent multilinear model arrays")
+        n, _, m2, m3 = vt.shape
+        flat = vt.reshape(3 * n, m2 * m3)
+        gram = _ro_shared(flat.T @ flat if gram is None else gram)
+        s(self, "vertex_tensor", vt)
+        s(self, "gram", gram)
+        s(self, "tensor", flat.reshape(3 * n, m2, m3).transpose(1, 2, 0))
+        if n != len(self.mean) or self.identity_coefficients.shape[1] != m2 \
+                or self.expression_coefficients.shape[1] != m3 or gram.shape != (m2 * m3,) * 2:
             raise FacespaceError("inconsistent multilinear model arrays")
         if len(self.mean) != self.template.n_vertices:
             raise FacespaceError("model and template vertex counts differ")
@@ -165,10 +218,9 @@ class MultilinearModel:
 
     @property
     def _flat(self) -> np.ndarray:
-        if "flat" not in self._cache:
-            m2, m3, p = self.tensor.shape
-            self._cache["flat"] = self.tensor.reshape(m2 * m3, p)
-        return self._cache["flat"]
+        """``M_(1)``, (m2·m3, 3n): a transposed view of the vertex-major tensor (no copy)."""
+        n = len(self.mean)
+        return self.vertex_tensor.reshape(3 * n, -1).T
 
     # -- evaluation --------------------------------------------------------------------------
     def reconstruct(self, w2: np.ndarray | None = None, w3: np.ndarray | None = None
@@ -191,9 +243,8 @@ class MultilinearModel:
     def jacobians(self, w2: np.ndarray, w3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Derivatives of the flattened face: ``∂f/∂w2 = M ×3 w3`` (3n, m2) and
         ``∂f/∂w3 = M ×2 w2`` (3n, m3)."""
-        j2 = np.tensordot(self.tensor, w3, axes=([1], [0])).T
-        j3 = np.tensordot(self.tensor, w2, axes=([0], [0])).T
-        return j2, j3
+        vt = self.vertex_tensor.reshape(3 * len(self.mean), self.n_identity_components, -1)
+        return vt @ np.asarray(w3, float), np.asarray(w2, float) @ vt
 
     def project(self, shape: np.ndarray, iterations: int = 100, tol: float = 1e-12
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -241,16 +292,21 @@ class MultilinearModel:
     def to_arrays(self, prefix: str = "", quantize: bool = False) -> dict[str, np.ndarray]:
         """Plain arrays of the model (names prefixed, for embedding in other files).
 
-        ``quantize`` stores the model tensor as int16 with one scale per (identity, expression)
-        component pair (relative error below 2e-5, a quarter of the size).
+        The tensor is stored vertex-major, ``vertex_tensor`` (n, 3, m2, m3) mm, with its Gram
+        matrix ``gram`` (m2·m3, m2·m3) mm². ``quantize`` stores the tensor as int16
+        (``vertex_tensor_int16``) with one scale per (identity, expression) component pair
+        (``tensor_scale``, (m2, m3); relative error below 2e-5, a quarter of the size); the
+        Gram matrix is then the one of the dequantised tensor, i.e. of the model that
+        :meth:`from_arrays` returns.
         """
         if quantize:
-            scale = np.abs(self.tensor).max(axis=2) / 32767.0
+            scale = np.abs(self.vertex_tensor).max(axis=(0, 1)) / 32767.0
             scale[scale == 0] = 1.0
-            tensor = {"tensor_int16": np.round(self.tensor / scale[:, :, None]).astype(np.int16),
-                      "tensor_scale": scale}
+            q = np.round(self.vertex_tensor / scale).astype(np.int16)
+            flat = (q * scale).reshape(3 * len(self.mean), -1)
+            tensor = {"vertex_tensor_int16": q, "tensor_scale": scale, "gram": flat.T @ flat}
         else:
-            tensor = {"tensor": self.tensor}
+            tensor = {"vertex_tensor": self.vertex_tensor, "gram": self.gram}
         arrays = dict(
             method=np.array(self.method), mean=self.mean.reshape(-1), **tensor,
             identity_coefficients=self.identity_coefficients,
@@ -269,9 +325,21 @@ class MultilinearModel:
     @classmethod
     def from_arrays(cls, a, prefix: str = "", template: Template | None = None
                     ) -> "MultilinearModel":
-        """Inverse of :meth:`to_arrays`."""
+        """Inverse of :meth:`to_arrays`; also reads the arrays of version-1 files (tensor
+        ``(m2, m3, 3n)`` as ``tensor`` or ``tensor_int16``, no Gram matrix), whose vertex-major
+        tensor and Gram matrix are then computed on load."""
         p = prefix
-        if p + "tensor_int16" in a:
+        tensor = vertex = gram = None
+        if p + "vertex_tensor_int16" in a:
+            q = a[p + "vertex_tensor_int16"]
+            vertex = q.reshape(-1, q.shape[2] * q.shape[3]).astype(np.float64)
+            vertex *= np.asarray(a[p + "tensor_scale"], np.float64).reshape(-1)
+            vertex = vertex.reshape(q.shape)
+            vertex.setflags(write=False)            # a new array: the model may keep it
+            gram = a[p + "gram"]
+        elif p + "vertex_tensor" in a:
+            vertex, gram = a[p + "vertex_tensor"], a[p + "gram"]
+        elif p + "tensor_int16" in a:
             tensor = a[p + "tensor_int16"].astype(np.float64) * a[p + "tensor_scale"][:, :, None]
         else:
             tensor = a[p + "tensor"]
@@ -280,7 +348,8 @@ class MultilinearModel:
                    a[p + "expression_mean"], a[p + "neutral_expression"],
                    a[p + "identity_eigenvalues"], a[p + "expression_eigenvalues"],
                    str(a[p + "method"]), template or Template.from_arrays(a),
-                   tuple(a[p + "expression_labels"]), tuple(a[p + "identity_ids"]))
+                   tuple(a[p + "expression_labels"]), tuple(a[p + "identity_ids"]),
+                   vertex_tensor=vertex, gram=gram)
 
     def save(self, path: str | os.PathLike, quantize: bool = False) -> Path:
         """Write one versioned ``.npz`` (no pickle), atomically (``quantize``: see
