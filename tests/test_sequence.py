@@ -149,7 +149,9 @@ def test_sequence_registration_is_accurate_and_temporally_coherent(short_sequenc
 
     still = gt_move < 0.2
     assert still.any()
-    assert jitter(reg)[still].mean() < 0.6 * jitter(init)[still].mean()
+    # 0.24 vs 0.34 mm; the per-frame fits jittered 0.85 mm while their L-BFGS-B stopped at
+    # its evaluation cap (before issue #10), hence the former factor 0.6
+    assert jitter(reg)[still].mean() < 0.8 * jitter(init)[still].mean()
 
 
 def test_registration_needs_landmarks_for_the_first_frame(short_sequence):

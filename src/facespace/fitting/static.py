@@ -11,10 +11,10 @@ For fixed correspondences every term is quadratic in ``z = w2 ⊗ w3`` (and the 
 each iteration merges the data, landmark, tangential and prior terms into one quadratic form
 (:class:`~facespace.fitting.energies.QuadraticForm`, assembled from the model's vertex-major
 tensor and stored Gram matrix) and runs L-BFGS-B on variables scaled by that form's
-Gauss-Newton diagonal (``x = D^{-1/2} y``, the box scaled alike), where it reaches the
-projected-gradient tolerance ``pgtol`` (on the unscaled gradient) in some tens to a hundred
-and fifty evaluations per iteration instead of stopping at the evaluation cap
-(:attr:`FitResult.evaluations_per_call`).
+Gauss-Newton diagonal (``x = D^{-1/2} y``, the box scaled alike), where it reaches its
+projected-gradient tolerance (on the unscaled gradient: ``pgtol``, looser ``coarse_pgtol`` in
+the coarse iterations) in some tens to a hundred and fifty evaluations per iteration instead
+of stopping at the evaluation cap (:attr:`FitResult.evaluations_per_call`).
 
 Departures from the author's tool, each an option: from the third iteration the pose is
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
@@ -55,7 +55,10 @@ class FitOptions:
     pose, the later landmark weight, the tangential weight; see the module docstring).
     Distances in mm, angles in degrees; ``max_evaluations``, ``factr`` and ``pgtol`` are the
     limits of each L-BFGS-B call (``pgtol`` on each component of the projected gradient w.r.t.
-    the coefficients and pose unknowns, whatever the scaling the optimiser runs on).
+    the coefficients and pose unknowns, whatever the scaling the optimiser runs on);
+    ``coarse_pgtol`` replaces ``pgtol`` in the coarse iterations, whose solutions only steer the
+    next correspondences (converging them as tightly costs about a third more evaluations
+    and changes no error on the benchmark scans).
     """
 
     coarse_iterations: int = 4
@@ -72,6 +75,7 @@ class FitOptions:
     max_evaluations: int = 200
     factr: float = 1e3
     pgtol: float = 1e-3
+    coarse_pgtol: float = 0.05           # facespace: the coarse iterations only steer
     estimate_scale: bool = False
     rigid_refinement: bool = True
     rigid_regions: tuple[str, ...] = ()      # template regions for the pose update; () = all
@@ -309,9 +313,12 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
     # the model rows of both resolutions, owned by this fit: the full ones are a view of the
     # model's vertex-major tensor with its stored Gram matrix, the coarse ones one gather
     full = MultilinearRows.of_model(model, np.arange(tpl.n_vertices))
-    coarse = (MultilinearRows.of_model(model, subsample_vertices(mean_face, opt.coarse_fraction))
-              if opt.coarse_iterations else None)
-    schedule = [coarse] * opt.coarse_iterations + [full] * opt.fine_iterations
+    schedule = [(full, tpl.triangles)] * opt.fine_iterations
+    if opt.coarse_iterations:
+        # with the triangles around the coarse vertices: all that their normals need
+        coarse = MultilinearRows.of_model(model, subsample_vertices(mean_face, opt.coarse_fraction))
+        around = tpl.triangles[np.isin(tpl.triangles, coarse.vertices).any(axis=1)]
+        schedule = [(coarse, around)] * opt.coarse_iterations + schedule
     rigid_region = np.zeros(tpl.n_vertices, bool)
     for r in opt.rigid_regions:
         if r in tpl.region_names:
@@ -326,10 +333,10 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         np.r_[np.full(m2, opt.prior_identity * d2),
               np.full(model.n_expression_components, opt.prior_expression * d3)])
     step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]   # pose step per iteration
-    for it, rows in enumerate(schedule):
+    for it, (rows, triangles) in enumerate(schedule):
         subset = rows.vertices
         face = model.reconstruct(x[:m2], x[m2:])
-        normals = vertex_normals(face, tpl.triangles)
+        normals = vertex_normals(face, triangles)        # exact at ``subset``
         inv = pose.inverse()
         c = surface.correspond(inv.apply(face[subset]), inv.apply_vectors(normals[subset]),
                                opt.max_distance_mm, opt.max_angle_deg, opt.reject_boundary)
@@ -369,7 +376,8 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         x0, bounds = x, (lo, hi)
         if joint:
             x0, bounds = np.r_[x, np.zeros(6)], (np.r_[lo, -step_lim], np.r_[hi, step_lim])
-        res = minimize_lbfgsb(form, x0, bounds, opt.max_evaluations, opt.factr, opt.pgtol,
+        pgtol = opt.coarse_pgtol if it < opt.coarse_iterations else opt.pgtol
+        res = minimize_lbfgsb(form, x0, bounds, opt.max_evaluations, opt.factr, pgtol,
                               scale=gauss_newton_scale(form, np.clip(x0, *bounds)))
         calls.append(res.evaluations)
         x = res.x[: len(x)]
