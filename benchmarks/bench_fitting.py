@@ -10,7 +10,8 @@ vertices below 1 mm (thesis: 56 % on motion data, 62 % for the global model on B
 fit settings: the thesis/author defaults (box c = 1) and a wider box (c = 3). Occlusion errors
 are measured on all vertices (the occluded regions included). Template fitting (non-rigid ICP)
 runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20]
-[--no-nicp | --only-nicp]``.
+[--clean-only | --only-nicp] [--no-nicp]``; ``--clean-only`` runs only the main row (clean
+3dmd, thesis defaults), ``--only-nicp`` only the template-fitting row.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ def main() -> None:
     ap.add_argument("--no-nicp", action="store_true")
     ap.add_argument("--only-nicp", action="store_true",
                     help="only the template-fitting (NICP) row")
+    ap.add_argument("--clean-only", action="store_true",
+                    help="only the clean 3dmd row with the thesis defaults (no floor, no NICP)")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     model = load_model("default")
@@ -48,6 +51,8 @@ def main() -> None:
                   ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
     settings = [("thesis defaults (c = 1)", FitOptions()),
                 ("wide box (c = 3)", FitOptions(box_identity=3.0, box_expression=3.0))]
+    if a.clean_only:
+        conditions, settings = conditions[:1], settings[:1]
     rows = []
     oracle_cache = {}
     for preset, occ in ([] if a.only_nicp else conditions):
@@ -78,7 +83,7 @@ def main() -> None:
     # (subdivided twice) with exact landmarks; vertex error against the vertex oracle
     floor = []
     tpl = load_kit().template
-    for k, (i, j) in enumerate([] if a.only_nicp else cases):
+    for k, (i, j) in enumerate([] if (a.only_nicp or a.clean_only) else cases):
         s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
                           gt["expression_weights"][i, j], preset="3dmd", seed=100 + k)
         v2, f2 = trimesh.remesh.subdivide(s.ground_truth, tpl.triangles)
@@ -87,7 +92,7 @@ def main() -> None:
                                     FitOptions(reject_boundary=False))
         floor.append(np.median(vertex_errors(r.vertices, s.ground_truth)) / oracle_cache[k][0])
     nicp = None
-    if a.only_nicp or not a.no_nicp:
+    if a.only_nicp or not (a.no_nicp or a.clean_only):
         t, v, sf = [], [], []
         for k, (i, j) in enumerate(cases):
             s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
