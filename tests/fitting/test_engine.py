@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import facespace as fs
-from facespace.fitting.engine import PreparedScan, fit_options, prepare_scan
+from facespace.fitting.engine import fit_options
+from facespace.fitting.scan import PreparedScan, prepare_scan
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,18 @@
 import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
 from facespace.errors import FacespaceError
-from facespace.fitting.energies import (BilinearQuadraticTerm, GaussianPriorTerm,
-                                        JointPoseQuadraticTerm, MultilinearRows, Objective,
-                                        PointPlaneTerm, PointTargetTerm, QuadraticForm)
+from facespace.fitting.energies import (
+    BilinearQuadraticTerm,
+    GaussianPriorTerm,
+    JointPoseQuadraticTerm,
+    MultilinearRows,
+    Objective,
+    QuadraticForm,
+)
 from facespace.fitting.evaluation import oracle_projection, surface_errors, vertex_errors
 from facespace.fitting.optimize import minimize_lbfgsb
 from facespace.fitting.static import FitOptions, fit_multilinear_to_scan, gauss_newton_scale
@@ -14,6 +20,64 @@ from facespace.geometry.rigid import RigidTransform
 from facespace.models import MultilinearModel, load_model
 from facespace.synth import synthesize_population
 from facespace.synth.scanner import simulate_scan
+
+
+# -- reference (per-vertex) forms of the data terms, the oracles of the quadratic forms --------
+@dataclass
+class PointTargetTerm:
+    """Reference: ``weight · (1/k) Σ_i ‖f_i(x) − y_i‖²`` over the rows of a :class:`MultilinearRows`."""
+
+    rows: MultilinearRows
+    targets: np.ndarray          # (k, 3)
+    weight: float = 1.0
+    name: str = "data"
+    point_weights: np.ndarray | None = field(default=None)
+
+    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        f, mw3 = self.rows.evaluate(x)
+        r = f - self.targets.reshape(-1)
+        k = max(len(self.targets), 1)
+        if self.point_weights is not None:
+            wr = r * np.repeat(self.point_weights, 3)
+            val = float(r @ wr) / k
+            g = 2.0 * wr / k
+        else:
+            val = float(r @ r) / k
+            g = 2.0 * r / k
+        return self.weight * val, self.weight * self.rows.pullback(x, mw3, g)
+
+
+
+@dataclass
+class PointPlaneTerm:
+    """Reference: ``weight · (1/k) Σ_i [((f_i(x) − q_i)·n_i)² + τ ‖f_i(x) − p_i‖²]``.
+
+    Distance to the scan's tangent planes (Chen & Medioni 1992) plus a small pull ``τ`` towards
+    the projected targets ``p_i`` (the author's point-to-point form, ``τ → ∞``). With a small
+    ``τ`` the model itself decides where its vertices slide along the surface, instead of
+    keeping the tangential positions of the previous iteration.
+    """
+
+    rows: MultilinearRows
+    points: np.ndarray           # (k, 3) scan points q_i
+    normals: np.ndarray          # (k, 3) unit scan normals n_i
+    projected: np.ndarray        # (k, 3) projected targets p_i
+    tangential_weight: float = 0.1
+    weight: float = 1.0
+    name: str = "data"
+
+    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        f, mw3 = self.rows.evaluate(x)
+        f3 = f.reshape(-1, 3)
+        k = max(len(self.points), 1)
+        r = ((f3 - self.points) * self.normals).sum(1)
+        d = f3 - self.projected
+        tau = self.tangential_weight
+        val = (float(r @ r) + tau * float((d * d).sum())) / k
+        g = (2.0 / k) * (r[:, None] * self.normals + tau * d)
+        return self.weight * val, self.weight * self.rows.pullback(x, mw3, g.reshape(-1))
+
+
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ over selected model vertices ``i`` with fixed targets ``y_i``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -241,30 +241,6 @@ def plane_quadratic(rows: MultilinearRows, mask: np.ndarray, points: np.ndarray,
 
 
 @dataclass
-class PointTargetTerm:
-    """``weight · (1/k) Σ_i ‖f_i(x) − y_i‖²`` over the rows of a :class:`MultilinearRows`."""
-
-    rows: MultilinearRows
-    targets: np.ndarray          # (k, 3)
-    weight: float = 1.0
-    name: str = "data"
-    point_weights: np.ndarray | None = field(default=None)
-
-    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        f, mw3 = self.rows.evaluate(x)
-        r = f - self.targets.reshape(-1)
-        k = max(len(self.targets), 1)
-        if self.point_weights is not None:
-            wr = r * np.repeat(self.point_weights, 3)
-            val = float(r @ wr) / k
-            g = 2.0 * wr / k
-        else:
-            val = float(r @ r) / k
-            g = 2.0 * r / k
-        return self.weight * val, self.weight * self.rows.pullback(x, mw3, g)
-
-
-@dataclass
 class Objective:
     """A weighted sum of terms, callable as ``f(x) -> (value, gradient)``."""
 
@@ -288,36 +264,6 @@ class Objective:
         return {t.name: t.value_and_grad(x)[0] for t in self.terms}
 
 
-@dataclass
-class PointPlaneTerm:
-    """``weight · (1/k) Σ_i [((f_i(x) − q_i)·n_i)² + τ ‖f_i(x) − p_i‖²]``.
-
-    Distance to the scan's tangent planes (Chen & Medioni 1992) plus a small pull ``τ`` towards
-    the projected targets ``p_i`` (the author's point-to-point form, ``τ → ∞``). With a small
-    ``τ`` the model itself decides where its vertices slide along the surface, instead of
-    keeping the tangential positions of the previous iteration.
-    """
-
-    rows: MultilinearRows
-    points: np.ndarray           # (k, 3) scan points q_i
-    normals: np.ndarray          # (k, 3) unit scan normals n_i
-    projected: np.ndarray        # (k, 3) projected targets p_i
-    tangential_weight: float = 0.1
-    weight: float = 1.0
-    name: str = "data"
-
-    def value_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        f, mw3 = self.rows.evaluate(x)
-        f3 = f.reshape(-1, 3)
-        k = max(len(self.points), 1)
-        r = ((f3 - self.points) * self.normals).sum(1)
-        d = f3 - self.projected
-        tau = self.tangential_weight
-        val = (float(r @ r) + tau * float((d * d).sum())) / k
-        g = (2.0 / k) * (r[:, None] * self.normals + tau * d)
-        return self.weight * val, self.weight * self.rows.pullback(x, mw3, g.reshape(-1))
-
-
 class BilinearQuadraticTerm:
     """A quadratic energy of the model points, stored in the bilinear coordinates.
 
@@ -337,8 +283,9 @@ class BilinearQuadraticTerm:
                     normals: np.ndarray | None, projected: np.ndarray | None,
                     tangential_weight: float = 0.1, weight: float = 1.0, name: str = "data"
                     ) -> "BilinearQuadraticTerm":
-        """The :class:`PointPlaneTerm` energy over the rows selected by ``mask`` (k,), scan
-        data (k', 3) mm; ``normals=None``: the point-target energy ``(1/k') Σ ‖f_i − q_i‖²``
+        """The point-to-plane energy ``(1/k) Σ_i [((f_i − q_i)·n_i)² + τ ‖f_i − p_i‖²]`` (Chen &
+        Medioni 1992, plus a pull ``τ`` to the projected targets) over the rows selected by
+        ``mask`` (k,), scan data (k', 3) mm; ``normals=None``: the point-target energy ``(1/k') Σ ‖f_i − q_i‖²``
         (:func:`plane_quadratic`)."""
         a, b, c = plane_quadratic(rows, mask, points, normals, projected, tangential_weight)
         return cls(a, b, c, int(np.count_nonzero(mask)), rows.m2, rows.m3, weight, name)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields, replace
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -21,13 +21,12 @@ import numpy as np
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.landmarks import read_landmarks
-from ..io.meshes import Mesh, read_mesh
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
-from .correspondences import ScanSurface
 from .evaluation import error_summary
 from .result import FitResult, options_dict
-from .static import FitOptions, fit_multilinear_to_scan, validate_scan
+from .scan import PreparedScan, prepare_scan
+from .static import FitOptions, fit_multilinear_to_scan
 from .template_fit import TemplateFitOptions, TemplateFitResult, fit_template_to_scan
 from .wavelet import WaveletFitOptions, fit_wavelet_to_scan
 
@@ -39,80 +38,12 @@ PRESETS = ("default", "thesis")
 THESIS_FIT = {"landmark_weight": 2.0, "landmark_weight_later": 0.0, "tangential_weight": None,
               "joint_pose": False, "prior_identity": 0.0, "prior_expression": 0.0,
               "box_identity": 1.0, "box_expression": 1.0, "coarse_iterations": 4,
-              "fine_iterations": 3}
+              "fine_iterations": 3, "coarse_pgtol": 1e-3}
 
 #: The thesis's constants of the wavelet fit (§5.2.2): landmark initialisation on the coarse
 #: levels, ``E_R`` on ``U²(f)``, the data term on every grid point.
 THESIS_WAVELET = {"init": "landmarks", "regularize_deviation": False, "coarse_stride": 1,
                   "regularization_weight": 100.0, "box": 0.5}
-
-
-@dataclass
-class PreparedScan:
-    """A scan checked and prepared for fitting (once; every fit only queries it).
-
-    Attributes
-    ----------
-    surface : ScanSurface
-        Vertices (m, 3) mm, triangles, normals and kd-tree.
-    landmarks : dict
-        Landmarks that came with the scan (e.g. a simulated scan), name -> (3,) mm.
-    notes : list of str
-        What the validation changed or noticed (dropped triangles, ...).
-    name : str
-        The file name, where the scan came from a file.
-    """
-
-    surface: ScanSurface
-    landmarks: dict
-    notes: list
-    name: str = ""
-
-
-def prepare_scan(scan: Any, triangles: np.ndarray | None = None) -> PreparedScan:
-    """Read (if needed), validate and prepare a scan for fitting.
-
-    Parameters
-    ----------
-    scan : path, Mesh, simulated scan, trimesh.Trimesh, (vertices, triangles), ndarray or
-        PreparedScan
-        A mesh or point cloud in millimetres, any pose. Objects with ``vertices`` (and
-        optionally ``triangles`` or ``faces``) are accepted; a simulated scan brings its
-        landmarks along.
-    triangles : ndarray, shape (t, 3), optional
-        With ``scan`` given as an (m, 3) array.
-
-    Returns
-    -------
-    PreparedScan
-    """
-    if isinstance(scan, PreparedScan):
-        return scan
-    name, lms = "", {}
-    if isinstance(scan, ScanSurface):
-        return PreparedScan(scan, {}, [], "")
-    if isinstance(scan, (str, os.PathLike)):
-        name = str(scan)
-        scan = read_mesh(scan)
-    if isinstance(scan, tuple) and len(scan) == 2:
-        v, t = scan
-    elif isinstance(scan, np.ndarray):
-        v, t = scan, triangles
-    elif hasattr(scan, "vertices"):
-        v = scan.vertices
-        t = getattr(scan, "triangles", None)
-        if t is None and not isinstance(scan, Mesh):
-            t = getattr(scan, "faces", None)
-        lms = dict(getattr(scan, "landmarks", None) or {})
-    else:
-        raise FacespaceError(f"cannot use a {type(scan).__name__} as a scan (give a path, a "
-                             "Mesh, (vertices, triangles) or an (m, 3) array)")
-    v, t, notes = validate_scan(v, t, name or None)
-    try:
-        surface = ScanSurface(v, t)
-    except FacespaceError as e:
-        raise FacespaceError(e.problem, name or None) from None
-    return PreparedScan(surface, lms, list(notes), name)
 
 
 def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None = None) -> dict:
@@ -303,5 +234,5 @@ def scan_name(scan: Any) -> str | None:
     return str(scan) if isinstance(scan, (str, os.PathLike)) else None
 
 
-__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "build_options", "fit", "fit_options",
-           "landmarks_for", "prepare_scan", "register_template", "scan_name"]
+__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "build_options", "fit",
+           "fit_options", "landmarks_for", "prepare_scan", "register_template", "scan_name"]

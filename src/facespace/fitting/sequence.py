@@ -46,13 +46,13 @@ from .energies import BilinearQuadraticTerm, MultilinearRows, Objective
 from .evaluation import error_summary
 from .optimize import minimize_lbfgsb
 from .qp import box_qp
+from .scan import validate_scan
 from .static import (
     FitOptions,
     align_to_reference,
     fit_multilinear_to_scan,
     rigid_plane_step,
     subsample_vertices,
-    validate_scan,
 )
 
 #: the variants of thesis Table 4.3
@@ -377,10 +377,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     lo = np.concatenate([lo2[:m2], np.tile(lo2[m2:], F)])
     hi = np.concatenate([hi2[:m2], np.tile(hi2[m2:], F)])
     x = np.clip(x, lo, hi)
-    key = ("coarse", opt.coarse_fraction)
-    if key not in model._cache:
-        model._cache[key] = subsample_vertices(mean_face, opt.coarse_fraction)
-    coarse = model._cache[key]
+    coarse = subsample_vertices(mean_face, opt.coarse_fraction)
     full = np.arange(tpl.n_vertices)
     n_steps = opt.coarse_iterations + opt.fine_iterations
     schedule = ([coarse] * opt.coarse_iterations + [full] * opt.fine_iterations

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._threads import single_threaded
-from ..errors import FacespaceError
+from ..errors import FacespaceError, check_numbers
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import (
     RigidTransform,
@@ -43,14 +43,19 @@ from ..geometry.rigid import (
     rotation_matrix,
     similarity_from_points,
 )
-from ..io.meshes import check_millimetres
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
-from .energies import (BilinearQuadraticTerm, GaussianPriorTerm, JointPoseQuadraticTerm,
-                       MultilinearRows, QuadraticForm)
+from .energies import (
+    BilinearQuadraticTerm,
+    GaussianPriorTerm,
+    JointPoseQuadraticTerm,
+    MultilinearRows,
+    QuadraticForm,
+)
 from .evaluation import error_summary
 from .optimize import minimize_lbfgsb
 from .result import FitResult
+from .scan import prepare_surface
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,18 @@ class FitOptions:
     tangential_weight: float | None = 0.03   # facespace (None: the author's point-to-point)
     prior_identity: float = 0.0           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_numbers(self, nonnegative=("coarse_iterations", "fine_iterations",
+                                         "landmark_weight", "landmark_iterations",
+                                         "landmark_weight_later", "rigid_from_iteration",
+                                         "tangential_weight", "prior_identity",
+                                         "prior_expression"),
+                      positive=("coarse_fraction", "box_identity", "box_expression",
+                                "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
+                                "pgtol", "coarse_pgtol"))
+        if self.coarse_iterations + self.fine_iterations < 1:
+            raise FacespaceError("a fit needs at least one iteration (coarse or fine)")
 
 
 def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -136,37 +153,6 @@ def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals
     a = np.hstack([np.cross(points, model_normals), model_normals])
     sol = np.linalg.lstsq(a, -r, rcond=None)[0]
     return RigidTransform(rotation_matrix(sol[:3]), sol[3:])
-
-
-def validate_scan(vertices: np.ndarray, triangles: np.ndarray | None, path=None
-                  ) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
-    """Clean and check a scan: finite points, millimetres, degenerate triangles dropped."""
-    notes = []
-    v = np.asarray(vertices, float)
-    if len(v) == 0:
-        raise FacespaceError("scan has no points", path)
-    if not np.isfinite(v).all():
-        raise FacespaceError("scan has NaN or infinite coordinates", path)
-    check_millimetres(v, path)
-    t = triangles
-    if t is not None and len(t):
-        t = np.asarray(t)
-        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        bad = (area < 1e-10) | (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
-        if bad.any():
-            notes.append(f"dropped {int(bad.sum())} degenerate triangles")
-            t = t[~bad]
-    return v, t, notes
-
-
-def prepare_surface(vertices: np.ndarray, triangles: np.ndarray | None,
-                    surface: ScanSurface | None = None) -> tuple[ScanSurface, list[str]]:
-    """The scan checked and prepared for correspondence search (or ``surface`` as given)."""
-    if surface is not None:
-        return surface, []
-    v, tri, notes = validate_scan(vertices, triangles)
-    return ScanSurface(v, tri), notes
 
 
 def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,

@@ -44,7 +44,8 @@ from ..errors import FacespaceError
 from ..geometry.mesh import edges, vertex_normals
 from .correspondences import ScanSurface
 from .evaluation import error_summary
-from .static import align_to_reference, prepare_surface
+from .scan import prepare_surface
+from .static import align_to_reference
 
 SOLVERS = ("symmetric", "lu")
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from functools import cached_property
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,7 +100,6 @@ class MultilinearModel:
     identity_ids: tuple[str, ...] = ()
     vertex_tensor: np.ndarray | None = field(default=None, repr=False)
     gram: np.ndarray | None = field(default=None, repr=False)
-    _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         s = object.__setattr__
@@ -260,10 +260,15 @@ class MultilinearModel:
         return bilinear_least_squares(r, target, self.identity_mean, self.expression_mean,
                                       iterations, tol, starts=self.expression_coefficients)
 
+    @cached_property
+    def projection_basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(Q, R)`` with ``Q`` (3n, m2·m3) orthonormal and ``M_(1)ᵀ = Q R``: projections onto
+        the model span solve in ``m2·m3`` dimensions. Derived from the model's own arrays on
+        first use (the model stays an immutable value)."""
+        return orthonormal_columns(self._flat.T)
+
     def _qr(self):
-        if "qr" not in self._cache:
-            self._cache["qr"] = orthonormal_columns(self._flat.T)
-        return self._cache["qr"]
+        return self.projection_basis
 
     def sample(self, count: int, rng: np.random.Generator | int | None = None
                ) -> tuple[np.ndarray, np.ndarray]:

@@ -11,9 +11,9 @@ from ..._threads import single_threaded
 from ...errors import FacespaceError
 from ...geometry.rigid import RigidTransform
 from ...models.wavelet import MultilinearWaveletModel
+from ..scan import prepare_surface
 from ..static import (
     fit_multilinear_to_scan,
-    prepare_surface,
 )
 from .levels import (
     Problem,

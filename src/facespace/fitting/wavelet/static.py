@@ -10,11 +10,11 @@ from ..._threads import single_threaded
 from ...errors import FacespaceError
 from ..correspondences import ScanSurface
 from ..result import FitResult
+from ..scan import prepare_surface
 from ..static import (
     FitOptions,
     align_to_reference,
     fit_multilinear_to_scan,
-    prepare_surface,
 )
 from .levels import (
     Problem,
