@@ -10,7 +10,8 @@ trained on the default model's training population. Reported:
 * over all sequences, with predicted landmarks: median vertex error to ground truth and
   fraction below 1 mm, the fraction of sequences registered successfully (median vertex error
   ≤ 1.5 mm), consecutive-frame movement (fraction below 1 mm, Fig. 4.11), landmark error and
-  success rate (all landmarks within 5 mm), for the thesis's w_T = 10⁴ and a lighter w_T;
+  success rate (all landmarks within 5 mm), for the defaults (w_T = 1000), facespace's method at
+  the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
 * success counts of the four variants of Table 4.3 (on the first ``--variant-sequences``);
 * consecutive-frame movement of per-frame template fitting (NICP) on a subsequence;
 * expression recognition at the apex for {anger, happiness, surprise} and
@@ -33,8 +34,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from facespace.fitting.sequence import (SequenceFrame, SequenceOptions,  # noqa: E402
-                                        register_sequence)
+from facespace.fitting.registration import sequence_options  # noqa: E402
+from facespace.fitting.sequence import SequenceFrame, register_sequence  # noqa: E402
 from facespace.models import load_model  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
@@ -61,14 +62,27 @@ _JOB = None
 
 def _register(job):
     """Worker: one registration (forked; reads the sequences from the parent's globals)."""
-    k, wt, variant = job
+    k, setting, variant = job
     model, seqs, predicted, frames_of = _JOB
     r = register_sequence(model, frames_of(seqs[k], predicted[k]),
-                          SequenceOptions(variant=variant, temporal_weight=wt))
+                          options_for(model, setting, variant))
     err, move = errors(r, seqs[k])
     r.vertices = r.vertices[:1]          # keep the result small for the pipe
     return {"median": float(np.median(err)), "f1": float((err < 1).mean()),
             "move": float((move < 1).mean()), "seconds": r.seconds, "reg": r}
+
+
+#: the rows: facespace's defaults (w_T = 1000, chosen on validation sequences), facespace's
+#: method at the thesis's weight, and the thesis's method (`preset="thesis"`: w_T = 10⁴, poses
+#: fixed after the initialisation, L-BFGS-B only)
+SETTINGS = {"default": ("default", {}),
+            "w_T = 10⁴ (thesis weight, facespace method)": ("default", {"temporal_weight": 1e4}),
+            "thesis (preset thesis)": ("thesis", {})}
+
+
+def options_for(model, setting: str, variant: str = "combined"):
+    preset, over = SETTINGS[setting]
+    return sequence_options(model, preset, variant=variant, **over)
 
 
 def landmark_score(pred, seq):
@@ -86,7 +100,6 @@ def main() -> None:
     ap.add_argument("--sequences", type=int, default=30)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--variant-sequences", type=int, default=10)
-    ap.add_argument("--light-temporal-weight", type=float, default=1000.0)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     a = ap.parse_args()
     model = load_model("default")
@@ -121,28 +134,26 @@ def main() -> None:
 
     global _JOB
     _JOB = (model, seqs, predicted, frames_of)
-    jobs = [(k, 1e4, "combined") for k in range(len(seqs))]
-    jobs += [(k, a.light_temporal_weight, "combined") for k in range(len(seqs))]
-    jobs += [(k, a.light_temporal_weight, v) for v in ("base", "base-multires", "base-lmks")
+    jobs = [(k, name, "combined") for name in SETTINGS for k in range(len(seqs))]
+    jobs += [(k, "default", v) for v in ("base", "base-multires", "base-lmks")
              for k in range(min(a.variant_sequences, len(seqs)))]
     t = time.perf_counter()
     with ProcessPoolExecutor(a.processes, mp_context=get_context("fork")) as ex:
         results = dict(zip(jobs, ex.map(_register, jobs)))
     print(f"registrations done ({time.perf_counter() - t:.0f} s)", flush=True)
     rows = {}
-    for name, wt in (("thesis w_T = 10⁴", 1e4),
-                     (f"w_T = {a.light_temporal_weight:g}", a.light_temporal_weight)):
-        rs = [results[(k, wt, "combined")] for k in range(len(seqs))]
+    for name in SETTINGS:
+        rs = [results[(k, name, "combined")] for k in range(len(seqs))]
         rows[name] = (np.median([r["median"] for r in rs]), np.mean([r["f1"] for r in rs]),
                       np.mean([r["median"] <= 1.5 for r in rs]), np.mean([r["move"] for r in rs]),
                       np.median([r["seconds"] for r in rs]))
         print(name, rows[name], flush=True)
-    regs_thesis = [results[(k, 1e4, "combined")]["reg"] for k in range(len(seqs))]
-    regs_light = [results[(k, a.light_temporal_weight, "combined")]["reg"]
-                  for k in range(len(seqs))]
+    regs_thesis = [results[(k, "thesis (preset thesis)", "combined")]["reg"]
+                   for k in range(len(seqs))]
+    regs_light = [results[(k, "default", "combined")]["reg"] for k in range(len(seqs))]
     variants = {}
     for v in ("base", "base-multires", "base-lmks", "combined"):
-        ok = [results[(k, a.light_temporal_weight, v)]["median"] <= 1.5
+        ok = [results[(k, "default", v)]["median"] <= 1.5
               for k in range(min(a.variant_sequences, len(seqs)))]
         variants[v] = (int(np.sum(ok)), len(ok))
 
@@ -183,17 +194,20 @@ def main() -> None:
     t = time.perf_counter()
     lm100 = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq100.scans], lmk)
     t_lm100 = time.perf_counter() - t
-    r100 = register_sequence(model, frames_of(seq100, lm100), SequenceOptions())
+    r100 = register_sequence(model, frames_of(seq100, lm100), options_for(model, "default"))
     err100, move100 = errors(r100, seq100)
+    r100t = register_sequence(model, frames_of(seq100, lm100),
+                              options_for(model, "thesis (preset thesis)"))
 
     print(f"\nfacespace sequence benchmark: {a.sequences} di3d sequences × {a.frames} frames, "
           f"unseen identities, default 30 × 7 model")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           f"(single-threaded BLAS), Python {platform.python_version()}, numpy {np.__version__}\n")
     print("| step | seconds | target |\n|---|---:|---|")
-    print(f"| register a 100-frame sequence (thesis defaults) | {r100.seconds:.1f} | ≤ 60 s |")
+    print(f"| register a 100-frame sequence (defaults) | {r100.seconds:.1f} | ≤ 60 s |")
     for k, v in r100.timings.items():
         print(f"| … {k.replace('_', ' ')} | {v:.1f} | |")
+    print(f"| register a 100-frame sequence (preset thesis) | {r100t.seconds:.1f} | |")
     print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
     print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |")
     print(f"\n100-frame sequence: vertex error median {np.median(err100):.3f} mm, consecutive "
@@ -210,7 +224,7 @@ def main() -> None:
     print("\n| variant (Table 4.3) | registered |\n|---|---:|")
     for v, (k, n) in variants.items():
         print(f"| {v} | {k} / {n} |")
-    print("\n| recognition | thesis w_T | light w_T |\n|---|---:|---:|")
+    print("\n| recognition | thesis (preset) | default |\n|---|---:|---:|")
     for c in ("anger/happiness/surprise", "happiness/sadness/surprise"):
         print(f"| {c} | {100 * recog[(c, 'thesis')]:.1f} % | {100 * recog[(c, 'light')]:.1f} % |")
 
