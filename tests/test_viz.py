@@ -30,3 +30,25 @@ def test_view_rotation_is_orthonormal():
     for v in ("front", "left", "right", "three-quarter", (15.0, -20.0)):
         r = view_rotation(v)
         assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1)
+
+
+def test_sequence_movement_plot_is_labelled_movement(tmp_path, monkeypatch):
+    from facespace.cli import sequence
+    from facespace.viz import plots, render
+
+    figures = []
+    make = plots._figure
+
+    def keep(*a, **k):
+        figures.append(make(*a, **k))
+        return figures[-1]
+
+    monkeypatch.setattr(plots, "_figure", keep)
+    monkeypatch.setattr(render, "render_mesh", lambda *a, **k: None)
+    n = 10
+    arrays = {"vertex_error": np.full((3, n), 0.5), "movement": np.full((2, n), 0.2),
+              "ground_truth_movement": np.full((2, n), 0.1)}
+    sequence._plots([{"_arrays": arrays}], tmp_path / "eval.json")
+    assert (tmp_path / "eval_movement.png").exists()
+    labels = [f.axes[0].get_xlabel() for f in figures]
+    assert labels == ["error [mm]", "consecutive-frame movement [mm]"]

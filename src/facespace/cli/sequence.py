@@ -350,7 +350,8 @@ def _plots(results: list[dict], json_path: Path) -> None:
     gtm = [r["_arrays"]["ground_truth_movement"] for r in results]
     if all(g is not None for g in gtm):
         curves["ground truth"] = np.concatenate([g.ravel() for g in gtm])
-    plot_cumulative_errors(curves, f"{stem}_movement.png", max_mm=2.0)
+    plot_cumulative_errors(curves, f"{stem}_movement.png", max_mm=2.0,
+                           xlabel="consecutive-frame movement [mm]")
     tpl = default_template()
     med = np.median(err, axis=0)
     render_mesh(f"{stem}_median_error.png", tpl.vertices, tpl.triangles, values=med,

@@ -14,19 +14,31 @@ Thesis section 3.2 (linear models) and section 4.2.2 (their multilinear extensio
 For the identity-mode curves the expression components are fixed at the model's ``m3`` and vice
 versa, as in the thesis (which fixed 7 and 30). The scalar values are those of the evaluated
 model's own ``(m2, m3)`` and decomposition method; the curves use truncated HOSVD, whose nested
-factors let every curve point of one leave-out fold share one decomposition and one QR.
+factors let every curve point of one leave-out fold share one decomposition.
+
+The multilinear curves work from the Gram matrix of all shapes (computed once): a fold's
+mode Gram matrices, its factors, the Gram matrix ``G = CCᵀ`` of its model ``C`` (the core
+tensor, (m2·m3, 3n)) and the projections of the left-out shapes onto it are small products
+of that matrix, so only the model itself and the reconstructions are formed in the 3n
+coordinates. The left-out shapes of a fold are projected together for all starts at once
+(:mod:`facespace.models.projection`). Coordinates are stored in planes (all x, then all y,
+then all z) so that per-vertex distances read contiguous memory.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dpotrf
 
+from .._threads import single_threaded
 from ..data.database import FaceDatabase
-from ..tensor.tucker import hooi, hosvd
-from .multilinear import MultilinearModel, bilinear_least_squares, orthonormal_columns
+from ..tensor.tucker import _top_eigvecs
+from .multilinear import MultilinearModel
 from .pca import PCAModel, pca_basis
+from .projection import BilinearGram, polish_gram, screen_gram
 
 Progress = Callable[[str, int, int], None] | None
 
@@ -40,9 +52,13 @@ class _Moments:
     ss: float = 0.0
 
     def add(self, v: np.ndarray) -> None:
-        self.n += v.size
-        self.s += float(v.sum())
-        self.ss += float((v.astype(np.float64) ** 2).sum())
+        self.add_sums(v.size, float(v.sum()), float((v.astype(np.float64) ** 2).sum()))
+
+    def add_sums(self, n: int, s: float, ss: float) -> None:
+        """Add ``n`` values of sum ``s`` and sum of squares ``ss``."""
+        self.n += n
+        self.s += s
+        self.ss += ss
 
     def result(self) -> dict[str, float]:
         if self.n == 0:
@@ -58,6 +74,26 @@ def vertex_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(d[..., 0::3] + d[..., 1::3] + d[..., 2::3])
 
 
+def _plane_norms(d: np.ndarray) -> np.ndarray:
+    """Per-vertex norms of planar coordinate differences (..., 3n) -> (..., n), mm.
+
+    ``d`` (overwritten) holds the x of all vertices, then the y, then the z.
+    """
+    n = d.shape[-1] // 3
+    d *= d
+    x = d[..., :n]
+    np.add(x, d[..., n:2 * n], out=x)
+    np.add(x, d[..., 2 * n:], out=x)
+    return np.sqrt(x, out=x)
+
+
+def _to_planes(a: np.ndarray) -> np.ndarray:
+    """Flattened shapes (..., 3n) with xyz per vertex -> planar (..., 3n), a new array."""
+    n = a.shape[-1] // 3
+    return np.ascontiguousarray(a.reshape(*a.shape[:-1], n, 3).swapaxes(-1, -2)).reshape(
+        a.shape)
+
+
 def default_curve_points(d: int, count: int = 12) -> list[int]:
     """Component counts 1..d, all of them up to ``count``, else ``count`` spread values."""
     if d <= count:
@@ -66,6 +102,33 @@ def default_curve_points(d: int, count: int = 12) -> list[int]:
 
 
 # -- specificity ------------------------------------------------------------------------------
+def _nearest_errors(coords: np.ndarray, a: np.ndarray, resid2: np.ndarray,
+                    samples_of: Callable[[int, int], np.ndarray], training: np.ndarray,
+                    candidates: int | None, batch: int, block: int = 8) -> np.ndarray:
+    """Minimum mean vertex distance of each sample to the training shapes, (S,) mm.
+
+    ``coords`` (S, K) and ``a`` (N, K) are samples and training shapes in an orthonormal basis,
+    ``resid2`` (N,) the training shapes' squared distances to it (mm²); ``samples_of(i, j)``
+    gives samples ``i:j`` as planar float32 shapes (j − i, 3n) and ``training`` (N, 3n) is
+    planar float32. Candidates and samples are made ``batch`` samples at a time, distances
+    ``block`` samples at a time (their arrays then stay in the processor's cache).
+    """
+    k = len(training) if candidates is None else min(candidates, len(training))
+    out = np.empty(len(coords))
+    aa = (a * a).sum(1)
+    for s0 in range(0, len(coords), batch):
+        c = coords[s0:s0 + batch]
+        d2 = (c * c).sum(1)[:, None] + aa[None] - 2 * c @ a.T + resid2[None]
+        cand = (np.argpartition(d2, k - 1, axis=1)[:, :k] if k < len(training)
+                else np.broadcast_to(np.arange(k), d2.shape))
+        smp = samples_of(s0, s0 + len(c))
+        for b0 in range(0, len(c), block):
+            d = training[cand[b0:b0 + block]]                           # (b, k, 3n)
+            np.subtract(d, smp[b0:b0 + block, None, :], out=d)
+            out[s0 + b0:s0 + b0 + len(d)] = _plane_norms(d).mean(-1).min(1)
+    return out
+
+
 def specificity_errors(coords: np.ndarray, basis: np.ndarray, mean: np.ndarray,
                        training: np.ndarray, candidates: int | None = 8,
                        batch: int = 128) -> np.ndarray:
@@ -74,105 +137,308 @@ def specificity_errors(coords: np.ndarray, basis: np.ndarray, mean: np.ndarray,
     Parameters
     ----------
     coords : ndarray, shape (S, K)
-        Samples as coordinates in the orthonormal ``basis`` (p, K) around ``mean`` (p,).
+        Samples as coordinates in the orthonormal ``basis`` (p, K) around ``mean`` (p,),
+        ``p = 3n`` (xyz per vertex), mm.
     training : ndarray, shape (N, p)
-        Flattened training shapes.
+        Flattened training shapes, mm.
     candidates : int or None
         The exact mean vertex distance is computed for the ``candidates`` training shapes
         nearest to a sample in RMS distance (found cheaply in the K-dimensional basis, since
         ``‖s − t‖² = ‖c − a‖² + ‖r‖²`` for a training shape ``t = mean + basis·a + r``).
         ``None`` compares with every training shape (brute force).
+    batch : int
+        Samples per batch.
+
+    Notes
+    -----
+    Distances are computed in float32 on coordinate planes (all x, then y, then z).
     """
     tc = training - mean
     a = tc @ basis                                                   # (N, K)
     resid2 = np.maximum((tc * tc).sum(1) - (a * a).sum(1), 0.0)
-    k = len(training) if candidates is None else min(candidates, len(training))
-    out = np.empty(len(coords))
-    tr32 = training.astype(np.float32)
-    for s0 in range(0, len(coords), batch):
-        c = coords[s0:s0 + batch]
-        d2 = (c * c).sum(1)[:, None] + (a * a).sum(1)[None] - 2 * c @ a.T + resid2[None]
-        cand = (np.argpartition(d2, k - 1, axis=1)[:, :k] if k < len(training)
-                else np.broadcast_to(np.arange(k), d2.shape))
-        samples = (mean + c @ basis.T).astype(np.float32)             # (b, p)
-        dist = vertex_distances(samples[:, None, :], tr32[cand]).mean(-1)  # (b, k)
-        out[s0:s0 + batch] = dist.min(1)
-    return out
+    tr = _to_planes(np.asarray(training).astype(np.float32))
+
+    def samples_of(i, j):
+        return _to_planes((mean + coords[i:j] @ basis.T).astype(np.float32))
+
+    return _nearest_errors(coords, a, resid2, samples_of, tr, candidates, batch)
 
 
 def _summary(errors: np.ndarray) -> dict[str, float]:
     return {"mean": float(errors.mean()), "std": float(errors.std())}
 
 
-# -- multilinear -------------------------------------------------------------------------------
-def _mode_layout(x: np.ndarray, mode: str) -> np.ndarray:
-    """Data (d2, d3, p) with the evaluated mode first."""
-    return x if mode == "identity" else x.transpose(1, 0, 2)
+# -- multilinear: a database and its Gram matrix ----------------------------------------------------
+@dataclass(frozen=True)
+class _Population:
+    """A complete database in one mode's layout (evaluated mode first).
 
-
-def _reduced_projection_errors(q, r, mu, shapes, wa0, wb0, acc: _Moments, starts=None):
-    """Project shapes (J, p) with the bilinear model ``mu + q r (wa ⊗ wb)``; pool errors.
-
-    ``starts``: candidate ``wb`` vectors (the training coefficients of the fixed mode).
-    """
-    t = (shapes - mu) @ q
-    z = np.empty_like(t)
-    for j in range(len(shapes)):
-        wa, wb = bilinear_least_squares(r, t[j], wa0, wb0, iterations=50, tol=1e-10,
-                                        starts=starts)
-        z[j] = r @ np.outer(wa, wb).ravel()
-    acc.add(vertex_distances(mu + z @ q.T, shapes))
-
-
-def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: int,
-                               components: Sequence[int], scalar_components: int | None = None,
-                               method: str = "hosvd", progress: Progress = None) -> dict:
-    """Leave-one-identity-out (``mode='identity'``) or leave-one-expression-out generalisation.
-
-    Parameters
+    Attributes
     ----------
-    mode : {'identity', 'expression'}
-    fixed_components : int
-        Components of the other mode (thesis: 7 expression or 30 identity components).
-    components : sequence of int
-        Curve points: component counts of the evaluated mode (capped at ``d − 1``).
-    scalar_components : int, optional
-        Component count of the reported scalar, computed with ``method``.
-
-    Returns
-    -------
-    dict with ``curve`` ({components, mean, std}) and, if requested, ``scalar``
-    ({mean, std, components}); errors in mm.
+    x : ndarray, shape (da, db, p)
+        Shapes centred on their mean, planar coordinates (``p = 3n``), mm.
+    mean : ndarray, shape (p,)
+        Their mean, planar, mm.
+    gram : ndarray, shape (da·db, da·db)
+        Inner products of the centred shapes, mm².
     """
-    x = _mode_layout(db.data_tensor(), mode)
-    da, db_, p = x.shape
+
+    x: np.ndarray
+    mean: np.ndarray
+    gram: np.ndarray
+
+    @property
+    def gram4(self) -> np.ndarray:
+        da, db = self.x.shape[:2]
+        return self.gram.reshape(da, db, da, db)
+
+    def transposed(self) -> _Population:
+        """The other mode's layout."""
+        da, db = self.x.shape[:2]
+        return _Population(np.ascontiguousarray(self.x.transpose(1, 0, 2)), self.mean,
+                           np.ascontiguousarray(self.gram4.transpose(1, 0, 3, 2))
+                           .reshape(da * db, da * db))
+
+
+def _population(db: FaceDatabase, mode: str = "identity") -> _Population:
+    """The database in the layout of ``mode`` with its Gram matrix."""
+    x = _to_planes(db.data_tensor())
+    mean = x.mean((0, 1))
+    x -= mean
+    flat = x.reshape(-1, x.shape[2])
+    pop = _Population(x, mean, flat @ flat.T)
+    return pop if mode == "identity" else pop.transposed()
+
+
+def _kron_contract(k: np.ndarray, ua: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """``Σ_ij k[..., i, j] ua[i, a] ub[j, b]`` for k (..., da, db) -> (..., ka·kb)."""
+    y = (k @ ub).swapaxes(-1, -2) @ ua                                # (..., kb, ka)
+    return y.swapaxes(-1, -2).reshape(*k.shape[:-2], -1)
+
+
+def _mode_grams(k4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``X_(2)X_(2)ᵀ`` and ``X_(3)X_(3)ᵀ`` from the Gram matrix (da, db, da, db) of the shapes."""
+    return np.einsum("ijkj->ik", k4), np.einsum("ijil->jl", k4)
+
+
+def _hooi_factors(k4: np.ndarray, ua: np.ndarray, ub: np.ndarray, max_iter: int = 50,
+                  tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`facespace.tensor.tucker.hooi` from the Gram matrix (da, db, da, db) of the shapes.
+
+    The same sweeps from the HOSVD factors ``ua`` (da, ka), ``ub`` (db, kb): the mode Gram
+    matrices of ``X ×2 uaᵀ`` and ``X ×3 ubᵀ`` are contractions of the shapes' Gram matrix, the
+    captured energy ``‖M‖²`` is ``Σ (ua uaᵀ) ∘ (X ×3 ubᵀ)_(2)(X ×3 ubᵀ)_(2)ᵀ``.
+    """
+    ka, kb = ua.shape[1], ub.shape[1]
+    prev = float((np.tensordot(ub @ ub.T, k4, axes=([0, 1], [1, 3])) * (ua @ ua.T)).sum())
+    for _ in range(max_iter):
+        _, ub = _top_eigvecs(np.tensordot(ua @ ua.T, k4, axes=([0, 1], [0, 2])), kb)
+        g2 = np.tensordot(ub @ ub.T, k4, axes=([0, 1], [1, 3]))
+        _, ua = _top_eigvecs(g2, ka)
+        energy = float((g2 * (ua @ ua.T)).sum())
+        if abs(energy - prev) <= tol * max(energy, 1e-300):
+            break
+        prev = energy
+    return ua, ub
+
+
+@dataclass(frozen=True)
+class _Reduced:
+    """A Tucker2 model of (part of) a population in reduced form (its Gram matrix).
+
+    Attributes
+    ----------
+    ua, ub : ndarray, shapes (da', ka), (db, kb)
+        Factors of the evaluated and the fixed mode (rows: training entries).
+    gram : BilinearGram
+        ``G = CCᵀ`` (mm²) of the model tensor ``C`` (ka·kb, p), row ``a·kb + b``.
+    proj : ndarray, shape (N, ka·kb)
+        ``C`` applied to the shapes of the population, centred on the training mean (mm²):
+        training shapes, or the left-out shapes of a fold.
+    r : ndarray, shape (nr, nr)
+        Upper triangular Cholesky factor ``RᵀR`` of the leading ``nr × nr`` block of ``G``, the
+        largest block of whole components that is well conditioned (``Cᵀ = qR`` with
+        orthonormal ``q`` there); models with more components are singular (e.g. all
+        components of data centred on their mean) and use :func:`_eigen_basis`.
+    """
+
+    ua: np.ndarray
+    ub: np.ndarray
+    gram: BilinearGram
+    proj: np.ndarray
+    r: np.ndarray
+
+    def orthonormal_coordinates(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Linear maps to coordinates in an orthonormal basis of the span of the first ``k``
+        components: ``(A, B)`` with ``coords = (w2 ⊗ w3) @ A`` for coefficients and
+        ``coords = proj[:, :n] @ B`` for shapes (``n = k·kb``)."""
+        n = k * self.ub.shape[1]
+        if n <= len(self.r):
+            r = self.r[:n, :n]
+            return r.T, solve_triangular(r, np.eye(n), lower=False)
+        v, s = _eigen_basis(self.gram.gram[:n, :n])
+        return v * s, v / s
+
+    def core(self, x: np.ndarray, mean: np.ndarray, skip: int | None = None) -> np.ndarray:
+        """The model tensor ``C`` (ka·kb, p) of the shapes ``x`` (da, db, p) without entry
+        ``skip`` of the first mode, centred on ``mean`` (p,) (planar coordinates, mm)."""
+        da, p = x.shape[0], x.shape[2]
+        ua_all = self.ua if skip is None else np.insert(self.ua, skip, 0.0, axis=0)
+        c = (ua_all.T @ np.matmul(self.ub.T, x).reshape(da, -1)).reshape(-1, p)
+        c -= np.outer(np.kron(self.ua.sum(0), self.ub.sum(0)), mean)
+        return c
+
+
+def _eigen_basis(g: np.ndarray, rtol: float = 1e-11) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvectors (n, K) and square-rooted eigenvalues (K,) of a positive semi-definite
+    Gram matrix (n, n), those above ``rtol`` times the largest (its numerical range)."""
+    lam, v = np.linalg.eigh(g)
+    keep = lam > rtol * lam.max()
+    return v[:, keep], np.sqrt(lam[keep])
+
+
+def _valid_cholesky(g: np.ndarray, block: int) -> np.ndarray:
+    """Upper Cholesky factor of the largest leading block of ``g`` (size a multiple of
+    ``block``) whose pivots stay above 1e-6 of the largest."""
+    r, info = dpotrf(g, lower=0, clean=1)
+    n = len(g) if info == 0 else max(info - 1, 0)
+    d = np.diag(r)[:n]
+    bad = np.flatnonzero(d <= 1e-6 * np.maximum.accumulate(d)) if n else []
+    n = (min(n, bad[0]) if len(bad) else n) // block * block
+    return np.ascontiguousarray(r[:n, :n])
+
+
+def _reduced_model(k4: np.ndarray, k_other: np.ndarray, ka: int, kb: int,
+                   method: str) -> _Reduced:
+    """Tucker2 model with ``ka × kb`` components from the Gram matrix ``k4`` (da', db, da', db)
+    of the training shapes centred on their mean; ``k_other`` (N, da', db) holds the inner
+    products of the shapes to project with them."""
+    db = k4.shape[1]
+    ga, gb = _mode_grams(k4)
+    _, ua = _top_eigvecs(ga, ka)
+    _, ub = _top_eigvecs(gb, kb)
+    if method == "hooi":
+        ua, ub = _hooi_factors(k4, ua, ub)
+    nt = k4.shape[0] * db
+    kw = _kron_contract(k4.reshape(nt, -1, db), ua, ub)                # (nt, n)
+    g = _kron_contract(np.ascontiguousarray(kw.T).reshape(-1, k4.shape[0], db), ua, ub)
+    g = (g + g.T) / 2
+    return _Reduced(ua, ub, BilinearGram.from_gram(g, ka, kb), _kron_contract(k_other, ua, ub),
+                    _valid_cholesky(g, kb))
+
+
+# -- multilinear generalisation -----------------------------------------------------------------------
+def _fold_model(pop: _Population, i: int, k: int, mb: int, method: str):
+    """Leave entry ``i`` of the evaluated mode out: the reduced ``k × mb`` model of the rest,
+    its training mean (p,) and the left-out shapes' projections ``h`` (db, n) and
+    coordinates ``t`` in the orthonormal basis of the model's well-conditioned part."""
+    x = pop.x
+    da, db = x.shape[:2]
+    n_all = da * db
+    held = np.arange(i * db, (i + 1) * db)
+    train = np.r_[0:i * db, (i + 1) * db:n_all]
+    nt = len(train)
+    e = np.full(n_all, 1.0 / nt)
+    e[held] = 0.0
+    m = pop.gram @ e                                                    # <x_n, μ>
+    c = float(e @ m)                                                    # <μ, μ>
+    k_tt = pop.gram[np.ix_(train, train)] - m[train][:, None] - m[train][None] + c
+    k_ht = pop.gram[np.ix_(held, train)] - m[held][:, None] - m[train][None] + c
+    mu = (x.sum((0, 1)) - x[i].sum(0)) / nt                             # training mean
+    red = _reduced_model(k_tt.reshape(da - 1, db, da - 1, db), k_ht.reshape(db, da - 1, db),
+                         k, mb, method)
+    nr = len(red.r)
+    t = (solve_triangular(red.r, red.proj[:, :nr].T, trans="T", lower=False).T if nr
+         else np.zeros((db, 0)))
+    return red, mu, t
+
+
+def _projection_problem(red: _Reduced, t: np.ndarray, k: int):
+    """Gram-form projection problem of the left-out shapes with the first ``k`` components:
+    ``(model, h, ‖t‖², z)`` as :func:`~facespace.models.projection.project_gram` takes them."""
+    n = k * red.ub.shape[1]
+    h = red.proj[:, :n]
+    if n <= len(red.r):
+        tk = t[:, :n]
+        z = solve_triangular(red.r[:n, :n], tk.T, lower=False).T
+    else:                                               # singular: minimum-norm solutions
+        v, sv = _eigen_basis(red.gram.gram[:n, :n])
+        tk = (h @ v) / sv
+        z = (tk / sv) @ v.T
+    return red.gram.leading(k), h, (tk * tk).sum(1), z
+
+
+def _fold_screen(pop: _Population, i: int, jobs) -> list:
+    """Fold ``i``'s models and screened projections per job: ``[(red, mu, {k: (model, z, w2,
+    w3)})]`` (see :func:`_generalization_chunk`)."""
+    out = []
+    for method, ks, mb, _ in jobs:
+        red, mu, t = _fold_model(pop, i, max(ks), mb, method)
+        fits = {}
+        for k in ks:
+            model, h, tt, z = _projection_problem(red, t, k)
+            fits[k] = (model, z, *screen_gram(model, h, tt, z, red.ub.mean(0), red.ub))
+        out.append((red, mu, fits))
+    return out
+
+
+def _fold_sums(pop: _Population, i: int, red: _Reduced, mu: np.ndarray,
+               products: dict) -> dict:
+    """Per-vertex reconstruction errors of fold ``i``'s left-out shapes from the coefficient
+    products ``{k: (db, k·mb)}``, as ``{k: (count, sum, sum of squares)}`` (mm)."""
+    core = red.core(pop.x, mu, skip=i)
+    off = mu - pop.x[i]
+    sums = {}
+    for k, w in products.items():
+        v = _plane_norms(w @ core[:w.shape[1]] + off)
+        sums[k] = (v.size, float(v.sum()), float((v.astype(np.float64) ** 2).sum()))
+    return sums
+
+
+def _generalization_chunk(pop: _Population, folds: Sequence[int], jobs) -> None:
+    """Leave-one-out errors of ``folds``: for each job ``(method, ks, mb, accs)``, learn a
+    ``max(ks) × mb`` model without the fold, project the left-out shapes with the first ``k``
+    components for each ``k`` in ``ks`` (screened per fold, the polish batched over the
+    folds) and pool their per-vertex errors (mm) into ``accs[k]``, fold by fold."""
+    screened = [_fold_screen(pop, i, jobs) for i in folds]
+    products = [[{} for _ in jobs] for _ in folds]
+    for jn, (_, ks, _, _) in enumerate(jobs):
+        for k in ks:
+            fits = [screened[f][jn][2][k] for f in range(len(folds))]
+            polished = polish_gram(*map(list, zip(*fits, strict=True)))
+            for f, (a, b) in enumerate(polished):
+                products[f][jn][k] = (a[:, :, None] * b[:, None, :]).reshape(len(a), -1)
+
+    for f, i in enumerate(folds):
+        for jn, (red, mu, _) in enumerate(screened[f]):
+            for k, (n, s, ss) in _fold_sums(pop, i, red, mu, products[f][jn]).items():
+                jobs[jn][3][k].add_sums(n, s, ss)
+
+
+@single_threaded
+def _generalization(pop: _Population, mode: str, fixed_components: int,
+                    components: Sequence[int], scalar_components: int | None = None,
+                    method: str = "hosvd", progress: Progress = None, chunk: int = 10) -> dict:
+    """:func:`multilinear_generalization` of a population; ``chunk`` folds share a polish."""
+    da, db_ = pop.x.shape[:2]
     ksc = None if scalar_components is None else min(scalar_components, da - 1)
     ks = {min(int(k), da - 1) for k in components if k >= 1}
     if ksc is not None and method == "hosvd":
         ks.add(ksc)                     # the scalar is then a point of the curve
     ks = sorted(ks)
-    kmax = max(ks)
     mb = min(fixed_components, db_)
     accs = {k: _Moments() for k in ks}
-    sc_acc = accs[ksc] if ksc is not None and method == "hosvd" else _Moments()
-    for i in range(da):
-        keep = np.r_[0:i, i + 1:da]
-        xt = x[keep]
-        mu = xt.mean((0, 1))
-        xc = xt - mu
-        t = hosvd(xc, kmax, mb)
-        q, r = orthonormal_columns(t.core.reshape(kmax * mb, p).T)
-        for k in ks:
-            n = k * mb
-            _reduced_projection_errors(q[:, :n], r[:n, :n], mu, x[i], t.u2[:, :k].mean(0),
-                                       t.u3.mean(0), accs[k], t.u3)
-        if ksc is not None and method != "hosvd":
-            ts = (hooi if method == "hooi" else hosvd)(xc, ksc, mb)
-            qs, rs = orthonormal_columns(ts.core.reshape(ksc * mb, p).T)
-            _reduced_projection_errors(qs, rs, mu, x[i], ts.u2.mean(0), ts.u3.mean(0), sc_acc,
-                                       ts.u3)
+    jobs = [("hosvd", ks, mb, accs)]
+    if ksc is not None and method != "hosvd":
+        sc_acc = _Moments()
+        jobs.append((method, [ksc], mb, {ksc: sc_acc}))
+    else:
+        sc_acc = accs[ksc] if ksc is not None else None
+    for f0 in range(0, da, chunk):
+        folds = range(f0, min(f0 + chunk, da))
+        _generalization_chunk(pop, folds, jobs)
         if progress:
-            progress(f"generalization ({mode})", i + 1, da)
+            progress(f"generalization ({mode})", folds[-1] + 1, da)
     res = {"curve": {"components": ks, **{key: [accs[k].result()[key] for k in ks]
                                           for key in ("mean", "std")}}}
     if ksc is not None:
@@ -180,32 +446,105 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
     return res
 
 
-def multilinear_specificity_curve(db: FaceDatabase, mode: str, fixed_components: int,
-                                  components: Sequence[int], samples: int = 1000,
-                                  seed: int = 0, candidates: int | None = 8) -> dict:
-    """Specificity of truncated HOSVD models learned on all of ``db`` per component count."""
-    x = _mode_layout(db.data_tensor(), mode)
+def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: int,
+                               components: Sequence[int], scalar_components: int | None = None,
+                               method: str = "hosvd", progress: Progress = None) -> dict:
+    """Leave-one-identity-out (``mode='identity'``) or leave-one-expression-out generalisation.
+
+    Each left-out shape is reconstructed by the least-squares projection of
+    :func:`~facespace.models.multilinear.bilinear_least_squares` (multi-start alternating least
+    squares and a Levenberg-Marquardt polish), computed for all left-out shapes of a fold and
+    all starts at once.
+
+    Parameters
+    ----------
+    db : FaceDatabase
+        Complete database, ``d2`` identities × ``d3`` expressions.
+    mode : {'identity', 'expression'}
+    fixed_components : int
+        Components of the other mode (thesis: 7 expression or 30 identity components).
+    components : sequence of int
+        Curve points: component counts of the evaluated mode (capped at ``d − 1``).
+    scalar_components : int, optional
+        Component count of the reported scalar, computed with ``method``.
+    method : {'hosvd', 'hooi'}
+    progress : callable, optional
+        Called as ``progress(label, fold, folds)`` after each fold.
+
+    Returns
+    -------
+    dict with ``curve`` ({components, mean, std}) and, if requested, ``scalar``
+    ({mean, std, components}); errors in mm.
+    """
+    return _generalization(_population(db, mode), mode, fixed_components, components,
+                           scalar_components, method, progress)
+
+
+# -- multilinear specificity ------------------------------------------------------------------------
+@single_threaded
+def _specificity_curve(pop: _Population, fixed_components: int, components: Sequence[int],
+                       samples: int = 1000, seed: int = 0, candidates: int | None = 8,
+                       batch: int = 128) -> dict:
+    """:func:`multilinear_specificity_curve` of a population."""
+    x = pop.x
     da, db_, p = x.shape
-    mu = x.mean((0, 1))
     ks = sorted({min(int(k), da) for k in components if k >= 1})
     kmax, mb = max(ks), min(fixed_components, db_)
-    t = hosvd(x - mu, kmax, mb)
-    q, r = orthonormal_columns(t.core.reshape(kmax * mb, p).T)
-    train = x.reshape(-1, p)
+    flat = x.reshape(-1, p)
+    red = _reduced_model(pop.gram4, pop.gram.reshape(len(flat), da, db_), kmax, mb, "hosvd")
+    model_core = red.core(x, np.zeros(p))
+    norms = np.diag(pop.gram)
+    train = (flat + pop.mean).astype(np.float32)
     rng = np.random.default_rng(seed)
     means, stds = [], []
     for k in ks:
-        ua = t.u2[:, :k]
+        ua = red.ua[:, :k]
         wa = ua.mean(0) + rng.standard_normal((samples, k)) * ua.std(0)
-        wb = t.u3.mean(0) + rng.standard_normal((samples, mb)) * t.u3.std(0)
+        wb = red.ub.mean(0) + rng.standard_normal((samples, mb)) * red.ub.std(0)
         n = k * mb
-        coords = (wa[:, :, None] * wb[:, None, :]).reshape(samples, n) @ r[:n, :n].T
-        e = specificity_errors(coords, q[:, :n], mu, train, candidates)
+        w = (wa[:, :, None] * wb[:, None, :]).reshape(samples, n)
+        to_coords, shapes_to_coords = red.orthonormal_coordinates(k)
+        a = red.proj[:, :n] @ shapes_to_coords
+        core = model_core[:n]
+
+        def samples_of(i, j, w=w, core=core):
+            return (pop.mean + w[i:j] @ core).astype(np.float32)
+
+        e = _nearest_errors(w @ to_coords, a, np.maximum(norms - (a * a).sum(1), 0.0),
+                            samples_of, train, candidates, batch)
         means.append(float(e.mean()))
         stds.append(float(e.std()))
     return {"components": ks, "mean": means, "std": stds}
 
 
+def multilinear_specificity_curve(db: FaceDatabase, mode: str, fixed_components: int,
+                                  components: Sequence[int], samples: int = 1000,
+                                  seed: int = 0, candidates: int | None = 8) -> dict:
+    """Specificity of truncated HOSVD models learned on all of ``db`` per component count.
+
+    Parameters
+    ----------
+    db : FaceDatabase
+        Complete database.
+    mode : {'identity', 'expression'}
+        The mode whose component count varies.
+    fixed_components : int
+        Components of the other mode.
+    components : sequence of int
+        Curve points (capped at the mode's size).
+    samples, seed, candidates
+        Gaussian samples per point, their seed, and the candidates of
+        :func:`specificity_errors`.
+
+    Returns
+    -------
+    dict with ``components``, ``mean`` and ``std`` (mm) per curve point.
+    """
+    return _specificity_curve(_population(db, mode), fixed_components, components, samples,
+                              seed, candidates)
+
+
+@single_threaded
 def multilinear_specificity(model: MultilinearModel, db: FaceDatabase, samples: int = 10000,
                             seed: int = 0, candidates: int | None = 8) -> dict:
     """Specificity of ``model`` against the shapes of ``db`` (mean ± sd over samples, mm)."""
@@ -217,6 +556,26 @@ def multilinear_specificity(model: MultilinearModel, db: FaceDatabase, samples: 
     return {**_summary(e), "samples": samples}
 
 
+def component_variances(model: MultilinearModel) -> tuple[np.ndarray, np.ndarray]:
+    """Variance of the faces along each model component, mm².
+
+    The mean over the vertices of the squared displacement that one training standard
+    deviation of a component produces, ``σ_c² ‖∂f/∂w_c‖² / n``: identity components at the
+    mean identity and neutral expression coefficients, expression components at the same face
+    (the base face of ``facespace model show``). The face is linear in each mode, so ``kσ``
+    displaces every vertex ``k`` times as far.
+
+    Returns
+    -------
+    identity : ndarray, shape (m2,)
+    expression : ndarray, shape (m3,)
+    """
+    j2, j3 = model.jacobians(model.identity_mean, model.neutral_expression)   # (3n, m)
+    n = len(model.mean)
+    return ((j2 * j2).sum(0) * model.identity_std ** 2 / n,
+            (j3 * j3).sum(0) * model.expression_std ** 2 / n)
+
+
 def compactness(eigenvalues: np.ndarray) -> list[float]:
     """Cumulative explained variance for k = 1..len, ending at 1."""
     e = np.maximum(np.asarray(eigenvalues, float), 0.0)
@@ -225,6 +584,7 @@ def compactness(eigenvalues: np.ndarray) -> list[float]:
     return c.tolist()
 
 
+@single_threaded
 def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
                          specificity_samples: int = 10000, curve_samples: int = 1000,
                          curve_points: int = 12, seed: int = 0, candidates: int | None = 8,
@@ -244,17 +604,16 @@ def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
                      "method": model.method, "training_identities": model.training_shape[0],
                      "training_expressions": model.training_shape[1]},
            "database": {"identities": d2, "expressions": d3, "vertices": db.n_vertices}}
-    x = db.data_tensor()
-    xc = x - x.mean((0, 1))
-    spectra = hosvd(xc, 1, 1)
-    eig2, eig3 = spectra.eig2, spectra.eig3
+    pops = {"identity": _population(db)}
+    pops["expression"] = pops["identity"].transposed()
+    g2, g3 = _mode_grams(pops["identity"].gram4)
+    eig2, eig3 = _top_eigvecs(g2, 1)[0], _top_eigvecs(g3, 1)[0]
     for mode, d, m, fixed, eig in (("identity", d2, m2, m3, eig2),
                                    ("expression", d3, m3, m2, eig3)):
-        gen = multilinear_generalization(db, mode, fixed, default_curve_points(d - 1, curve_points),
-                                         scalar_components=m, method=model.method,
-                                         progress=progress)
-        sc = multilinear_specificity_curve(db, mode, fixed, default_curve_points(d, curve_points),
-                                           curve_samples, seed, candidates)
+        gen = _generalization(pops[mode], mode, fixed, default_curve_points(d - 1, curve_points),
+                              scalar_components=m, method=model.method, progress=progress)
+        sc = _specificity_curve(pops[mode], fixed, default_curve_points(d, curve_points),
+                                curve_samples, seed, candidates)
         if progress:
             progress(f"specificity curve ({mode})", 1, 1)
         out[mode] = {

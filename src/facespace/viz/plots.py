@@ -67,15 +67,17 @@ def plot_pca_quality(report: dict, path: str | os.PathLike) -> Path:
     return path
 
 
-def plot_cumulative_errors(curves: dict, path: str | os.PathLike, max_mm: float = 5.0) -> Path:
-    """Cumulative error curves (fraction of vertices below each error, thesis Fig. 4.9)."""
+def plot_cumulative_errors(curves: dict, path: str | os.PathLike, max_mm: float = 5.0,
+                           xlabel: str = "error [mm]") -> Path:
+    """Cumulative curves of per-vertex values (fraction of vertices below each value, thesis
+    Figs. 4.9, 4.11): ``curves`` maps a label to values (mm); ``xlabel`` names them."""
     fig = _figure(6, 4)
     ax = fig.add_subplot(1, 1, 1)
     from ..fitting.evaluation import cumulative_curve
     for name, d in curves.items():
         x, frac = cumulative_curve(d, max_mm, 201)
         ax.plot(x, 100 * frac, label=name)
-    ax.set(xlabel="error [mm]", ylabel="vertices below [%]", xlim=(0, max_mm), ylim=(0, 100))
+    ax.set(xlabel=xlabel, ylabel="vertices below [%]", xlim=(0, max_mm), ylim=(0, 100))
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

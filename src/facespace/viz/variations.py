@@ -8,6 +8,7 @@ import numpy as np
 
 from ..models.multilinear import MultilinearModel
 from ..models.pca import PCAModel
+from ..models.quality import component_variances
 from .render import Panel, render_panels
 
 
@@ -16,25 +17,33 @@ def _panels(base: np.ndarray, shapes: list[tuple[str, np.ndarray]], triangles) -
             for title, s in shapes]
 
 
+def shown_components(model: MultilinearModel, mode: str, count: int = 3) -> np.ndarray:
+    """The components of ``mode`` ('identity' or 'expression') that
+    :func:`render_multilinear_variations` shows: the ``count`` with the largest variance of
+    the faces along them (:func:`~facespace.models.quality.component_variances`, mm²), largest
+    first. (With the global-mean centring of eq. 3.15 one component per mode is nearly
+    constant over the training data and carries the mode means; its variance is ~0.)"""
+    var = component_variances(model)[0 if mode == "identity" else 1]
+    return np.argsort(-var, kind="stable")[:min(count, len(var))]
+
+
 def render_multilinear_variations(model: MultilinearModel, out_dir: str | os.PathLike,
                                   components: int = 3, sigma: float = 3.0) -> list[Path]:
     """Write ``identity_modes.png`` and ``expression_modes.png`` into ``out_dir``.
 
-    Identity variations are shown at the neutral expression coefficient, expression
-    variations at the mean identity; colour = displacement from that base face (mm).
+    Shows the ``components`` components of largest variance per mode
+    (:func:`shown_components`), largest first, at ``±sigma`` training standard deviations.
+    Variations are shown around the face of the mean identity coefficients and the neutral
+    expression coefficients; colour = displacement from that base face (mm).
     """
     out_dir = Path(out_dir)
     tri = model.template.triangles
     paths = []
     w2m, w3n = model.identity_mean, model.neutral_expression
-    for mode, m, std in (("identity", model.n_identity_components, model.identity_std),
-                         ("expression", model.n_expression_components, model.expression_std)):
-        base = model.reconstruct(w2m, w3n)
+    base = model.reconstruct(w2m, w3n)
+    for mode, std in (("identity", model.identity_std), ("expression", model.expression_std)):
         rows = []
-        # components by training spread: with the global-mean centring of eq. 3.15 one
-        # component per mode is nearly constant over the training data (its std ~ 0, it
-        # carries the mode means), so ±kσ along it shows nothing
-        for c in np.argsort(-std, kind="stable")[:min(components, m)]:
+        for c in shown_components(model, mode, components):
             for s in (-sigma, sigma):
                 w2, w3 = w2m.copy(), w3n.copy()
                 (w2 if mode == "identity" else w3)[c] += s * std[c]
