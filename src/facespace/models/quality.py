@@ -168,7 +168,7 @@ def _summary(errors: np.ndarray) -> dict[str, float]:
     return {"mean": float(errors.mean()), "std": float(errors.std())}
 
 
-# -- multilinear: a database and its Gram matrix ----------------------------------------------------
+# -- multilinear: a database and its Gram matrix ---------------------------------------------------
 @dataclass(frozen=True)
 class _Population:
     """A complete database in one mode's layout (evaluated mode first).
@@ -327,7 +327,7 @@ def _reduced_model(k4: np.ndarray, k_other: np.ndarray, ka: int, kb: int,
                     _valid_cholesky(g, kb))
 
 
-# -- multilinear generalisation -----------------------------------------------------------------------
+# -- multilinear generalisation --------------------------------------------------------------------
 def _fold_model(pop: _Population, i: int, k: int, mb: int, method: str):
     """Leave entry ``i`` of the evaluated mode out: the reduced ``k × mb`` model of the rest,
     its training mean (p,) and the left-out shapes' projections ``h`` (db, n) and
@@ -480,7 +480,7 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
                            scalar_components, method, progress)
 
 
-# -- multilinear specificity ------------------------------------------------------------------------
+# -- multilinear specificity -----------------------------------------------------------------------
 @single_threaded
 def _specificity_curve(pop: _Population, fixed_components: int, components: Sequence[int],
                        samples: int = 1000, seed: int = 0, candidates: int | None = 8,
