@@ -8,8 +8,7 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from facespace.fitting.optimize import minimize_lbfgsb
-from facespace.fitting.qp import (QPConvergenceWarning, box_qp, box_qp3, kkt_residual,
-                                  solve_box_qp)
+from facespace.fitting.qp import QPConvergenceWarning, box_qp, box_qp3, kkt_residual, solve_box_qp
 
 CONFIGS = {"projected-newton": dict(method="projected-newton"),
            "projected-newton-only": dict(method="projected-newton", pdas_rounds=0),

@@ -3,12 +3,18 @@ import numpy as np
 import pytest
 
 from facespace.errors import FacespaceError
-from facespace.fitting.optimize import minimize_lbfgsb
 from facespace.fitting.energies import Objective
-from facespace.fitting.sequence import (SequenceDataTerm, SequenceFrame,
-                                        SequenceOptions, TemporalSmoothnessTerm, arc_length,
-                                        block_coordinate_solve, register_sequence,
-                                        resample_arc_length)
+from facespace.fitting.optimize import minimize_lbfgsb
+from facespace.fitting.sequence import (
+    SequenceDataTerm,
+    SequenceFrame,
+    SequenceOptions,
+    TemporalSmoothnessTerm,
+    arc_length,
+    block_coordinate_solve,
+    register_sequence,
+    resample_arc_length,
+)
 
 
 def _random_problem(rng, m2=4, m3=3, F=12):

@@ -8,8 +8,13 @@ from scipy.sparse.linalg import spsolve
 
 from facespace.errors import FacespaceError
 from facespace.fitting.evaluation import surface_errors, vertex_errors
-from facespace.fitting.template_fit import (NicpSystem, TemplateFitOptions, factorize_spd,
-                                            fit_template_to_scan, vertex_ordering)
+from facespace.fitting.template_fit import (
+    NicpSystem,
+    TemplateFitOptions,
+    factorize_spd,
+    fit_template_to_scan,
+    vertex_ordering,
+)
 from facespace.geometry.mesh import edges
 from facespace.synth.scanner import simulate_scan
 

@@ -4,10 +4,15 @@ import pytest
 import trimesh
 
 from facespace.errors import FacespaceError
-from facespace.geometry.curvature import (curvature_descriptors, gaussian_curvature,
-                                          mean_curvature, mixed_voronoi_areas,
-                                          principal_curvatures, shape_index,
-                                          shape_index_from_curvatures)
+from facespace.geometry.curvature import (
+    curvature_descriptors,
+    gaussian_curvature,
+    mean_curvature,
+    mixed_voronoi_areas,
+    principal_curvatures,
+    shape_index,
+    shape_index_from_curvatures,
+)
 from facespace.geometry.mesh import cotangent_laplacian, triangle_areas, vertex_normals
 
 

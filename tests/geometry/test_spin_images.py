@@ -6,8 +6,13 @@ import trimesh
 from facespace.errors import FacespaceError
 from facespace.geometry.mesh import vertex_normals
 from facespace.geometry.rigid import RigidTransform, rotation_matrix
-from facespace.geometry.spin_images import (align_by_spin_images, match_spin_images,
-                                            ransac_rigid, spin_image_shape, spin_images)
+from facespace.geometry.spin_images import (
+    align_by_spin_images,
+    match_spin_images,
+    ransac_rigid,
+    spin_image_shape,
+    spin_images,
+)
 
 
 def _transform(angle_deg=30.0, axis=(0.3, -0.8, 0.5), shift_mm=50.0):

@@ -8,9 +8,14 @@ from scipy.spatial.transform import Rotation
 
 from facespace.errors import FacespaceError
 from facespace.geometry.rigid import RigidTransform
-from facespace.landmarks import (LANDMARK_GRAPH_EDGES, LANDMARK_GRAPH_NODES, LandmarkModel,
-                                 landmark_errors, predict_sequence_landmarks,
-                                 track_sequence_landmarks)
+from facespace.landmarks import (
+    LANDMARK_GRAPH_EDGES,
+    LANDMARK_GRAPH_NODES,
+    LandmarkModel,
+    landmark_errors,
+    predict_sequence_landmarks,
+    track_sequence_landmarks,
+)
 
 N_FRAMES = 5
 

@@ -7,15 +7,26 @@ import numpy as np
 import pytest
 
 from facespace.errors import FacespaceError
+from facespace.fitting.sequence import resample_arc_length
 from facespace.fitting.static import FitOptions
 from facespace.geometry.rigid import RigidTransform, rotation_matrix
 from facespace.models import MultilinearModel
-from facespace.motion import (CombinedPCA, LandmarkExpressionClassifier, RegisteredSequence,
-                              animate_scan, apex_expression, confusion_matrix, expression_name,
-                              frame_coefficients, load_registered_sequence, morph,
-                              recognize_registrations, select_by_expression, sequence_apex,
-                              temporally_register)
-from facespace.fitting.sequence import resample_arc_length
+from facespace.motion import (
+    CombinedPCA,
+    LandmarkExpressionClassifier,
+    RegisteredSequence,
+    animate_scan,
+    apex_expression,
+    confusion_matrix,
+    expression_name,
+    frame_coefficients,
+    load_registered_sequence,
+    morph,
+    recognize_registrations,
+    select_by_expression,
+    sequence_apex,
+    temporally_register,
+)
 
 CLASSES = ("anger", "happiness", "surprise")
 FAST_FIT = FitOptions(coarse_iterations=2, fine_iterations=2, max_evaluations=100,

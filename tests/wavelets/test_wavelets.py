@@ -3,8 +3,11 @@ import numpy as np
 import pytest
 
 from facespace.fitting import wavelet as W
-from facespace.models.wavelet import (LinearWaveletModel, MultilinearWaveletModel,
-                                      per_coefficient_hosvd)
+from facespace.models.wavelet import (
+    LinearWaveletModel,
+    MultilinearWaveletModel,
+    per_coefficient_hosvd,
+)
 from facespace.wavelets.grid import SubdivisionGrid
 from facespace.wavelets.lifting import WaveletTransform
 
@@ -203,6 +206,7 @@ def test_sequence_tracking_keeps_identity(mwm, small_db, kit):
     """Frames of one person smoothly going from neutral to happiness: identity from the first
     frame, expression tracked after (w_T = 1 damps abrupt jumps, so the motion is gradual)."""
     import trimesh
+
     from facespace.fitting.sequence import SequenceFrame
     tpl = kit.template
     frames, truth = [], []

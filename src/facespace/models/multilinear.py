@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import os
-from functools import cached_property
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -255,7 +255,7 @@ class MultilinearModel:
         Starts are screened as in :func:`bilinear_least_squares` (mean coefficients, rank-1
         start, the training expressions). Returns ``(w2, w3)``.
         """
-        q, r = self._qr()
+        q, r = self.projection_basis
         target = q.T @ (np.asarray(shape, float).reshape(-1) - self.mean.reshape(-1))
         return bilinear_least_squares(r, target, self.identity_mean, self.expression_mean,
                                       iterations, tol, starts=self.expression_coefficients)
@@ -266,9 +266,6 @@ class MultilinearModel:
         the model span solve in ``m2·m3`` dimensions. Derived from the model's own arrays on
         first use (the model stays an immutable value)."""
         return orthonormal_columns(self._flat.T)
-
-    def _qr(self):
-        return self.projection_basis
 
     def sample(self, count: int, rng: np.random.Generator | int | None = None
                ) -> tuple[np.ndarray, np.ndarray]:

@@ -6,6 +6,16 @@ import numpy as np
 from ..errors import FacespaceError
 from .multilinear import MultilinearModel
 from .pca import PCAModel
+from .quality import component_variances
+
+
+def shown_components(model: MultilinearModel, mode: str, count: int = 3) -> np.ndarray:
+    """The ``count`` components of ``mode`` (``"identity"`` or ``"expression"``) with the largest
+    variance of the faces along them (:func:`~facespace.models.quality.component_variances`,
+    mm²), largest first. (With the global-mean centring of eq. 3.15 one component per mode is
+    nearly constant over the training data and carries the mode means; its variance is ~0.)"""
+    var = component_variances(model)[0 if mode == "identity" else 1]
+    return np.argsort(-var, kind="stable")[:min(count, len(var))]
 
 
 def multilinear_variations(model: MultilinearModel, components: int = 3, sigma: float = 3.0
@@ -13,10 +23,9 @@ def multilinear_variations(model: MultilinearModel, components: int = 3, sigma: 
     """Faces at ``±sigma`` training standard deviations along the components of each mode.
 
     Identity variations are taken at the neutral expression, expression variations at the
-    mean identity. Components are ordered by the displacement (root-mean-square over the
-    vertices, mm) that ``+1σ`` along them produces, largest first: the training spread of the
-    coefficients alone is the same for most components (the factors are orthonormal), the
-    variance lives in the core tensor.
+    mean identity. Components are those of :func:`shown_components`: the largest variance of
+    the faces along them first (the training spread of the coefficients alone is the same for
+    most components — the factors are orthonormal —, the variance lives in the core tensor).
 
     Returns
     -------
@@ -33,10 +42,8 @@ def multilinear_variations(model: MultilinearModel, components: int = 3, sigma: 
             (w2 if mode == "identity" else w3)[c] += s * std[c]
             return model.reconstruct(w2, w3)
 
-        size = np.array([np.sqrt(((face(c, 1.0) - base) ** 2).sum(1).mean()) for c in range(m)])
         rows = [(f"{mode} {c + 1}: {s:+g}σ", face(c, s))
-                for c in np.argsort(-size, kind="stable")[:min(components, m)]
-                for s in (-sigma, sigma)]
+                for c in shown_components(model, mode, components) for s in (-sigma, sigma)]
         out[mode] = (base, rows)
     return out
 
@@ -66,4 +73,4 @@ def variations(model, components: int = 3, sigma: float = 3.0
                          f"{type(model).__name__}")
 
 
-__all__ = ["multilinear_variations", "pca_variations", "variations"]
+__all__ = ["multilinear_variations", "pca_variations", "shown_components", "variations"]
