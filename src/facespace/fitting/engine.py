@@ -21,6 +21,7 @@ import numpy as np
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.landmarks import read_landmarks
+from ..models import model_kind
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .evaluation import error_summary
@@ -100,16 +101,13 @@ def fit_options(model, preset: str = "default", options=None, **overrides):
 
 
 def _kind(model) -> str:
-    for cls, kind in _KINDS.items():
-        if isinstance(model, cls):
-            return kind
-    raise FacespaceError(f"cannot fit a {type(model).__name__} to a scan (fit takes multilinear "
-                         "and wavelet models; a PCA model has no identity/expression split)")
-
-
-_KINDS: dict[type, str] = {MultilinearModel: "multilinear",
-                           MultilinearWaveletModel: "wavelet-multilinear",
-                           LinearWaveletModel: "wavelet-linear"}
+    kind = model_kind(model) if isinstance(model, (MultilinearModel, MultilinearWaveletModel,
+                                                     LinearWaveletModel)) else None
+    if kind not in _FITS:
+        raise FacespaceError(f"cannot fit a {type(model).__name__} to a scan (fit takes "
+                             "multilinear and wavelet models; a PCA model has no "
+                             "identity/expression split)")
+    return kind
 
 
 def _fit_global(model, prepared: PreparedScan, landmarks: dict, opt) -> FitResult:
