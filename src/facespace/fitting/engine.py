@@ -12,6 +12,7 @@ global model, §5.2.2 for wavelet models).
 from __future__ import annotations
 
 import os
+import time
 import warnings
 from dataclasses import fields, replace
 from typing import Any, Callable, Mapping
@@ -163,7 +164,9 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     """
     kind = _kind(model)
     opt = fit_options(model, preset, options, **overrides)
+    t0 = time.perf_counter()
     prepared = prepare_scan(scan)
+    t_prep = time.perf_counter() - t0
     lms = landmarks_for(model.template, landmarks, prepared)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -176,6 +179,9 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     res.kind, res.preset = kind, preset
     res.options = options_dict(opt)
     res.warnings = notes
+    # ``seconds`` counts the scan preparation too (kd-tree, normals), as before the engine
+    res.timings = {"prepare_scan": t_prep, "fit": res.seconds, **res.timings}
+    res.seconds = t_prep + res.seconds
     for n in notes:
         warnings.warn(f"{prepared.name}: {n}" if prepared.name else n, stacklevel=2)
     return res

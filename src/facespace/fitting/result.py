@@ -31,7 +31,8 @@ class FitResult:
     iterations, evaluations : int
         Correspondence iterations and objective evaluations (0 where the fit has none).
     seconds : float
-        Wall time of the fit (s).
+        Wall time (s): with :func:`facespace.fit`, scan preparation plus fit (``timings`` has
+        both).
     valid_fraction : float
         Fraction of model points matched to the scan in the last iteration.
     distance_mm : dict
