@@ -16,14 +16,21 @@ runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
+import time
 
 import numpy as np
 import trimesh
 
 from facespace.data import load_kit
+from facespace.io import write_landmarks, write_mesh
 from facespace.fitting.evaluation import oracle_projection, surface_errors, vertex_errors
+from facespace.fitting.engine import fit_options
 from facespace.fitting.static import FitOptions, fit_multilinear_to_scan
 from facespace.fitting.template_fit import fit_template_to_scan
 from facespace.models import load_model
@@ -35,6 +42,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--no-nicp", action="store_true")
+    ap.add_argument("--cli-runs", type=int, default=5, help="`facespace fit` processes timed")
     ap.add_argument("--only-nicp", action="store_true",
                     help="only the template-fitting (NICP) row")
     ap.add_argument("--clean-only", action="store_true",
@@ -49,8 +57,11 @@ def main() -> None:
     gt = db.ground_truth
     conditions = [("3dmd", None), ("3dmd", "hand-mouth"), ("3dmd", "hand-eye"),
                   ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
-    settings = [("thesis defaults (c = 1)", FitOptions()),
-                ("wide box (c = 3)", FitOptions(box_identity=3.0, box_expression=3.0))]
+    # "default": facespace's settings (chosen on validation scans, benchmarks/validate_defaults.py);
+    # "thesis preset": the thesis's method and constants (fs.fit(..., preset="thesis"))
+    settings = [("default (c = 1)", fit_options(model)),
+                ("wide box (c = 3)", fit_options(model, box_identity=3.0, box_expression=3.0)),
+                ("thesis preset (c = 1)", fit_options(model, "thesis"))]
     if a.clean_only:
         conditions, settings = conditions[:1], settings[:1]
     rows = []
@@ -103,6 +114,25 @@ def main() -> None:
             v.append(np.median(vertex_errors(r.vertices, s.ground_truth)))
             sf.append(np.median(surface_errors(r.vertices, s.ground_truth, tri)))
         nicp = (np.median(t), np.median(v), np.median(sf))
+    # `facespace fit` from fresh processes (one core): the JSON's seconds and the wall time
+    cli = None
+    if not a.only_nicp and a.cli_runs > 0:
+        i, j = cases[0]
+        s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+                          gt["expression_weights"][i, j], preset="3dmd", seed=100)
+        with tempfile.TemporaryDirectory() as d:
+            write_mesh(f"{d}/s.ply", s.vertices, s.triangles)
+            write_landmarks(f"{d}/s.lmk.txt", s.landmarks)
+            secs, walls = [], []
+            for _ in range(a.cli_runs):
+                t0 = time.perf_counter()
+                subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "facespace", "fit",
+                                "default", f"{d}/s.ply", "--landmarks", f"{d}/s.lmk.txt",
+                                "--out", f"{d}/f.ply", "--json", f"{d}/f.json"], check=True,
+                               capture_output=True)
+                walls.append(time.perf_counter() - t0)
+                secs.append(json.loads(open(f"{d}/f.json").read())["seconds"])
+        cli = (np.median(secs), np.median(walls), len(secs))
     print(f"\nfacespace fitting benchmark: {a.scans} scans of unseen identities, default "
           f"30 × 7 model")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
@@ -118,6 +148,10 @@ def main() -> None:
     if floor:
         print(f"\nfloor of surface fitting (complete noise-free ground-truth surface, exact "
               f"landmarks): median vertex error {np.median(floor):.2f} × the oracle's")
+    if cli:
+        print(f"\n`facespace fit` (3dmd scan, {len(s.vertices)} vertices, pinned to one core, "
+              f"{cli[2]} fresh processes): JSON seconds median {cli[0]:.3f} s, wall "
+              f"{cli[1]:.2f} s")
     if nicp:
         print(f"\ntemplate fitting (optimal-step NICP, clean 3dmd): median {nicp[0]:.2f} s/scan, "
               f"correspondence (vertex) error median {nicp[1]:.3f} mm, surface error median "
