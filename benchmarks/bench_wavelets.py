@@ -5,7 +5,7 @@
   model's training population (100 × 25 faces, seed 2016);
 * static fit of ~35 000-vertex ``3dmd`` scans of unseen people (one core, model loaded and its
   operators built once, as in a batch): median seconds without (w_R = 0) and with (w_R = 100)
-  regularisation, facespace initialisation and the thesis schedule;
+  regularisation, facespace initialisation, the thesis schedule and the thesis preset;
 * sequence tracking seconds per frame (a 40-frame ``di3d`` sequence);
 * the error table of ``facespace evaluate-models`` (20 scans per condition, two processes).
 
@@ -28,7 +28,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from facespace.evaluation.models import make_test_scans  # noqa: E402
-from facespace.fitting.sequence import SequenceFrame  # noqa: E402
+from facespace.fitting.engine import fit_options  # noqa: E402
+from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.fitting.wavelet import (WaveletFitOptions, fit_wavelet_to_scan,  # noqa: E402
                                        operators, register_sequence_wavelet)
 from facespace.models.wavelet import MultilinearWaveletModel  # noqa: E402
@@ -75,7 +76,8 @@ def main() -> None:
                           init="landmarks", regularization_weight=0.0,
                           init_regularization_weight=0.0)),
                       ("thesis schedule, w_R = 100", WaveletFitOptions(
-                          init="landmarks", regularization_weight=100.0))):
+                          init="landmarks", regularization_weight=100.0)),
+                      ("thesis preset (w_R = 100)", fit_options(model, "thesis"))):
         fit_wavelet_to_scan(model, scans[0].vertices, scans[0].triangles, scans[0].landmarks,
                             opt)                                    # warm the slice caches
         sec, err = [], []
