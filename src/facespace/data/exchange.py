@@ -14,6 +14,7 @@ from ..io.atomic import write_text
 from ..io.collections import MANIFEST_COLUMNS, collection_rows
 from ..io.meshes import MESH_SUFFIXES, check_millimetres, read_mesh, write_mesh
 from .database import FaceDatabase, expression_label
+from .kit import default_template
 from .template import Template
 
 Progress = Callable[[int, int], None] | None
@@ -52,7 +53,6 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
     if not source.exists():
         raise FacespaceError("no such file or folder", source)
     if template is None:
-        from .kit import default_template
         template = default_template()
     rows = collection_rows(source)
     ids, exps = [], []

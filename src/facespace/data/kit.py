@@ -13,6 +13,7 @@ from importlib import resources
 
 import numpy as np
 
+from ..errors import FacespaceError
 from .template import Template
 
 
@@ -57,7 +58,6 @@ class FaceKit:
         try:
             return self.expression_names.index(name)
         except ValueError:
-            from ..errors import FacespaceError
             raise FacespaceError(f"unknown blendshape {name!r}") from None
 
     def face(self, identity: np.ndarray | None = None, expression: np.ndarray | None = None

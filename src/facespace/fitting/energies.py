@@ -285,8 +285,8 @@ class BilinearQuadraticTerm:
                     ) -> "BilinearQuadraticTerm":
         """The point-to-plane energy ``(1/k) Σ_i [((f_i − q_i)·n_i)² + τ ‖f_i − p_i‖²]`` (Chen &
         Medioni 1992, plus a pull ``τ`` to the projected targets) over the rows selected by
-        ``mask`` (k,), scan data (k', 3) mm; ``normals=None``: the point-target energy ``(1/k') Σ ‖f_i − q_i‖²``
-        (:func:`plane_quadratic`)."""
+        ``mask`` (k,), scan data (k', 3) mm; ``normals=None``: the point-target energy
+        ``(1/k') Σ ‖f_i − q_i‖²`` (:func:`plane_quadratic`)."""
         a, b, c = plane_quadratic(rows, mask, points, normals, projected, tangential_weight)
         return cls(a, b, c, int(np.count_nonzero(mask)), rows.m2, rows.m3, weight, name)
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.sparse as sp
 
 from .._threads import single_threaded
 from ..errors import FacespaceError, check_numbers
@@ -97,13 +98,12 @@ class SequenceOptions:
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise FacespaceError(f"unknown variant {self.variant!r} (known: {', '.join(VARIANTS)})")
-        check_numbers(self, nonnegative=("init_landmark_weight", "landmark_weight",
-                                         "temporal_weight", "coarse_iterations",
-                                         "fine_iterations", "tangential_weight",
-                                         "init_coarse_iterations", "init_fine_iterations",
-                                         "block_sweeps"),
-                      positive=("coarse_fraction", "box_identity", "box_expression",
-                                "max_distance_mm", "max_angle_deg", "max_evaluations"))
+        check_numbers(self, nonnegative=(  # options check themselves when built
+            "box_identity", "box_expression", "init_landmark_weight", "landmark_weight",
+            "temporal_weight", "coarse_iterations", "fine_iterations", "tangential_weight",
+            "init_coarse_iterations", "init_fine_iterations", "block_sweeps"),
+        positive=(
+            "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations"))
 
     @property
     def uses_landmarks(self) -> bool:
@@ -227,8 +227,6 @@ def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessT
     that the stiff temporal chain (w_T = 10⁴) gives a first-order method. facespace
     improvement; L-BFGS-B then polishes the joint problem.
     """
-    import scipy.sparse as sp
-
     m2, m3 = data.m2, data.m3
     x = np.clip(np.asarray(x, float).copy(), lower, upper)
     F = (len(x) - m2) // m3

@@ -98,14 +98,13 @@ class FitOptions:
     prior_expression: float = 0.0
 
     def __post_init__(self) -> None:
-        check_numbers(self, nonnegative=("coarse_iterations", "fine_iterations",
-                                         "landmark_weight", "landmark_iterations",
-                                         "landmark_weight_later", "rigid_from_iteration",
-                                         "tangential_weight", "prior_identity",
-                                         "prior_expression"),
-                      positive=("coarse_fraction", "box_identity", "box_expression",
-                                "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
-                                "pgtol", "coarse_pgtol"))
+        check_numbers(self, nonnegative=(  # options check themselves when built
+            "box_identity", "box_expression", "coarse_iterations", "fine_iterations",
+            "landmark_weight", "landmark_iterations", "landmark_weight_later",
+            "rigid_from_iteration", "tangential_weight", "prior_identity", "prior_expression"),
+        positive=(
+            "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
+            "pgtol", "coarse_pgtol"))
         if self.coarse_iterations + self.fine_iterations < 1:
             raise FacespaceError("a fit needs at least one iteration (coarse or fine)")
 

@@ -7,6 +7,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform, icp_point_to_plane
+from ..geometry.spin_images import align_by_spin_images
 from .model import LandmarkModel
 
 
@@ -22,7 +23,6 @@ def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: c
     if initial_pose is not None:
         to_model = initial_pose
     else:
-        from ..geometry.spin_images import align_by_spin_images
         try:
             to_model = align_by_spin_images(v, t, model.mean_face, model.triangles, seed=seed)
         except FacespaceError as e:

@@ -32,6 +32,8 @@ from ..data.template import Template
 from ..errors import FacespaceError
 from ..geometry.rigid import kabsch
 from ..models.multilinear import MultilinearModel
+from .registrations import RegisteredSequence, expression_name, load_registered_sequence
+from .synthesis import _check_coefficients, apex_expression
 
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
@@ -362,8 +364,6 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
     -------
     apex, neutral : ndarray, shapes (n, 3), (n, 3)
     """
-    from .synthesis import _check_coefficients, apex_expression
-
     w2, c = np.asarray(identity, float), np.asarray(curve, float)
     _check_coefficients(model, w2, c)
     if neutral == "model":
@@ -442,8 +442,6 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         when no sequence has one of the classes), ``evaluated`` (sequences scored) and
         ``notes`` (warnings, each ``'warning: ...'`` or ``'note: ...'``).
     """
-    from .registrations import RegisteredSequence, expression_name, load_registered_sequence
-
     if not isinstance(model, MultilinearModel):
         raise FacespaceError("expression recognition of registered sequences needs a "
                              "multilinear model")

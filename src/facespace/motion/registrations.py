@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.sequences import REGISTRATION_FORMAT
+from .synthesis import apex_expression
 
 __all__ = ["RegisteredSequence", "expression_name", "frame_coefficients",
            "load_registered_sequence", "select_by_expression"]
@@ -135,8 +136,6 @@ def frame_coefficients(reg: RegisteredSequence, spec: str) -> tuple[np.ndarray, 
     ``spec`` is a frame name, an index (negative counts from the end) or ``'apex'`` (the
     midpoint of the arc-length-resampled curve, :func:`~facespace.motion.apex_expression`).
     """
-    from .synthesis import apex_expression
-
     if spec == "apex":
         return apex_expression(reg.expression), "apex"
     if spec in reg.frames:

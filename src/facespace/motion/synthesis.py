@@ -15,12 +15,15 @@ A registered motion sequence is one identity vector ``w2`` (m2,) and an expressi
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from ..errors import FacespaceError
+from ..fitting.sequence import resample_arc_length
+from ..fitting.static import FitOptions, fit_multilinear_to_scan
 from ..models.multilinear import MultilinearModel
 
 __all__ = ["AnimationResult", "CombinedPCA", "animate_scan", "apex_expression", 
@@ -53,8 +56,6 @@ def temporally_register(curves: Sequence[np.ndarray], count: int) -> np.ndarray:
     dims = {c.shape[1] if c.ndim == 2 else -1 for c in curves}
     if len(dims) != 1 or -1 in dims or any(len(c) < 1 for c in curves):
         raise FacespaceError("expression curves must all be (frames, m3) with the same m3")
-    from ..fitting.sequence import resample_arc_length
-
     return np.stack([np.repeat(c, count, axis=0) if len(c) == 1
                      else resample_arc_length(c, count) for c in curves])
 
@@ -403,10 +404,6 @@ def animate_scan(model: MultilinearModel, vertices: np.ndarray, triangles: np.nd
     >>> res.best_index, res.frames.shape                                         # doctest: +SKIP
     (3, (60, 6706, 3))
     """
-    import warnings
-
-    from ..fitting.static import FitOptions, fit_multilinear_to_scan
-
     seqs = [(np.asarray(w2, float), np.asarray(c, float)) for w2, c in sequences]
     if not seqs:
         raise FacespaceError("no candidate sequences to animate the scan with")

@@ -63,10 +63,10 @@ class WaveletFitOptions:
         if self.init not in ("global", "landmarks"):
             raise FacespaceError(f"unknown wavelet fit initialisation {self.init!r} (known: "
                                  "global, landmarks)")
-        check_numbers(self, nonnegative=("init_levels", "init_passes",
-                                         "init_regularization_weight", "regularization_weight",
-                                         "data_weight", "landmark_weight",
-                                         "landmark_weight_later", "temporal_weight",
-                                         "max_tangential_mm", "alternations"),
-                      positive=("init_box", "box", "projection_box", "global_box",
-                                "coarse_stride", "max_distance_mm", "max_angle_deg"))
+        check_numbers(self, nonnegative=(  # options check themselves when built
+            "init_box", "box", "projection_box", "global_box", "init_levels", "init_passes",
+            "init_regularization_weight", "regularization_weight", "data_weight",
+            "landmark_weight", "landmark_weight_later", "temporal_weight", "max_tangential_mm",
+            "alternations"),
+        positive=(
+            "coarse_stride", "max_distance_mm", "max_angle_deg"))
