@@ -297,7 +297,7 @@ def test_lbfgsb_converges_and_the_fit_leaves_the_model_untouched(small_db, model
     gt = db.ground_truth
     scan = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
                          gt["expression_weights"][i, j], preset="3dmd", seed=4)
-    cache = set(model._cache)
+    before = {k: id(v) for k, v in vars(model).items()}
     res = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, scan.landmarks)
     opt = FitOptions()
     calls = res.evaluations_per_call
@@ -305,7 +305,7 @@ def test_lbfgsb_converges_and_the_fit_leaves_the_model_untouched(small_db, model
     assert max(calls) < opt.max_evaluations          # every call converges before the cap
     assert res.evaluations == sum(calls) < 3 * opt.max_evaluations
     assert res.report()["evaluations_per_call"] == list(calls)
-    assert set(model._cache) == cache                # no rows cached in the frozen model
+    assert {k: id(v) for k, v in vars(model).items()} == before   # nothing written into it
 
 
 def test_fit_of_an_unseen_face_with_the_default_model():
