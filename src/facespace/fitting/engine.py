@@ -166,7 +166,7 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     opt = fit_options(model, preset, options, **overrides)
     t0 = time.perf_counter()
     prepared = prepare_scan(scan)
-    t_prep = time.perf_counter() - t0
+    t_prep = time.perf_counter() - t0 - prepared.read_seconds
     lms = landmarks_for(model.template, landmarks, prepared)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -179,8 +179,10 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     res.kind, res.preset = kind, preset
     res.options = options_dict(opt)
     res.warnings = notes
-    # ``seconds`` counts the scan preparation too (kd-tree, normals), as before the engine
-    res.timings = {"prepare_scan": t_prep, "fit": res.seconds, **res.timings}
+    # ``seconds`` counts the scan preparation (validation, kd-tree, normals) as the fit did
+    # before the engine, not the reading of the file (``timings["read_scan"]``)
+    res.timings = {"read_scan": prepared.read_seconds, "prepare_scan": t_prep,
+                   "fit": res.seconds, **res.timings}
     res.seconds = t_prep + res.seconds
     for n in notes:
         warnings.warn(f"{prepared.name}: {n}" if prepared.name else n, stacklevel=2)

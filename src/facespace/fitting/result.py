@@ -31,8 +31,8 @@ class FitResult:
     iterations, evaluations : int
         Correspondence iterations and objective evaluations (0 where the fit has none).
     seconds : float
-        Wall time (s): with :func:`facespace.fit`, scan preparation plus fit (``timings`` has
-        both).
+        Wall time (s): with :func:`facespace.fit`, scan preparation (validation, kd-tree,
+        normals) plus fit; reading a file is not counted (``timings`` has all three).
     valid_fraction : float
         Fraction of model points matched to the scan in the last iteration.
     distance_mm : dict

@@ -4,6 +4,7 @@ queries. :func:`prepare_scan` accepts every scan input of the public API."""
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,12 +60,15 @@ class PreparedScan:
         What the validation changed or noticed (dropped triangles, ...).
     name : str
         The file name, where the scan came from a file.
+    read_seconds : float
+        Time spent reading the file (s; 0 for a scan given as an object).
     """
 
     surface: ScanSurface
     landmarks: dict
     notes: list
     name: str = ""
+    read_seconds: float = 0.0
 
 
 def prepare_scan(scan: Any, triangles: np.ndarray | None = None) -> PreparedScan:
@@ -86,12 +90,14 @@ def prepare_scan(scan: Any, triangles: np.ndarray | None = None) -> PreparedScan
     """
     if isinstance(scan, PreparedScan):
         return scan
-    name, lms = "", {}
+    name, lms, read_seconds = "", {}, 0.0
     if isinstance(scan, ScanSurface):
         return PreparedScan(scan, {}, [], "")
     if isinstance(scan, (str, os.PathLike)):
         name = str(scan)
+        t0 = time.perf_counter()
         scan = read_mesh(scan)
+        read_seconds = time.perf_counter() - t0
     if isinstance(scan, tuple) and len(scan) == 2:
         v, t = scan
     elif isinstance(scan, np.ndarray):
@@ -110,6 +116,6 @@ def prepare_scan(scan: Any, triangles: np.ndarray | None = None) -> PreparedScan
         surface = ScanSurface(v, t)
     except FacespaceError as e:
         raise FacespaceError(e.problem, name or None) from None
-    return PreparedScan(surface, lms, list(notes), name)
+    return PreparedScan(surface, lms, list(notes), name, read_seconds)
 
 
