@@ -21,7 +21,6 @@ from ..fitting.static import FitOptions
 from ..io import write_mesh
 from ..models import load_model
 from ..motion import (
-    CombinedPCA,
     animate_scan,
     expression_name,
     frame_coefficients,
@@ -29,8 +28,8 @@ from ..motion import (
     morph_coefficients,
     recognize_registrations,
     select_by_expression,
-    temporally_register,
 )
+from ..motion.synthesis import synthesize_motion
 from ..viz.animation import write_frame_strip, write_gif
 from ..viz.plots import plot_confusion_matrix
 from ._common import console, out, write_json
@@ -209,17 +208,11 @@ def run_morph(a: argparse.Namespace) -> int:
 def run_synthesize(a: argparse.Namespace) -> int:
     model = _load_multilinear(a.model)
     regs = _select(_read_all(a.regdirs, model), a.expression)
-    if len(regs) < 2:
-        raise FacespaceError(f"a PCA needs at least 2 sequences, got {len(regs)}")
-    count = _positive_frames(a.frames if a.frames is not None
-                             else max(2, int(round(np.median([len(r.frames) for r in regs])))))
-    curves = temporally_register([r.expression for r in regs], count)
-    pca = CombinedPCA.fit(np.stack([r.identity for r in regs]), curves)
+    syn = synthesize_motion(model, regs, a.mode, a.sigmas, a.component, a.frames)
+    pca, count = syn.pca, syn.frames
     outdir = Path(a.out)
     rows, variations = [], []
-    for s in a.sigmas:
-        ident, curve = (s, 0.0) if a.mode == "identity" else (0.0, s)
-        frames = pca.synthesize(model, ident, curve, a.component)
+    for s, frames in syn.variations:
         stem = f"{a.mode}_pc{a.component}_{s:+g}sigma"
         files = _write_sequence(outdir / stem, frames, model.template.triangles, frames, stem,
                                 a, strip=False)

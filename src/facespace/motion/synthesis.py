@@ -26,9 +26,9 @@ from ..fitting.sequence import resample_arc_length
 from ..fitting.static import FitOptions, fit_multilinear_to_scan
 from ..models.multilinear import MultilinearModel
 
-__all__ = ["AnimationResult", "CombinedPCA", "animate_scan", "apex_expression", 
-           "identity_distance", "identity_weights", "morph", "morph_coefficients",
-           "temporally_register"]
+__all__ = ["AnimationResult", "CombinedPCA", "MotionSynthesis", "animate_scan",
+           "apex_expression", "identity_distance", "identity_weights", "morph",
+           "morph_coefficients", "synthesize_motion", "temporally_register"]
 
 
 # -- temporal registration ---------------------------------------------------------------------
@@ -290,6 +290,59 @@ class CombinedPCA:
 
 
 # -- static scan animation (§4.4.3) ------------------------------------------------------------
+@dataclass
+class MotionSynthesis:
+    """New sequences from a combined PCA of registered sequences (thesis §4.4.2).
+
+    Attributes
+    ----------
+    pca : CombinedPCA
+    frames : int
+        Frames of every sequence (the curves resampled by arc length).
+    variations : list of (sigma, ndarray (frames, n, 3))
+        One synthesised sequence per requested ``sigma`` (mm, model frame).
+    """
+
+    pca: "CombinedPCA"
+    frames: int
+    variations: list
+
+
+def synthesize_motion(model: MultilinearModel, registrations: Sequence, mode: str,
+                      sigmas: Sequence[float], component: int = 0,
+                      frames: int | None = None) -> MotionSynthesis:
+    """Fit a combined PCA of identities × arc-length-resampled expression curves to registered
+    sequences and walk ``sigmas`` standard deviations along one component (Figs. 4.14–4.15).
+
+    Parameters
+    ----------
+    model : MultilinearModel
+    registrations : sequence of RegisteredSequence
+        At least two (``identity`` (m2,), ``expression`` (F, m3)).
+    mode : {"identity", "expression"}
+        Vary the identity (with the mean expression curve) or the curve (mean identity).
+    sigmas : sequence of float
+    component : int
+    frames : int, optional
+        Frames per synthesised sequence (default: the median length of the inputs).
+    """
+    if len(registrations) < 2:
+        raise FacespaceError(f"a PCA needs at least 2 sequences, got {len(registrations)}")
+    if mode not in ("identity", "expression"):
+        raise FacespaceError(f"mode must be 'identity' or 'expression', got {mode!r}")
+    count = frames if frames is not None else max(
+        2, int(round(np.median([len(r.expression) for r in registrations]))))
+    if count < 2:
+        raise FacespaceError(f"--frames must be at least 2, got {count}")
+    curves = temporally_register([r.expression for r in registrations], count)
+    pca = CombinedPCA.fit(np.stack([r.identity for r in registrations]), curves)
+    out = []
+    for s in sigmas:
+        ident, curve = (s, 0.0) if mode == "identity" else (0.0, s)
+        out.append((float(s), pca.synthesize(model, ident, curve, component)))
+    return MotionSynthesis(pca, count, out)
+
+
 @dataclass
 class AnimationResult:
     """Result of :func:`animate_scan`.
