@@ -92,7 +92,7 @@ def _source_gradients(kit: FaceKit) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def identity_expression_basis(identity: np.ndarray, kit: FaceKit | None = None,
-                              sources: tuple | None = None
+                              sources: tuple | None = None, detail: np.ndarray | None = None
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A person's neutral face and their blendshape displacements by deformation transfer.
 
@@ -106,8 +106,31 @@ def identity_expression_basis(identity: np.ndarray, kit: FaceKit | None = None,
     ident = np.asarray(identity, float)
     w_id[:len(ident)] = ident
     neutral = kit.face(w_id)
+    if detail is not None:
+        neutral = neutral + detail
     dt = DeformationTransfer(neutral, kit.template.triangles)
     return neutral, used_idx, dt.apply_gradients(grads, mean_disp) - neutral
+
+
+def person_basis(db: FaceDatabase, identity: int, kit: FaceKit | None = None,
+                 sources: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true (undrifted) face basis of database subject ``identity``.
+
+    Returns ``(neutral (n, 3) mm, used (k,) blendshape indices, deltas (k, n, 3) mm)``: the
+    subject's true face with kit blendshape weights ``w`` (53,) is ``neutral + w[used] @ deltas``.
+    Includes the subject's identity detail beyond the kit's span
+    (``ground_truth["identity_detail"]``, (I, n, 3) mm) where the database has it; the
+    expression deltas are transferred onto the detailed neutral, as in the population.
+    """
+    gt = db.ground_truth
+    if "identity_coefficients" not in gt:
+        raise FacespaceError("the database has no generating coefficients (ground truth): "
+                             "it was not made by `facespace synth population`")
+    kit = kit or load_kit()
+    detail = gt.get("identity_detail")
+    return identity_expression_basis(
+        np.asarray(gt["identity_coefficients"][identity], float), kit, sources,
+        None if detail is None else np.asarray(detail[identity], float))
 
 
 def synthesize_population(identities: int = 30, intensities: int = 4, seed: int = 0, *,
