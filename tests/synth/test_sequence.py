@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from facespace.cli.main import main
 from facespace.errors import FacespaceError
 from facespace.synth.population import person_basis
 from facespace.synth.sequence import (
@@ -234,3 +235,17 @@ def test_sequence_uses_the_person_basis_and_writes_its_timing(small_db, kit, tmp
     assert t["fps"] == 25.0 and t["speech"]["syllable_rate_hz"] >= 3.0
     assert "nods" in t["head"] and meta["options"]["blinks"] is True
     assert meta["apex_frame"] == seq.apex_frame == t["apex_frame"]
+
+
+def test_synth_sequence_command_options(small_db, tmp_path):
+    # the `facespace synth sequence` flags of this module's options (cli/sequence.py)
+    small_db.save(tmp_path / "db.npz")
+    assert main(["synth", "sequence", "--database", str(tmp_path / "db.npz"), "--identity", "1",
+                 "--expression", "happiness", "--frames", "4", "--seed", "2", "--no-blinks",
+                 "--speech", "--head-nods", "0", "--fps", "30", "--blink-rate", "20",
+                 "--out", str(tmp_path / "s")]) == 0
+    meta = json.loads((tmp_path / "s" / "sequence.json").read_text())
+    o = meta["options"]
+    assert (o["blinks"], o["speech"], o["fps"], o["head_nods_per_min"],
+            o["blink_rate_per_min"]) == (False, True, 30.0, 0.0, 20.0)
+    assert meta["timing"]["speech"] is not None and meta["timing"]["head"]["nods"] == []

@@ -26,10 +26,13 @@ from .fit import add_preset_option
 def add_synth_parser(synth_sub) -> None:
     p = synth_sub.add_parser(
         "sequence", help="a simulated 4D sequence (neutral → apex → neutral) with ground truth",
-        description="Scan a database subject frame by frame while performing an expression "
-        "(random speed profile and apex time, small head motion), like BU-4DFE: each frame an "
-        "independent scan. Writes DIR/frame_NNNN.ply, DIR/ground_truth/ (template topology and "
-        "true landmarks per frame), DIR/simulated_landmarks/ and DIR/sequence.json.")
+        description="Scan a database subject frame by frame while performing an expression, "
+        "like BU-4DFE (25 fps): every action unit with its own onset, apex, offset and easing "
+        "(a curve in expression space), spontaneous blinks, optional speech-like mouth motion, "
+        "head drift with occasional nods; each frame an independent scan. Writes "
+        "DIR/frame_NNNN.ply, DIR/ground_truth/ (template topology and true landmarks per "
+        "frame), DIR/simulated_landmarks/ and DIR/sequence.json (per-frame blendshape weights "
+        "and, under `timing`, every timing parameter).")
     p.add_argument("--database", required=True, help="a database from `synth population`")
     p.add_argument("--identity", required=True, help="identity id or row number")
     p.add_argument("--expression", required=True, help="expression name, e.g. surprise")
@@ -46,6 +49,15 @@ def add_synth_parser(synth_sub) -> None:
                    help="amplitude of the head motion, degrees (default 3)")
     p.add_argument("--head-translation", type=float, default=4.0,
                    help="amplitude of the head motion, mm (default 4)")
+    p.add_argument("--no-blinks", action="store_true", help="no spontaneous blinks")
+    p.add_argument("--blink-rate", type=float, default=15.0,
+                   help="spontaneous blinks per minute (default 15)")
+    p.add_argument("--speech", action="store_true",
+                   help="speech-like jaw and lip motion at 3-6 syllables per second")
+    p.add_argument("--head-nods", type=float, default=6.0,
+                   help="head nods per minute (default 6; 0: none)")
+    p.add_argument("--fps", type=float, default=25.0,
+                   help="frame rate, frames per second (default 25, as BU-4DFE)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run_synth_sequence)
 
@@ -143,6 +155,8 @@ def run_synth_sequence(a: argparse.Namespace) -> int:
                                 noisy_frames=a.noisy_frames, return_to_neutral=not a.no_return,
                                 head_rotation_deg=a.head_rotation,
                                 head_translation_mm=a.head_translation,
+                                blinks=not a.no_blinks, blink_rate_per_min=a.blink_rate,
+                                speech=a.speech, head_nods_per_min=a.head_nods, fps=a.fps,
                                 progress=simple(update, "scanning frames"))
     seq.write(a.out)
     console.print(f"wrote {a.out}: {a.frames} frames of {seq.identity_id} / {a.expression} "

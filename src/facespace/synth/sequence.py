@@ -274,7 +274,8 @@ def expression_trajectory(apex_weights: np.ndarray, names: SequenceOf[str], fram
         onset = rng.uniform(0.05, 0.2) * T
         a0 = rng.uniform(0.38, 0.5) * T
         a1 = a0 + max(1.0, rng.uniform(0.02, 0.15) * T)
-        off_end = rng.uniform(max(a1 / T + 0.15, 0.8), 0.95) * T
+        lo = max(a1 / T + 0.15, 0.8)
+        off_end = rng.uniform(lo, max(lo, 0.95)) * T       # short sequences: ends late
     if not start_neutral:
         onset = -rng.uniform(0.1, 0.3) * T
     a1 = min(a1, T)
