@@ -14,7 +14,7 @@ Everything the command line does is a call here::
 """
 __version__ = "0.1.0"
 
-from .batch import fit_batch, register_batch, register_scans  # noqa: E402
+from .batch import fit_batch, register_batch, register_scans, registered_population  # noqa: E402,E501
 from .data import (  # noqa: E402
     FaceDatabase,
     Template,
@@ -77,6 +77,6 @@ __all__ = ["AlignResult", "FaceDatabase", "FacespaceError", "FitResult", "Linear
            "default_template", "evaluate_fit", "evaluate_model", "export_database", "fit",
            "fit_batch", "fit_options", "import_database", "load_database", "load_kit",
            "load_model", "prepare_scan", "read_landmarks", "read_mesh", "register",
-           "register_batch", "register_scans", "register_sequence", "simulate_scan",
+           "register_batch", "register_scans", "register_sequence", "registered_population", "simulate_scan",
            "simulate_sequence", "synthesize_population", "track_landmarks",
            "train_landmark_model", "write_landmarks", "write_mesh"]

@@ -50,15 +50,17 @@ def test_population_ground_truth(small_db, kit):
     assert db.expression_labels == ("neutral", "anger_1", "disgust_1", "fear_1", "happiness_1",
                                     "sadness_1", "surprise_1")
     gt = db.ground_truth
+    true = gt["gt_shapes"]
     for i in range(db.n_identities):
-        assert np.abs(db.shapes[i, 0] - kit.face(gt["identity_coefficients"][i])).max() < 1e-3
+        kit_face = kit.face(gt["identity_coefficients"][i]) + gt["identity_detail"][i]
+        assert np.abs(true[i, 0] - kit_face).max() < 1e-3
     idx = db.template.landmark_indices(list(gt["landmark_names"]))
-    assert np.array_equal(gt["landmarks"], db.shapes[:, :, idx])
+    assert np.array_equal(gt["landmarks"], true[:, :, idx])       # landmarks of the true faces
     # recipe blendshapes are active, others are not; weights in [0, 1]
     w = gt["expression_weights"]
     names = tuple(gt["blendshape_names"])
     smile = names.index("mouthSmile_L")
-    assert (w[:, db.expression_index("happiness_1"), smile] > 0.4).all()
+    assert (w[:, db.expression_index("happiness_1"), smile] > 0.2).all()   # log-normal AU gains
     assert (w[:, 0] == 0).all() and w.min() >= 0 and w.max() <= 1
     # asymmetry: left and right weights differ per person
     assert not np.allclose(w[:, 4, smile], w[:, 4, names.index("mouthSmile_R")])
@@ -72,12 +74,113 @@ def test_population_seeding_and_intensities():
     assert not np.allclose(a.shapes, c.shapes)
     assert a.n_expressions == 13
     w = a.ground_truth["expression_weights"]
-    j1, j2 = a.expression_index("surprise_1"), a.expression_index("surprise_2")
-    unclipped = (w[:, j2] > 0) & (w[:, j2] < 1)
-    assert unclipped.sum() > 5
-    # level k of K has intensity k / K: level 1 of 2 is half of level 2 (where not clipped)
-    assert np.allclose(w[:, j1][unclipped], 0.5 * w[:, j2][unclipped])
-    assert (w[:, j1] <= w[:, j2] + 1e-12).all()
+    assert w.shape == (2, 13, 53)
+
+
+def test_intensity_levels_are_not_scaled_apexes():
+    """Each AU has its own activation curve: level k is not k/K × the apex."""
+    db = synthesize_population(12, 4, seed=21, drift_mm=0)
+    w = db.ground_truth["expression_weights"]
+    ratios = []
+    for e in ("happiness", "surprise", "anger", "sadness"):
+        j1, j4 = db.expression_index(f"{e}_1"), db.expression_index(f"{e}_4")
+        on = w[:, j4] > 0.05
+        ratios.append(w[:, j1][on] / w[:, j4][on])
+    r = np.concatenate(ratios)
+    assert (r < 0.01).mean() > 0.15           # some AUs still off at level 1 (onset)
+    assert (r > 0.3).mean() > 0.05            # others already further on than 1/4
+    assert np.std(r) > 0.12                   # proportional levels would give r = 0.25 always
+    mono = synthesize_population(6, 4, seed=21, drift_mm=0, capture_sd=0)
+    wm = mono.ground_truth["expression_weights"]
+    for k in range(1, 4):                     # without capture jitter the curves are monotone
+        j, jn = mono.expression_index(f"fear_{k}"), mono.expression_index(f"fear_{k + 1}")
+        assert (wm[:, j] <= wm[:, jn] + 1e-12).all()
+    # with every curve switched off, levels are proportional again
+    lin = synthesize_population(3, 4, seed=21, drift_mm=0, onset_max=0, curve_sd=0,
+                                timing_sd=0, style_sd=0.0, saturation_spread=0,
+                                capture_sd=0)
+    wl = lin.ground_truth["expression_weights"]
+    j1, j4 = lin.expression_index("fear_1"), lin.expression_index("fear_4")
+    ok = (wl[:, j4] > 0) & (wl[:, j4] < 1)
+    assert np.allclose(wl[:, j1][ok], 0.25 * wl[:, j4][ok])
+
+
+def test_optional_action_units_follow_their_probabilities():
+    from facespace.synth.recipes import OPTIONAL
+    db = synthesize_population(60, 1, seed=4, drift_mm=0, detail_mm=(0, 0, 0))
+    w = db.ground_truth["expression_weights"]
+    names = tuple(db.ground_truth["blendshape_names"])
+    for expr, au, blend in (("happiness", "eyeSquint", "eyeSquint_L"),
+                            ("surprise", "jawOpen", "jawOpen")):
+        shown = w[:, db.expression_index(f"{expr}_1"), names.index(blend)] > 0
+        p = OPTIONAL[expr][au]
+        assert abs(shown.mean() - p) < 3 * np.sqrt(p * (1 - p) / 60) + 0.02
+    # core AUs are always shown
+    assert (w[:, db.expression_index("happiness_1"), names.index("mouthSmile_L")] > 0).all()
+
+
+def test_identity_weights_have_heavy_tails():
+    from facespace.synth.population import PopulationSpec, identity_weights
+    rng = np.random.default_rng(0)
+    z = np.concatenate([identity_weights(PopulationSpec(), rng, 100, 100) for _ in range(300)])
+    assert abs(z.var() - 1) < 0.15                           # unit variance, like the kit
+    kurt = ((z - z.mean()) ** 4).mean() / z.var() ** 2
+    assert kurt > 4.0                                         # Gaussian: 3; t(5): 9
+    g = np.concatenate([identity_weights(PopulationSpec(identity_df=np.inf), rng, 100, 100)
+                        for _ in range(300)])
+    assert abs(((g - g.mean()) ** 4).mean() / g.var() ** 2 - 3) < 0.3
+
+
+def test_identity_detail_is_beyond_the_kit_span(kit):
+    db = synthesize_population(3, 1, seed=2, drift_mm=0)
+    gt = db.ground_truth
+    tpl = db.template
+    boundary = np.concatenate(list(tpl.boundary_loops.values()))
+    for i in range(3):
+        d = gt["identity_detail"][i]
+        assert np.abs(d[boundary]).max() < 1e-9                # the face joins the head
+        rms = np.sqrt((d ** 2).sum(1).mean())
+        assert 0.5 < rms < 2.5                                  # mm
+        # the best kit-identity approximation of the true neutral misses the detail
+        x = (db.shapes[i, 0] - tpl.vertices).ravel()
+        m = kit.identity_modes.reshape(len(kit.identity_modes), -1).astype(float)
+        coef, *_ = np.linalg.lstsq(m.T, x, rcond=None)
+        resid = np.linalg.norm((x - m.T @ coef).reshape(-1, 3), axis=1)
+        assert np.sqrt((resid ** 2).mean()) > 0.5 * rms
+
+
+def test_drift_slides_vertices_within_the_true_surface():
+    from facespace.geometry.proximity import MeshProximity
+    db = synthesize_population(2, 1, seed=3, drift_mm=1.5)
+    true = db.ground_truth["gt_shapes"]
+    tpl = db.template
+    d = np.linalg.norm(db.shapes - true, axis=3)
+    assert abs(d[:, 0].mean() - 1.5) < 0.3                   # mean drift of the neutrals, mm
+    for i, e in ((0, 0), (1, 4)):
+        dist, _, _ = MeshProximity(true[i, e].astype(float), tpl.triangles, k=32).query(
+            db.shapes[i, e].astype(float))
+        assert np.percentile(dist, 99) < 0.02 and dist.max() < 0.2   # on the true surface
+    mouth = tpl.boundary_loops["mouth"]
+    assert d[:, :, mouth].max() < 1e-4                       # the mouth boundary stays put
+    outer = tpl.boundary_loops["outer"]
+    assert d[:, :, outer].mean() > 1.5 * np.median(d)        # larger at the outer boundary
+    # shapes of one person drift differently (not one rigid re-labelling)
+    assert np.linalg.norm(db.shapes[0, 1] - true[0, 1] - (db.shapes[0, 2] - true[0, 2]),
+                          axis=1).mean() > 0.5
+    # no drift: the true faces are the shapes and no copy is stored
+    clean = synthesize_population(2, 1, seed=3, drift_mm=0)
+    assert "gt_shapes" not in clean.ground_truth
+    assert np.array_equal(clean.shapes, true)
+
+
+def test_person_basis_rebuilds_the_true_faces():
+    from facespace.synth.population import person_basis
+    db = synthesize_population(2, 2, seed=8)
+    gt = db.ground_truth
+    for i in range(2):
+        neutral, used, deltas = person_basis(db, i)
+        faces = neutral[None] + np.tensordot(gt["expression_weights"][i][:, used], deltas, 1)
+        assert np.abs(faces - gt["gt_shapes"][i]).max() < 1e-3
 
 
 def test_population_rejects_bad_parameters():

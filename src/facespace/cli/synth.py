@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from ..synth.population import synthesize_population
+from ..batch.population import registered_population
+from ..errors import FacespaceError
+from ..synth.population import PopulationSpec, synthesize_population
 from ..synth.recipes import PROTOTYPICAL
 from . import scan, sequence
 from ._common import console, progress_bar, simple
@@ -21,14 +23,40 @@ def add_parser(sub) -> None:
     pop.add_argument("--intensities", type=int, default=4,
                      help="intensity levels per expression, 1..4 (default 4, as BU-3DFE)")
     pop.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    pop.add_argument("--identity-scale", type=float, default=1.0,
-                     help="standard deviation of identity weights (default 1)")
-    pop.add_argument("--style-sd", type=float, default=0.15,
-                     help="per-person variation of recipe weights (default 0.15)")
-    pop.add_argument("--asymmetry-sd", type=float, default=0.08,
-                     help="per-person left/right asymmetry (default 0.08)")
-    pop.add_argument("--gain-sd", type=float, default=0.12,
-                     help="per-person intensity gain, log-normal sd (default 0.12)")
+    d = PopulationSpec()
+    pop.add_argument("--identity-scale", type=float, default=d.identity_scale,
+                     help=f"scale of the identity weights (default {d.identity_scale})")
+    pop.add_argument("--identity-df", type=float, default=d.identity_df,
+                     help="degrees of freedom of the Student-t identity weights (heavier tails "
+                     f"than Gaussian; 'inf' = Gaussian; default {d.identity_df})")
+    pop.add_argument("--style-sd", type=float, default=d.style_sd,
+                     help=f"per-person log-normal gain of each action unit (default {d.style_sd})")
+    pop.add_argument("--asymmetry-sd", type=float, default=d.asymmetry_sd,
+                     help=f"per-person left/right asymmetry (default {d.asymmetry_sd})")
+    pop.add_argument("--gain-sd", type=float, default=d.gain_sd,
+                     help=f"per-person expression gain, log-normal sd (default {d.gain_sd})")
+    pop.add_argument("--no-optional-aus", dest="optional_aus", action="store_false",
+                     help="everyone shows every AU of a recipe (no secondary AUs that some omit)")
+    pop.add_argument("--onset-max", type=float, default=d.onset_max,
+                     help="largest AU onset threshold over the intensity levels "
+                     f"(default {d.onset_max}; 0 and --curve-sd 0 --timing-sd 0 give "
+                     "near-proportional levels)")
+    pop.add_argument("--curve-sd", type=float, default=d.curve_sd,
+                     help=f"log-normal sd of each AU's activation exponent (default {d.curve_sd})")
+    pop.add_argument("--timing-sd", type=float, default=d.timing_sd,
+                     help=f"per-person shift of the levels' intensities (default {d.timing_sd})")
+    pop.add_argument("--detail-mm", type=_floats, default=d.detail_mm,
+                     help="RMS (mm) of the identity detail beyond the kit's span at the coarse, "
+                     f"medium and fine scale (default {','.join(map(str, d.detail_mm))})")
+    pop.add_argument("--drift-mm", type=float, default=d.drift_mm,
+                     help="mean registration drift (mm) of every shape within its surface; "
+                     "the true correspondence is stored as ground truth (default "
+                     f"{d.drift_mm}; 0 = perfect correspondence)")
+    pop.add_argument("--registered-by", choices=("drift", "nicp"), default="drift",
+                     help="'drift': the true faces slid by --drift-mm (fast); 'nicp': every face "
+                     "scanned and registered with our NICP (slow, the real thing)")
+    pop.add_argument("--scan-preset", default="3dmd",
+                     help="scanner of --registered-by nicp (default 3dmd)")
     pop.add_argument("--expressions", type=_expression_list, default=None,
                      help="comma-separated expressions (default: the six prototypical ones; "
                      "one-sided ones are <expression>-left / -right, e.g. happiness-left)")
@@ -44,15 +72,36 @@ def _expression_list(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    """``"1.2,0.6,0.25"`` -> ``(1.2, 0.6, 0.25)``."""
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}")
+
+
 def run_population(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     expressions = PROTOTYPICAL if a.expressions is None else a.expressions
+    spec = dict(identity_scale=a.identity_scale, identity_df=a.identity_df,
+                style_sd=a.style_sd, asymmetry_sd=a.asymmetry_sd, gain_sd=a.gain_sd,
+                optional_aus=a.optional_aus, onset_max=a.onset_max, curve_sd=a.curve_sd,
+                timing_sd=a.timing_sd, detail_mm=a.detail_mm, expressions=expressions)
+    d = PopulationSpec()
+    if len(a.detail_mm) != len(d.detail_iterations):
+        raise FacespaceError(f"--detail-mm needs {len(d.detail_iterations)} numbers "
+                             "(coarse, medium, fine)")
     with progress_bar() as update:
-        db = synthesize_population(a.identities, a.intensities, a.seed,
-                                   identity_scale=a.identity_scale, style_sd=a.style_sd,
-                                   asymmetry_sd=a.asymmetry_sd, gain_sd=a.gain_sd,
-                                   expressions=expressions,
-                                   progress=simple(update, "synthesising identities"))
+        if a.registered_by == "nicp":
+            db = registered_population(a.identities, a.intensities, a.seed,
+                                       preset=a.scan_preset,
+                                       progress=simple(update, "scanning and registering"),
+                                       **spec)
+        else:
+            db = synthesize_population(a.identities, a.intensities, a.seed,
+                                       drift_mm=a.drift_mm,
+                                       progress=simple(update, "synthesising identities"),
+                                       **spec)
     db.save(a.out, compress=a.compress)
     console.print(f"wrote {a.out}: {db.n_identities} identities × {db.n_expressions} "
                   f"expressions × {db.n_vertices} vertices ({time.perf_counter() - t0:.1f} s)")

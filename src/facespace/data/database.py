@@ -150,6 +150,8 @@ class FaceDatabase:
                 gt[k] = v[np.ix_(ii, ee)]
             elif v.ndim >= 1 and v.shape[0] == self.n_identities:
                 gt[k] = v[ii]
+            elif v.ndim == 0:
+                gt[k] = v                                    # scalars: seed, spec, drift
         return FaceDatabase(self.shapes[np.ix_(ii, ee)], self.present[np.ix_(ii, ee)],
                             [self.identity_ids[i] for i in ii],
                             [self.expression_names[j] for j in ee],

@@ -64,6 +64,26 @@ RECIPES: dict[str, dict[str, float]] = {
 }
 
 
+#: Secondary action units that some people add to an expression and others omit, with the
+#: probability that a person shows each (drawn once per person and expression). The entries are
+#: part of :data:`RECIPES` (at their apex weight there); an entry absent here is shown by
+#: everyone. The probabilities follow the observation that prototypical displays are
+#: incomplete in most people: in posed and spontaneous happiness the Duchenne squint (AU6/7) is
+#: shown by roughly half to two thirds of people, the jaw drop (AU26/27) of surprise by most but
+#: not all, and anger with pressed lips (AU23/24) versus parted lips splits the population
+#: (Ekman & Friesen 1978; Matsumoto et al. 2008, "Facial expressions of emotion", Handbook of
+#: Emotions, on the incomplete and variable AU combinations of real displays).
+OPTIONAL: dict[str, dict[str, float]] = {
+    "anger": {"mouthPress": 0.55, "mouthFrown": 0.5, "mouthShrugLower": 0.4, "eyeWide": 0.5},
+    "disgust": {"cheekSquint": 0.6, "mouthFrown": 0.5, "mouthLowerDown": 0.5,
+                "mouthShrugUpper": 0.5, "browDown": 0.7},
+    "fear": {"mouthStretch": 0.7, "jawOpen": 0.5, "browDown": 0.5},
+    "happiness": {"eyeSquint": 0.6, "cheekSquint": 0.75, "jawOpen": 0.5, "mouthDimple": 0.5},
+    "sadness": {"browDown": 0.6, "mouthShrugLower": 0.6, "mouthPress": 0.4, "eyeSquint": 0.5},
+    "surprise": {"jawOpen": 0.7, "mouthFunnel": 0.5},
+}
+
+
 def expand_recipe(recipe: dict[str, float], names: tuple[str, ...], side: str | None = None
                   ) -> dict[str, float]:
     """Map recipe entries to kit blendshape names (``browDown`` -> ``browDown_L``, ``_R``).
@@ -131,6 +151,25 @@ def recipe_for(name: str, names: tuple[str, ...]) -> dict[str, float]:
     """
     base, side = split_expression(name)
     return expand_recipe(RECIPES[base], names, side)
+
+
+def optional_probabilities(name: str, names: tuple[str, ...]) -> dict[str, float]:
+    """Kit blendshape -> probability that a person shows it, for the optional entries of an
+    expression (:data:`OPTIONAL`); the two halves of a split pair share one draw (see
+    :func:`action_unit`). Blendshapes not listed are always shown."""
+    base, _ = split_expression(name)
+    table = OPTIONAL.get(base, {})
+    out = {}
+    for k in recipe_for(name, names):
+        au = action_unit(k)
+        if au in table:
+            out[k] = table[au]
+    return out
+
+
+def action_unit(blendshape: str) -> str:
+    """The action unit (recipe entry) of a kit blendshape: ``browDown_L`` -> ``browDown``."""
+    return blendshape[:-2] if blendshape.endswith(("_L", "_R")) else blendshape
 
 
 def recipe_blendshapes(names: tuple[str, ...]) -> list[str]:
