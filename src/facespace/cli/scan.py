@@ -14,6 +14,7 @@ from ..io import write_landmarks, write_mesh
 from ..synth.population import face_from_coefficients
 from ..synth.scanner import ScanOptions, simulate_scan
 from ..synth.scans import simulate_scan as simulate_database_scan
+from ..viz.scans import render_scan
 from ._common import console, write_json
 
 
@@ -42,14 +43,24 @@ def add_parser(synth_sub) -> None:
     p.add_argument("--no-outliers", action="store_true")
     p.add_argument("--no-holes", action="store_true")
     p.add_argument("--noise-scale", type=float, default=1.0, help="multiplies the depth noise")
+    p.add_argument("--no-region-losses", action="store_true",
+                   help="no losses on brows, hairline, nostrils, eyes, under the jaw")
+    p.add_argument("--no-shadows", action="store_true", help="no projector shadows (kinect)")
+    p.add_argument("--no-quantization", action="store_true",
+                   help="no depth / disparity quantisation (kinect)")
     p.add_argument("--landmark-noise", type=float, default=1.0,
-                   help="landmark noise per axis, mm (default 1)")
+                   help="multiplies the per-landmark annotation sds along the surface "
+                   "(default 1: ~0.7 mm at eye corners, 2-3 mm on chin, brows, jaw; 0: exact)")
+    p.add_argument("--landmark-set", default="named", choices=["named", "mp68", "all"],
+                   help="named (the template's 18), mp68 (mp68_00..mp68_67) or all")
     p.add_argument("--detail-mm", type=float, default=0.0,
                    help="RMS of seeded fine skin detail added to the face along its normals, "
                    "mm (default 0: none); it is part of the ground truth")
     p.add_argument("--out", required=True, help="scan mesh (.ply or .off)")
     p.add_argument("--landmarks-out", help="landmarks (name x y z)")
     p.add_argument("--ground-truth-out", help="clean face in template topology, scan frame")
+    p.add_argument("--png", help="render the scan (front, three-quarter, side; the true "
+                   "surface shows red through the holes) to this PNG")
     p.add_argument("--pose-out", help="JSON with the pose and scan facts (default: next to "
                    "the scan, .pose.json)")
     p.set_defaults(func=run)
@@ -90,7 +101,9 @@ def _scan_options(a: argparse.Namespace) -> dict:
                 max_translation_mm=a.max_translation, crop=not a.no_crop,
                 noise_scale=a.noise_scale, dropouts=not a.no_dropouts,
                 outliers=not a.no_outliers, holes=not a.no_holes, occlusion=a.occlusion,
-                landmark_noise_mm=a.landmark_noise, detail_mm=a.detail_mm)
+                landmark_noise_mm=a.landmark_noise, detail_mm=a.detail_mm,
+                region_losses=not a.no_region_losses, shadows=not a.no_shadows,
+                quantization=not a.no_quantization, landmark_set=a.landmark_set)
 
 
 def _write(a, scan, template, source: dict) -> None:
@@ -99,6 +112,12 @@ def _write(a, scan, template, source: dict) -> None:
         write_landmarks(a.landmarks_out, scan.landmarks)
     if a.ground_truth_out:
         write_mesh(a.ground_truth_out, scan.ground_truth, template.triangles)
+    if a.png:
+        back = scan.pose.inverse()
+        render_scan(a.png, back.apply(scan.vertices), scan.triangles,
+                    back.apply(scan.ground_truth), template.triangles,
+                    behind_mm=2.0 if a.preset != "kinect" else 5.0,
+                    title=f"{a.preset}: {scan.info['vertices']} points")
     pose_out = a.pose_out or str(Path(a.out).with_suffix("")) + ".pose.json"
     write_json(pose_out, {"model_to_scan": scan.pose.as_dict(), **scan.info, **source,
                           "occluded_landmarks": list(scan.occluded_landmarks),

@@ -39,14 +39,16 @@ def simulate_scan(database: FaceDatabase, identity: int | str, expression: str =
     seed : int
     **options
         Fields of :class:`~facespace.synth.scanner.ScanOptions` (``occlusion="glasses"``,
-        ``noise_scale``, ``pose`` …).
+        ``noise_scale``, ``pose``, ``landmark_set="mp68"`` …).
 
     Returns
     -------
     Scan
         ``.mesh`` (the scan), ``.landmarks`` (noisy, name -> (3,) mm), ``.ground_truth``
         ((n, 3) clean face in template topology, scan frame, mm) and ``.pose`` (model ->
-        scan).
+        scan). Where the database stores the true surface (``ground_truth["gt_shapes"]``,
+        (I, E, n, 3): the stored ``shapes`` are then drifted registrations), the true surface
+        is what is scanned and what ``.ground_truth`` is.
 
     Examples
     --------
@@ -71,7 +73,8 @@ def simulate_scan(database: FaceDatabase, identity: int | str, expression: str =
     w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
     w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
     opts = ScanOptions(preset=preset, seed=seed, **options)
-    scan = _scan_face(np.asarray(database.shapes[i, j], float), w_id, w_ex, opts)
+    surface = gt["gt_shapes"][i, j] if "gt_shapes" in gt else database.shapes[i, j]
+    scan = _scan_face(np.asarray(surface, float), w_id, w_ex, opts)
     scan.info.update({"identity": database.identity_ids[i], "expression": label})
     return scan
 
