@@ -15,8 +15,20 @@ def acc(tmp_path_factory, small_db):
     assert main(["synth", "scan", "--database", str(d / "db.npz"), "--identity", "5",
                  "--expression", "happiness", "--intensity", "1", "--preset", "3dmd", "--seed",
                  "7", "--out", str(d / "scan.ply"), "--landmarks-out", str(d / "scan.lmk.txt"),
-                 "--ground-truth-out", str(d / "gt.ply")]) == 0
+                 "--ground-truth-out", str(d / "gt.ply"), "--png", str(d / "scan.png")]) == 0
     return d
+
+
+def test_scan_png_and_mp68(acc, tmp_path):
+    assert (acc / "scan.png").stat().st_size > 10_000
+    assert main(["synth", "scan", "--database", str(acc / "db.npz"), "--identity", "2",
+                 "--preset", "kinect", "--seed", "3", "--landmark-set", "mp68", "--out",
+                 str(tmp_path / "k.ply"), "--landmarks-out", str(tmp_path / "k.lmk.txt")]) == 0
+    from facespace.io import read_landmarks
+    lm = read_landmarks(tmp_path / "k.lmk.txt")
+    pose = json.loads((tmp_path / "k.pose.json").read_text())
+    assert set(lm) | set(pose["occluded_landmarks"]) == {f"mp68_{k:02d}" for k in range(68)}
+    assert pose["landmark_set"] == "mp68" and len(lm) > 40
 
 
 def test_scan_fit_evaluate(acc):
@@ -50,7 +62,11 @@ def test_default_model_fit_and_align(acc):
     true = RigidTransform.from_dict(json.loads((d / "scan.pose.json").read_text())
                                     ["model_to_scan"])
     err = est.compose(true)             # model -> scan -> model: near the identity
-    assert err.angle_degrees() < 4.0 and np.linalg.norm(err.translation) < 6.0
+    # issue #11: with the pose applied before rasterising, region losses and along-surface
+    # landmark noise this alignment (to the default model's mean face, not to this person)
+    # measured 4.20° / 6.96 mm (3.86° / 6.44 mm with exact landmarks: the bias is the face
+    # difference, not the annotation noise); the old scanner passed < 4° / 6 mm
+    assert err.angle_degrees() < 5.0 and np.linalg.norm(err.translation) < 8.0
     # against the same face (the ground truth in model coordinates) ICP is accurate
     from facespace.io import read_mesh, write_mesh
     gt = read_mesh(d / "gt.ply")

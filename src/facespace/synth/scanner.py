@@ -60,7 +60,7 @@ DETAIL_SMOOTHING_ITERATIONS = 4
 _DETAIL_STREAM = 0x5D37A11
 #: Umbrella smoothing iterations of the region-loss field on the head mesh: loss blobs a few
 #: mm to ~1 cm across (the size of the patches real stereo systems lose on brows and nostrils).
-LOSS_SMOOTHING_ITERATIONS = 6
+LOSS_SMOOTHING_ITERATIONS = 12
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,7 @@ PRESETS: dict[str, ScannerPreset] = {
     "3dmd": ScannerPreset(
         "3dmd", ((-38.0, 5.0), (38.0, 5.0)), pitch_mm=1.12, depth_noise_mm=0.15,
         noise_smoothing_px=1.5, grazing_cos=(0.12, 0.3), holes=0.0, outlier_fraction=0.0005,
-        loss=RegionLoss(eyebrows=0.3, hairline=0.8, nostrils=0.6, under_jaw=0.5, eyes=0.6,
+        loss=RegionLoss(eyebrows=0.3, hairline=0.8, nostrils=0.8, under_jaw=0.5, eyes=0.6,
                         eyelashes=0.3, nose_tip=0.0)),
     # DI3D / Dimensional Imaging: passive stereo (no projected pattern, matching on the skin's
     # own texture) under flash: texture-poor and specular regions fail more than with 3dMD -
@@ -170,7 +170,7 @@ PRESETS: dict[str, ScannerPreset] = {
     "di3d": ScannerPreset(
         "di3d", ((-25.0, 0.0), (25.0, 0.0)), pitch_mm=1.05, depth_noise_mm=0.25,
         noise_smoothing_px=2.0, grazing_cos=(0.2, 0.4), holes=4.0, outlier_fraction=0.001,
-        loss=RegionLoss(eyebrows=0.45, hairline=0.85, nostrils=0.7, under_jaw=0.6, eyes=0.8,
+        loss=RegionLoss(eyebrows=0.45, hairline=0.85, nostrils=0.85, under_jaw=0.6, eyes=0.8,
                         eyelashes=0.4, nose_tip=0.25)),
     # Kinect v1: IR structured light, 640x480 depth at 58° HFOV (f ~ 580 px), projector-camera
     # baseline 75 mm, disparity in 1/8 px steps (c = 580 px · 75 mm · 8 = 348 000 mm: a 1.8 mm
@@ -182,7 +182,7 @@ PRESETS: dict[str, ScannerPreset] = {
         "kinect", ((0.0, 0.0),), pitch_mm=2.2, distance_mm=800.0, depth_noise_mm=1.5,
         noise_model="kinect", noise_smoothing_px=1.0, grazing_cos=(0.25, 0.45), holes=2.0,
         outlier_fraction=0.003, disparity_constant_mm=348_000.0, projector_baseline_mm=75.0,
-        loss=RegionLoss(eyebrows=0.25, hairline=0.85, nostrils=0.7, under_jaw=0.4, eyes=0.5,
+        loss=RegionLoss(eyebrows=0.25, hairline=0.85, nostrils=0.8, under_jaw=0.4, eyes=0.5,
                         eyelashes=0.2, nose_tip=0.0)),
 }
 
@@ -479,7 +479,7 @@ def region_memberships(kit: FaceKit, head: np.ndarray) -> dict[str, np.ndarray]:
     dict str -> ndarray, shape (N,)
         ``eyebrows`` (within ~6 mm of the Multi-PIE brow polylines 17-21, 22-26),
         ``hairline`` (rising over 10 mm from 50 mm above the brows: trichion lies ~55-65 mm
-        above glabella in adults), ``nostrils`` (within ~7 mm of the nostril centres, on
+        above glabella in adults), ``nostrils`` (within ~8 mm of the nostril centres, on
         downward-facing skin or inside), ``under_jaw`` (downward-facing skin below the mouth),
         ``eyes`` (the eyeballs), ``eyelashes`` (within ~3 mm of the eye openings), ``nose_tip``
         (within ~5 mm of pronasale).
@@ -497,7 +497,7 @@ def region_memberships(kit: FaceKit, head: np.ndarray) -> dict[str, np.ndarray]:
     holes = [0.5 * (mp[31] + mp[33]), 0.5 * (mp[35] + mp[33])]
     d_nos = np.min([np.linalg.norm(head - c, axis=1) for c in holes], axis=0)
     down = np.clip((-nrm[:, 1] - 0.1) / 0.4, 0, 1)
-    nostrils = np.exp(-0.5 * (d_nos / 5.0) ** 2) * np.maximum(down, head[:, 2] < mp[33, 2] - 4)
+    nostrils = np.exp(-0.5 * (d_nos / 6.0) ** 2) * np.maximum(down, head[:, 2] < mp[33, 2] - 4)
     jaw = down * np.clip((mp[57, 1] - head[:, 1]) / 10.0, 0, 1) \
         * np.clip((-nrm[:, 1] - 0.3) / 0.3, 0, 1)
     names = kit.head_region_names
@@ -641,8 +641,8 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     -------
     Scan
         The scan and its ground truth, all in scan coordinates (mm). The random pose (with
-        ``pose=True``) and then nothing else is applied to the head before rasterising: the
-        cameras look at the un-posed face centre, so what is visible depends on the pose.
+        ``pose=True``) and ``head_motion`` are applied to the head before rasterising; the
+        fixed cameras look at the un-moved face centre, so what is visible depends on them.
         ``pose`` maps the model frame to the scan frame (``pose ∘ head_motion``);
         ``ground_truth = pose.apply(face)``. ``landmarks`` (the ``landmark_set``) carry
         annotation noise along the surface and omit landmarks the scan does not see (listed
@@ -665,7 +665,7 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
         face = add_skin_detail(face, tpl.triangles, opt.detail_mm, detail_rng)
     head_model = head_geometry(kit, face, identity, expression)
     moved = head_motion or RigidTransform()
-    center = moved.apply(face).mean(0)                  # the cameras look here (fixed)
+    center = face.mean(0)                # the fixed cameras look at the un-moved face centre
     pose = _random_pose(rng, opt, center) if opt.pose else RigidTransform()
     total = pose.compose(moved)                          # model -> scan
     head, face_model = total.apply(head_model), face
