@@ -408,10 +408,7 @@ class PopulationGenerator:
         """Person ``i`` (``default_rng([seed, i])``); ``spec`` may change the performance
         fields (the identity comes from ``self.spec``'s seed and identity fields)."""
         kit, tpl = self.kit, self.kit.template
-        rng = np.random.default_rng([self.spec.seed, i])
-        n_modes = min(self.spec.identity_modes, len(kit.identity_modes))
-        w_id = identity_weights(self.spec, rng, len(kit.identity_modes), n_modes)
-        labels, w = expression_weights(spec or self.spec, rng, kit.expression_names)
+        w_id, labels, w = self.performance(i, spec)
         detail = identity_detail(kit.face(w_id), tpl.triangles, tpl.vertex_region,
                                  tpl.region_names, self.fade,
                                  tuple(zip(self.spec.detail_iterations, self.spec.detail_mm)),
@@ -419,6 +416,17 @@ class PopulationGenerator:
                                  np.random.default_rng([self.spec.seed, i, _DETAIL_STREAM]))
         neutral, used, deltas = identity_expression_basis(w_id, kit, self.sources, detail)
         return Person(w_id, detail, labels, w, neutral, used, deltas)
+
+    def performance(self, i: int, spec: PopulationSpec | None = None
+                    ) -> tuple[np.ndarray, list[str], np.ndarray]:
+        """Person ``i``'s identity weights (100,), expression labels and blendshape weights
+        (E, 53) — cheap, without the face basis; ``spec`` may change the performance fields."""
+        kit = self.kit
+        rng = np.random.default_rng([self.spec.seed, i])
+        n_modes = min(self.spec.identity_modes, len(kit.identity_modes))
+        w_id = identity_weights(self.spec, rng, len(kit.identity_modes), n_modes)
+        labels, w = expression_weights(spec or self.spec, rng, kit.expression_names)
+        return w_id, labels, w
 
     def drift_fields(self, i: int, count: int, neutral: np.ndarray) -> np.ndarray:
         """Person ``i``'s ``count + 1`` unit drift fields (shared first), (count + 1, n, 3)."""
@@ -428,12 +436,14 @@ class PopulationGenerator:
                             np.random.default_rng([self.spec.seed, i, _DRIFT_STREAM]))
 
     def drifted(self, i: int, true: np.ndarray, drift_mm: float | None = None,
-                shared: float | None = None) -> np.ndarray:
+                shared: float | None = None, normalise: bool = True) -> np.ndarray:
         """Person ``i``'s faces (E, n, 3) as a template fitting registers them: each slid
         within its own true surface by a smooth tangential drift of mean length ``drift_mm``
         (a part ``shared`` of the variance common to all of the person's shapes, the rest per
         shape), constructed on the person's neutral ``true[0]`` and carried to each shape
-        through the texture map (:func:`~facespace.synth.fields.slide`)."""
+        through the texture map (:func:`~facespace.synth.fields.slide`). ``normalise=False``
+        scales the mixed unit fields by ``drift_mm`` without renormalising each shape's mean
+        drift (calibration: pure shared or pure own drift)."""
         spec = self.spec
         drift_mm = spec.drift_mm if drift_mm is None else drift_mm
         shared = spec.drift_shared if shared is None else shared
@@ -446,7 +456,10 @@ class PopulationGenerator:
         out = np.empty(np.shape(true), np.float32)
         for e in range(len(true)):
             field = np.sqrt(shared) * fields[0] + np.sqrt(1 - shared) * fields[e + 1]
-            field *= drift_mm / max(float(np.linalg.norm(field, axis=1).mean()), 1e-300)
+            if normalise:
+                field *= drift_mm / max(float(np.linalg.norm(field, axis=1).mean()), 1e-300)
+            else:
+                field *= drift_mm
             t, lam = slide(neutral, tpl.uv, jac, self._locator, tpl.triangles, field)
             out[e] = apply_sliding(true[e], tpl.triangles, t, lam)
         return out
