@@ -25,6 +25,7 @@ from .data import (  # noqa: E402
 )
 from .errors import FacespaceError  # noqa: E402
 from .evaluation import evaluate_fit  # noqa: E402
+from .evaluation.population import population_stats  # noqa: E402
 from .fitting.align import AlignResult, align  # noqa: E402
 from .fitting.engine import fit, fit_options, prepare_scan  # noqa: E402
 from .fitting.engine import register_template as register  # noqa: E402
@@ -33,6 +34,7 @@ from .fitting.result import FitResult  # noqa: E402
 from .io import read_landmarks, read_mesh, write_landmarks, write_mesh  # noqa: E402
 from .landmarks.prediction import track_landmarks, train_landmark_model  # noqa: E402
 from .models import (  # noqa: E402
+    AdditiveModel,
     LinearWaveletModel,
     MultilinearModel,
     MultilinearWaveletModel,
@@ -71,12 +73,12 @@ def load_database(path) -> FaceDatabase:
     return FaceDatabase.load(path)
 
 
-__all__ = ["AlignResult", "FaceDatabase", "FacespaceError", "FitResult", "LinearWaveletModel",
-           "MultilinearModel", "MultilinearWaveletModel", "PCAModel", "SequenceResult",
-           "Template", "__version__", "align", "build_model", "default_model",
+__all__ = ["AdditiveModel", "AlignResult", "FaceDatabase", "FacespaceError", "FitResult",
+           "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
+           "SequenceResult", "Template", "__version__", "align", "build_model", "default_model",
            "default_template", "evaluate_fit", "evaluate_model", "export_database", "fit",
-           "fit_batch", "fit_options", "import_database", "load_database", "load_kit",
-           "load_model", "prepare_scan", "read_landmarks", "read_mesh", "register",
+           "fit_batch", "fit_options", "import_database", "load_database", "load_kit", "load_model",
+           "population_stats", "prepare_scan", "read_landmarks", "read_mesh", "register",
            "register_batch", "register_scans", "register_sequence", "simulate_scan",
-           "simulate_sequence", "synthesize_population", "track_landmarks",
-           "train_landmark_model", "write_landmarks", "write_mesh"]
+           "simulate_sequence", "synthesize_population", "track_landmarks", "train_landmark_model",
+           "write_landmarks", "write_mesh"]

@@ -23,6 +23,7 @@ from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.landmarks import read_landmarks
 from ..models import model_kind
+from ..models.additive import AdditiveModel
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
 from .evaluation import error_summary
@@ -88,7 +89,7 @@ def fit_options(model, preset: str = "default", options=None, **overrides):
 
     Parameters
     ----------
-    model : MultilinearModel, MultilinearWaveletModel or LinearWaveletModel
+    model : MultilinearModel, AdditiveModel, MultilinearWaveletModel or LinearWaveletModel
     preset : {"default", "thesis"}
     options : FitOptions or WaveletFitOptions, optional
         Start from these instead of the class defaults.
@@ -96,17 +97,18 @@ def fit_options(model, preset: str = "default", options=None, **overrides):
         Fields of the option class (unknown names are an error).
     """
     kind = _kind(model)
-    if kind == "multilinear":
+    if kind in ("multilinear", "additive"):
         return build_options(FitOptions, THESIS_FIT, preset, options, overrides)
     return build_options(WaveletFitOptions, THESIS_WAVELET, preset, options, overrides)
 
 
 def _kind(model) -> str:
-    kind = model_kind(model) if isinstance(model, (MultilinearModel, MultilinearWaveletModel,
+    kind = model_kind(model) if isinstance(model, (MultilinearModel, AdditiveModel,
+                                                     MultilinearWaveletModel,
                                                      LinearWaveletModel)) else None
     if kind not in _FITS:
         raise FacespaceError(f"cannot fit a {type(model).__name__} to a scan (fit takes "
-                             "multilinear and wavelet models; a PCA model has no "
+                             "multilinear, additive and wavelet models; a PCA model has no "
                              "identity/expression split)")
     return kind
 
@@ -115,11 +117,24 @@ def _fit_global(model, prepared: PreparedScan, landmarks: dict, opt) -> FitResul
     return fit_multilinear_to_scan(model, None, None, landmarks, opt, surface=prepared.surface)
 
 
+def _fit_additive(model: AdditiveModel, prepared: PreparedScan, landmarks: dict, opt
+                  ) -> FitResult:
+    """The global fit of the additive model's linear form (its combined basis scaled by the
+    per-component standard deviations, box ``±c σ`` per part; see
+    :attr:`~facespace.models.additive.AdditiveModel.linear_form`); the result carries the
+    model's own ``(w_id, w_ex)``."""
+    res = fit_multilinear_to_scan(model.linear_form, None, None, landmarks, opt,
+                                  surface=prepared.surface)
+    res.identity, res.expression = model.coefficients_of(res.identity)
+    return res
+
+
 def _fit_wavelet(model, prepared: PreparedScan, landmarks: dict, opt) -> FitResult:
     return fit_wavelet_to_scan(model, None, None, landmarks, opt, surface=prepared.surface)
 
 
-_FITS: dict[str, Callable] = {"multilinear": _fit_global, "wavelet-multilinear": _fit_wavelet,
+_FITS: dict[str, Callable] = {"multilinear": _fit_global, "additive": _fit_additive,
+                              "wavelet-multilinear": _fit_wavelet,
                               "wavelet-linear": _fit_wavelet}
 
 
@@ -129,8 +144,11 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
 
     Parameters
     ----------
-    model : MultilinearModel, MultilinearWaveletModel or LinearWaveletModel
-        E.g. :func:`facespace.default_model` or :func:`facespace.load_model`.
+    model : MultilinearModel, AdditiveModel, MultilinearWaveletModel or LinearWaveletModel
+        E.g. :func:`facespace.default_model` or :func:`facespace.load_model`. An additive
+        model is fitted as the multilinear model is (same options; its box is ``±c σ`` per
+        component, ``c2`` for identity and ``c3`` for expression components, and
+        ``prior_identity`` weights its Mahalanobis prior on all coefficients).
     scan : path, Mesh, simulated scan, (vertices, triangles), ndarray or PreparedScan
         The scan in millimetres, any pose (see :func:`prepare_scan`).
     landmarks : dict or path, optional

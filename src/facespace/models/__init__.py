@@ -3,6 +3,7 @@ from importlib import resources
 
 from ..errors import FacespaceError
 from ..io.npzfile import file_format as model_format
+from .additive import AdditiveModel
 from .multilinear import MultilinearModel
 from .pca import PCAModel
 from .wavelet import LinearWaveletModel, MultilinearWaveletModel
@@ -31,13 +32,14 @@ def default_model() -> MultilinearModel:
 #: model kind -> (class, stored format)
 KINDS = {"multilinear": (MultilinearModel, "facespace-multilinear-model"),
          "pca": (PCAModel, "facespace-pca-model"),
+         "additive": (AdditiveModel, "facespace-additive-model"),
          "wavelet-multilinear": (MultilinearWaveletModel, "facespace-multilinear-wavelet-model"),
          "wavelet-linear": (LinearWaveletModel, "facespace-linear-wavelet-model")}
 
 
 def model_kind(model) -> str:
-    """The kind of a model value (``"multilinear"``, ``"pca"``, ``"wavelet-multilinear"``,
-    ``"wavelet-linear"``)."""
+    """The kind of a model value (``"multilinear"``, ``"pca"``, ``"additive"``,
+    ``"wavelet-multilinear"``, ``"wavelet-linear"``)."""
     for kind, (cls, _) in KINDS.items():
         if isinstance(model, cls):
             return kind
@@ -50,14 +52,15 @@ def load_model(path, kinds: tuple[str, ...] | None = None):
     Parameters
     ----------
     path : path or "default"
-        A multilinear, PCA, multilinear wavelet or linear wavelet model file (``.npz`` of plain
-        arrays, no pickle); ``"default"`` is the shipped default multilinear model.
+        A multilinear, PCA, additive, multilinear wavelet or linear wavelet model file
+        (``.npz`` of plain arrays, no pickle); ``"default"`` is the shipped default multilinear
+        model.
     kinds : tuple of str, optional
         The kinds the caller accepts (see :data:`KINDS`); another kind is a clear error.
 
     Returns
     -------
-    MultilinearModel, PCAModel, MultilinearWaveletModel or LinearWaveletModel
+    MultilinearModel, PCAModel, AdditiveModel, MultilinearWaveletModel or LinearWaveletModel
 
     Examples
     --------
@@ -80,6 +83,6 @@ def load_model(path, kinds: tuple[str, ...] | None = None):
     raise FacespaceError(f"not a model file (format {fmt!r})", path)
 
 
-__all__ = ["KINDS", "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel",
+__all__ = ["KINDS", "AdditiveModel", "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel",
            "PCAModel", "default_model", "default_model_path", "load_model", "model_format",
            "model_kind"]

@@ -7,12 +7,14 @@ from typing import Callable
 
 from ..data.database import FaceDatabase
 from ..errors import FacespaceError
+from .additive import AdditiveModel
 from .multilinear import MultilinearModel
 from .pca import PCAModel
 from .quality import evaluate_multilinear, evaluate_pca
 from .wavelet import LinearWaveletModel, MultilinearWaveletModel
 
-KINDS = ("multilinear", "pca", "wavelet-multilinear", "wavelet-linear", "local-multiple-pca")
+KINDS = ("multilinear", "pca", "additive", "wavelet-multilinear", "wavelet-linear",
+         "local-multiple-pca")
 
 
 def build_model(database: FaceDatabase, kind: str = "multilinear",
@@ -28,14 +30,19 @@ def build_model(database: FaceDatabase, kind: str = "multilinear",
     ----------
     database : FaceDatabase
         Registered shapes (identities × expressions × n vertices × 3, mm).
-    kind : {"multilinear", "pca", "wavelet-multilinear", "wavelet-linear", "local-multiple-pca"}
-        Multilinear Tucker2 (thesis eq. 3.15), PCA of all shapes (eq. 3.3), a multilinear model
-        per wavelet coefficient (§5.1), PCA per wavelet coefficient (§3.3), or one linear
-        wavelet model per expression (§5.3).
+    kind : str
+        One of :data:`KINDS`: ``"multilinear"``, ``"pca"``, ``"additive"``,
+        ``"wavelet-multilinear"``, ``"wavelet-linear"``, ``"local-multiple-pca"``:
+        multilinear Tucker2 (thesis eq. 3.15), PCA of all shapes (eq. 3.3), additive (PCA of
+        the neutral faces plus PCA of the expression offsets, :class:`AdditiveModel`), a
+        multilinear model per wavelet coefficient (§5.1), PCA per wavelet coefficient (§3.3),
+        or one linear wavelet model per expression (§5.3).
     identity_components, expression_components : int, optional
-        m2 and m3 (multilinear: default all; wavelet-multilinear: default 3 each).
+        m2 and m3 (multilinear: default all; additive: default d2 − 1 and d3 − 1;
+        wavelet-multilinear: default 3 each).
     identity_variance, expression_variance : float, optional
-        Multilinear: keep this fraction (0..1] of each mode's variance instead of a count.
+        Multilinear and additive: keep this fraction (0..1] of each mode's variance instead of
+        a count.
     components, variance : optional
         PCA: component count or kept variance fraction.
     method : {"hosvd", "hooi"}
@@ -47,7 +54,7 @@ def build_model(database: FaceDatabase, kind: str = "multilinear",
 
     Returns
     -------
-    MultilinearModel, PCAModel, MultilinearWaveletModel or LinearWaveletModel
+    MultilinearModel, PCAModel, AdditiveModel, MultilinearWaveletModel or LinearWaveletModel
 
     Examples
     --------
@@ -58,12 +65,19 @@ def build_model(database: FaceDatabase, kind: str = "multilinear",
     (3, 4)
     >>> fs.build_model(db, kind="pca", components=5).n_components
     5
+    >>> a = fs.build_model(db, kind="additive", identity_components=3, expression_components=6)
+    >>> (a.n_identity_components, a.n_expression_components)
+    (3, 6)
     """
     if kind not in KINDS:
         raise FacespaceError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
     if kind == "pca":
         return PCAModel.from_shapes(database.shapes[database.present], database.template,
                                     components, variance)
+    if kind == "additive":
+        return AdditiveModel.from_database(database, identity_components, expression_components,
+                                           identity_variance=identity_variance,
+                                           expression_variance=expression_variance)
     if kind == "multilinear":
         return MultilinearModel.from_database(
             database, identity_components, expression_components,
@@ -139,6 +153,11 @@ def describe_model(model) -> str:
     """One line on a model: kind and sizes."""
     if isinstance(model, PCAModel):
         return f"PCA model, {model.n_components} components"
+    if isinstance(model, AdditiveModel):
+        ci, ce = model.compactness()
+        mi, me = model.n_identity_components, model.n_expression_components
+        return (f"additive model, {mi} identity + {me} expression components (compactness "
+                f"{100 * ci[mi - 1]:.1f} % identity, {100 * ce[me - 1]:.1f} % expression)")
     if isinstance(model, MultilinearModel):
         return (f"multilinear model ({model.method}), {model.n_identity_components} identity × "
                 f"{model.n_expression_components} expression components")
