@@ -21,7 +21,7 @@ REQUIRED = ["read_mesh", "write_mesh", "read_landmarks", "write_landmarks", "loa
             "load_model", "synthesize_population", "simulate_scan", "simulate_sequence",
             "build_model", "evaluate_model", "fit", "FitResult", "register",
             "register_sequence", "SequenceResult", "track_landmarks", "evaluate_fit",
-            "fit_batch", "register_batch"]
+            "fit_batch", "register_batch", "population_stats"]
 
 
 def test_required_names_are_public_and_documented():

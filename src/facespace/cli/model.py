@@ -20,13 +20,16 @@ def add_parser(sub) -> None:
     p = sub.add_parser("model", help="build, evaluate and show face models")
     s = p.add_subparsers(dest="model_command", required=True, metavar="COMMAND")
     b = s.add_parser("build", help="learn a model from a registered database",
-                     description="Learn a multilinear (Tucker2, thesis eq. 3.15) or PCA "
-                     "(eq. 3.3) model. Truncate by component counts or by kept variance.")
+                     description="Learn a multilinear (Tucker2, thesis eq. 3.15), PCA "
+                     "(eq. 3.3), additive or wavelet model. Truncate by component counts or by "
+                     "kept variance.")
     b.add_argument("database")
     b.add_argument("--kind", default="multilinear",
-                   choices=["multilinear", "pca", "wavelet-multilinear", "wavelet-linear",
-                            "local-multiple-pca"],
-                   help="multilinear (eq. 3.15), pca (eq. 3.3), wavelet-multilinear (§5.1: one "
+                   choices=["multilinear", "pca", "additive", "wavelet-multilinear",
+                            "wavelet-linear", "local-multiple-pca"],
+                   help="multilinear (eq. 3.15), pca (eq. 3.3), additive (PCA of the neutral "
+                   "faces + PCA of the expression offsets from each person's neutral), "
+                   "wavelet-multilinear (§5.1: one "
                    "3 × m2 × m3 model per wavelet coefficient, m2 = m3 = 3 by default), "
                    "wavelet-linear (§3.3, PCA per coefficient), local-multiple-pca (§5.3: one "
                    "linear wavelet model per expression)")
@@ -34,8 +37,8 @@ def add_parser(sub) -> None:
                    help="lifting basis of wavelet models (default linear, as the author)")
     b.add_argument("--wavelet-levels", type=int, default=5,
                    help="refinements of the 5 × 7 base grid (default 5: 129 × 193)")
-    b.add_argument("--identity-components", type=int, help="m2 (multilinear)")
-    b.add_argument("--expression-components", type=int, help="m3 (multilinear)")
+    b.add_argument("--identity-components", type=int, help="m2 (multilinear, additive)")
+    b.add_argument("--expression-components", type=int, help="m3 (multilinear, additive)")
     b.add_argument("--identity-variance", type=float,
                    help="keep this fraction of identity variance instead (0..1]")
     b.add_argument("--expression-variance", type=float,

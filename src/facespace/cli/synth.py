@@ -6,7 +6,7 @@ import time
 
 from ..synth.population import synthesize_population
 from ..synth.recipes import PROTOTYPICAL
-from . import scan, sequence
+from . import scan, sequence, synth_stats
 from ._common import console, progress_bar, simple
 
 
@@ -37,6 +37,7 @@ def add_parser(sub) -> None:
     pop.set_defaults(func=run_population)
     scan.add_parser(s)
     sequence.add_synth_parser(s)
+    synth_stats.add_parser(s)
 
 
 def _expression_list(text: str) -> tuple[str, ...]:

@@ -1,5 +1,5 @@
 """Plots written headless to PNG: model quality (thesis Fig. 4.5), cumulative errors (Fig.
-4.9), confusion matrices (Table 4.4)."""
+4.9), confusion matrices (Table 4.4), compactness beside reference values (§4.2.2)."""
 from __future__ import annotations
 
 import os
@@ -120,6 +120,48 @@ def plot_confusion_matrix(path: str | os.PathLike, matrix: np.ndarray, classes: 
     if title:
         ax.set_title(title, fontsize=10)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="%")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def plot_compactness_references(curves: dict, references: dict, path: str | os.PathLike,
+                                title: str | None = None) -> Path:
+    """Compactness curves per mode beside reference values (one panel per mode).
+
+    Parameters
+    ----------
+    curves : dict
+        Mode name (e.g. ``"identity"``) -> cumulative variance fractions ``C(k)``, k = 1..
+    references : dict
+        Mode name -> ``(k, C, label)``: a reference value drawn as a marker (e.g. the thesis's
+        86 % at 30 identity components), with this curve's own value at ``k`` marked beside it.
+    path : path
+        PNG, written atomically.
+    title : str, optional
+    """
+    fig = _figure(5.2 * len(curves), 4)
+    for i, (mode, c) in enumerate(curves.items()):
+        ax = fig.add_subplot(1, len(curves), i + 1)
+        c = 100 * np.asarray(c, float)
+        k_all = np.arange(1, len(c) + 1)
+        ax.plot(k_all, c, "o-", ms=3, label="this database")
+        if mode in references:
+            k, ref, label = references[mode]
+            ax.plot([k], [100 * ref], "r*", ms=13, label=f"{label}: {100 * ref:.0f} % at {k}")
+            if len(c) >= k:
+                ax.plot([k], [c[k - 1]], "kD", ms=6, mfc="none",
+                        label=f"this database: {c[k - 1]:.1f} % at {k}")
+            ax.axvline(k, color="0.6", lw=0.8, ls="--")
+            ax.set_xlim(0, max(len(c), k) + 1)
+        ax.set(xlabel="# components", ylabel="compactness [%]", ylim=(0, 102),
+               title=f"{mode} mode")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
