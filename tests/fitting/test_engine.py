@@ -88,3 +88,22 @@ def test_register_nicp_against_ground_truth(world):
     assert e["surface_error_mm"]["median"] < 0.3
     with pytest.raises(fs.FacespaceError, match="unknown option"):
         fs.register(model, scan, stifness=(1.0,))
+
+
+def test_fit_dispatches_an_additive_model(small_db):
+    m = fs.build_model(small_db, kind="additive", identity_components=7, expression_components=6)
+    scan = fs.simulate_scan(small_db, identity=2, expression="happiness", seed=1)
+    r = fs.fit(m, scan, box_identity=3.0, box_expression=3.0)
+    assert r.kind == "additive" and r.identity.shape == (7,) and r.expression.shape == (6,)
+    assert fit_options(m).box_identity == 1.0 and fit_options(m, "thesis").tangential_weight \
+        is None
+    # the fitted face is the model's face of the reported coefficients, inside the ±3σ box
+    assert np.allclose(m.reconstruct(r.identity, r.expression), r.model_vertices, atol=1e-6)
+    assert np.all(np.abs(r.identity) <= 3.0 * m.identity_std + 1e-9)
+    assert np.all(np.abs(r.expression) <= 3.0 * m.expression_std + 1e-9)
+    # about as close to the true shape as the model's own least-squares projection of it
+    truth = r.scan_to_model.apply(np.asarray(scan.ground_truth, float))
+    oracle = np.median(np.linalg.norm(m.reconstruct(*m.project(truth)) - truth, axis=1))
+    e = fs.evaluate_fit(r, scan)
+    assert e["vertex_error_mm"]["median"] < 1.5 * oracle + 0.2
+    assert e["surface_error_mm"]["median"] < 0.6

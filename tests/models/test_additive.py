@@ -1,5 +1,5 @@
 """The additive model (neutral PCA + PCA of expression offsets): exact on additive data, files,
-registry, description and fitting through the engine."""
+registry, description and the linear form the fit runs on."""
 import numpy as np
 import pytest
 
@@ -110,21 +110,3 @@ def test_linear_form_is_the_same_model(pop):
     whi_i, whi_e = m.coefficients_of(hi[:-1])
     assert np.allclose(whi_i, m.identity_std) and np.allclose(whi_e, 2 * m.expression_std)
     assert np.allclose(wlo, -m.identity_std) and lo[-1] == hi[-1] == 1.0
-
-
-def test_fit_through_the_engine(pop):
-    m = fs.build_model(pop, kind="additive", identity_components=5, expression_components=8)
-    scan = fs.simulate_scan(pop, identity=2, expression="happiness_2", seed=1)
-    r = fs.fit(m, scan, box_identity=3.0, box_expression=3.0)
-    assert r.kind == "additive" and r.identity.shape == (5,) and r.expression.shape == (8,)
-    assert np.allclose(m.reconstruct(r.identity, r.expression), r.model_vertices, atol=1e-6)
-    # the box holds in the model's own coefficients
-    assert np.all(np.abs(r.identity) <= 3.0 * m.identity_std + 1e-9)
-    assert np.all(np.abs(r.expression) <= 3.0 * m.expression_std + 1e-9)
-    e = fs.evaluate_fit(r, scan)
-    # about as close as the model's own least-squares projection of the true shape
-    truth = np.asarray(scan.ground_truth, float)
-    oracle = np.linalg.norm(m.reconstruct(*m.project(r.scan_to_model.apply(truth)))
-                            - r.scan_to_model.apply(truth), axis=1)
-    assert e["vertex_error_mm"]["median"] < 1.6 * np.median(oracle) + 0.2
-    assert e["surface_error_mm"]["median"] < 0.6

@@ -11,7 +11,7 @@ one), and no registration drift.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

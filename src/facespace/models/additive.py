@@ -11,10 +11,10 @@ linear in all coefficients together and projection is a linear least-squares pro
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -153,7 +153,7 @@ class AdditiveModel:
     def from_database(cls, db: FaceDatabase, identity_components: int | None = None,
                       expression_components: int | None = None, *,
                       identity_variance: float | None = None,
-                      expression_variance: float | None = None) -> "AdditiveModel":
+                      expression_variance: float | None = None) -> AdditiveModel:
         """Learn the model from a complete registered database with a neutral expression.
 
         Parameters
@@ -314,7 +314,7 @@ class AdditiveModel:
 
     # -- fitting -----------------------------------------------------------------------------
     @cached_property
-    def linear_form(self) -> "PinnedLinearModel":
+    def linear_form(self) -> PinnedLinearModel:
         """This model as a multilinear model that the multilinear fit runs unchanged.
 
         ``f = x̄ + B v`` is written as ``x̄ + M ×2 v ×3 [1]`` with ``M`` (K, 1, 3n), K = m_id +
@@ -368,7 +368,7 @@ class AdditiveModel:
                         identity_ids=np.array(self.identity_ids), **self.template.to_arrays())
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "AdditiveModel":
+    def load(cls, path: str | os.PathLike) -> AdditiveModel:
         """Read a file written by :meth:`save`."""
         a = read_versioned(path, FORMAT, VERSION)
         try:
