@@ -1,8 +1,11 @@
 """Synthetic registered population: the project's stand-in for BU-3DFE, made as hard as one.
 
 Calibrated (issue #11) so that its statistics match what the thesis measured on BU-3DFE
-(§4.2.2: 30 identity components hold 86 %, 7 expression components 85 % of the variance; see
-``facespace synth stats`` and BENCHMARKS.md for the numbers of this world). Every variation is
+(§4.2.2: 30 identity components hold 86 %, 7 expression components 85 % of the variance):
+``style_sd``, ``capture_sd``, ``drift_mm`` and ``drift_shared`` were chosen on a validation
+population (seed 555, ``benchmarks/calibrate_world.py``), where they give 84.5 % and 86.5 %;
+see ``facespace synth stats`` and BENCHMARKS.md for the numbers of test populations. The drift
+does most of it: without drift (``drift_mm = 0``) the same people give 94 % and 98 %. Every variation is
 one a real registered database has; there is no i.i.d. per-vertex noise.
 
 People
@@ -22,7 +25,8 @@ Performances
     Duchenne squint, surprise with or without the jaw drop, anger with or without pressed
     lips …); each AU gets a log-normal gain (``style_sd = 0.35``, median 1, i.e. one person's
     AU is commonly 0.7–1.4 × another's), the expression a log-normal gain (``gain_sd = 0.15``)
-    and a left/right asymmetry (``asymmetry_sd = 0.12``).
+    and a left/right asymmetry (``asymmetry_sd = 0.12``); every capture (intensity level) is
+    posed anew, with a log-normal jitter per AU (``capture_sd = 0.5``).
 Intensity levels
     Level ``K`` (the apex) shows every AU at its gain. Lower levels are **not** scaled copies:
     each AU follows its own activation curve (:func:`activation`) with an onset threshold
@@ -30,12 +34,14 @@ Intensity levels
     a log-normal exponent (``curve_sd = 0.5``), and the person's levels are shifted in time
     (``timing_sd = 0.08``), so at level 1 some AUs are still off and others nearly saturated.
 Registration drift
-    The stored ``shapes`` are what template fitting leaves (``drift_mm = 1.5`` mm mean): each
+    The stored ``shapes`` are what template fitting leaves (``drift_mm = 2.0`` mm mean): each
     shape slid within its own true surface by a smooth tangential field (correlation length
     ~30 mm, ``drift_iterations = 120``), ``drift_outer_gain = 3`` × larger at the outer
-    boundary than inside, none on the mouth boundary's 1-ring, half of its variance shared by
-    all shapes of the person (``drift_shared = 0.5``) — the correspondence drift that thesis
-    chapter 6 removes. The true faces are kept as ``ground_truth["gt_shapes"]``; scans and
+    boundary than inside, none on the mouth boundary's 1-ring, independently per shape
+    (``drift_shared = 0``; a part of the variance can be shared by all shapes of a person) —
+    the correspondence drift that thesis chapter 6 removes. Our own NICP, registering clean
+    simulated 3dMD scans (``--registered-by nicp``), leaves a comparable drift (mean vertex
+    distance to the true correspondence ≈ 2.4 mm on a sample face). The true faces are kept as ``ground_truth["gt_shapes"]``; scans and
     sequences always show the true surface. ``drift_mm = 0`` stores the true faces as shapes.
 
 Besides the six prototypical expressions, one-sided ones (``happiness-left``, see
@@ -95,11 +101,11 @@ class PopulationSpec:
     saturation_spread: float = 0.25
     curve_sd: float = 0.5
     timing_sd: float = 0.08
-    capture_sd: float = 0.2
+    capture_sd: float = 0.5
     detail_mm: tuple[float, float, float] = (1.2, 0.6, 0.25)
     detail_iterations: tuple[int, int, int] = (80, 20, 5)
-    drift_mm: float = 1.5
-    drift_shared: float = 0.5
+    drift_mm: float = 2.0
+    drift_shared: float = 0.0
     drift_iterations: int = 120
     drift_outer_gain: float = 3.0
 
