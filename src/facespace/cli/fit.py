@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 
 from ..data.kit import default_template
+from ..errors import FacespaceError
 from ..evaluation.fits import evaluate_fit
 from ..fitting.align import align
 from ..fitting.engine import fit
@@ -98,12 +100,19 @@ def add_parser(sub) -> None:
 
     e = sub.add_parser("evaluate-fit", help="errors of a fit against ground truth",
                        description="Vertex and surface errors of a fit against the ground "
-                       "truth in template topology (and scan-to-fit distances, and the model "
-                       "oracle); cumulative error curves and a per-vertex error heatmap.")
+                       "truth in template topology (and scan-to-fit distances, and the model's "
+                       "oracles: least-squares projection of the ground truth, the same inside "
+                       "the fit's box, and the model shape closest to the true surface); "
+                       "cumulative error curves and a per-vertex error heatmap.")
     e.add_argument("fit")
     e.add_argument("--ground-truth", required=True)
     e.add_argument("--scan")
-    e.add_argument("--model", help="model file (or 'default') for the oracle")
+    e.add_argument("--model", help="model file (or 'default') for the oracles")
+    e.add_argument("--fit-json", help="the fit's report (`fit --json`): the box oracle uses "
+                   "the box the fit ran with")
+    e.add_argument("--preset", choices=["default", "thesis"], default="default",
+                   help="the fit's preset, for the box oracle's box where no --fit-json gives "
+                   "it (default: default)")
     e.add_argument("--json", required=True)
     e.add_argument("--plots", help="folder for PNGs (default: next to the JSON)")
     e.set_defaults(func=run_evaluate)
@@ -157,8 +166,15 @@ def run_fit(a: argparse.Namespace) -> int:
 def run_evaluate(a: argparse.Namespace) -> int:
     model = load_model(a.model) if a.model else None
     gt = read_mesh(a.ground_truth)
+    fit_opts = None
+    if a.fit_json:
+        try:
+            fit_opts = json.loads(Path(a.fit_json).read_text(encoding="utf-8")).get("options")
+        except (OSError, ValueError, AttributeError) as e:
+            raise FacespaceError(f"not a readable fit report ({type(e).__name__})",
+                                 a.fit_json) from None
     report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
-                                  return_errors=True)
+                                  return_errors=True, fit_options=fit_opts, preset=a.preset)
     tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else \
         default_template().triangles
     plots = Path(a.plots) if a.plots else Path(a.json).parent
@@ -179,6 +195,10 @@ def run_evaluate(a: argparse.Namespace) -> int:
             f"below 1 mm; surface error median {report['surface_error_mm']['median']:.3f} mm")
     if "oracle_vertex_error_mm" in report:
         line += f"; oracle median {report['oracle_vertex_error_mm']['median']:.3f} mm"
+        if "oracle_box_vertex_error_mm" in report:
+            line += f" (in the box {report['oracle_box_vertex_error_mm']['median']:.3f} mm)"
+        line += (f", surface oracle median {report['oracle_surface_error_mm']['median']:.3f} "
+                 "mm")
     out.print(line)
     console.print(f"wrote {a.json}")
     return 0

@@ -87,14 +87,24 @@ def add_parser(sub) -> None:
         description="Vertex errors, temporal coherence (consecutive-frame movement, Fig. 4.11), "
         "landmark errors and success counts of registered sequences against their ground-truth "
         "sequence folders (one per registration, same order); optional expression recognition. "
+        "The model oracle is the per-frame least-squares projection of the ground truth onto "
+        "the registration's model after rigid alignment; a sequence is registered when its "
+        "median vertex error is within --oracle-factor × its oracle's (the absolute "
+        "--success-mm rule is reported too, and used where the model has no oracle). "
         "Writes the JSON and PNG plots next to it.")
     e.add_argument("registrations", nargs="+", metavar="REGDIR")
     e.add_argument("--ground-truth", nargs="+", required=True, metavar="GTDIR")
     e.add_argument("--landmarks", nargs="+", metavar="LMKDIR",
                    help="predicted landmark folders (default: those the registrations used)")
     e.add_argument("--success-mm", type=float, default=1.5,
-                   help="median vertex error of a successful registration (default 1.5 mm)")
-    e.add_argument("--model", help="with --train-database: expression recognition")
+                   help="the absolute rule: median vertex error of a successful registration "
+                   "(default 1.5 mm)")
+    e.add_argument("--oracle-factor", type=float, default=1.5,
+                   help="registered: median vertex error at most this × the oracle's (default "
+                   "1.5)")
+    e.add_argument("--model", help="the registrations' model, for the oracle (default: the one "
+                   "recorded in each registration, else the shipped model) and, with "
+                   "--train-database, expression recognition")
     e.add_argument("--train-database", help="static database to train the recogniser on")
     e.add_argument("--json", required=True)
     e.set_defaults(func=run_evaluate_sequences)
@@ -197,21 +207,25 @@ def run_evaluate_sequences(a: argparse.Namespace) -> int:
     results = []
     for k, (reg, gt) in enumerate(zip(a.registrations, a.ground_truth)):
         results.append(evaluate_registration(reg, gt, a.landmarks[k] if a.landmarks else None,
-                                             a.success_mm))
+                                             a.success_mm, model=a.model,
+                                             oracle_factor=a.oracle_factor))
     summary = summarise(results)
     report = {"summary": summary,
               "sequences": [{k: v for k, v in r.items() if k != "_arrays"} for r in results]}
     if a.model and a.train_database:
         report["recognition"] = _recognition(a.model, a.train_database, a.registrations)
-    elif a.model or a.train_database:
+    elif a.train_database:
         raise FacespaceError("expression recognition needs both --model and --train-database")
     write_json(a.json, report)
     _plots(results, Path(a.json))
     s = summary
     msg = (f"{s['sequences']} sequences: vertex error median {s['vertex_error_mm']['median']:.2f}"
-           f" mm ({100 * s['vertex_error_mm']['fraction_below_1mm']:.0f} % < 1 mm), registered "
-           f"{100 * s['registered_fraction']:.0f} %, consecutive-frame movement < 1 mm "
-           f"{100 * s['consecutive_frame_movement_mm']['fraction_below_1mm']:.1f} %")
+           f" mm ({100 * s['vertex_error_mm']['fraction_below_1mm']:.0f} % < 1 mm)")
+    if "oracle_vertex_error_mm" in s:
+        msg += f", oracle median {s['oracle_vertex_error_mm']['median']:.2f} mm"
+    msg += (f", registered {100 * s['registered_fraction']:.0f} % (≤ {a.success_mm:g} mm: "
+            f"{100 * s['registered_fraction_absolute']:.0f} %), consecutive-frame movement "
+            f"< 1 mm {100 * s['consecutive_frame_movement_mm']['fraction_below_1mm']:.1f} %")
     if "landmark_error_mm" in s:
         msg += (f", landmarks median {s['landmark_error_mm']['median']:.2f} mm, success "
                 f"{100 * s['landmark_error_mm']['success_rate']:.0f} %")
