@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..geometry.proximity import MeshProximity
-from ..geometry.rigid import RigidTransform, kabsch, similarity_from_points
+from ..geometry.rigid import RigidTransform, kabsch, rotation_matrix, similarity_from_points
 from ..models.multilinear import MultilinearModel
 from ..models.pca import PCAModel
 from ..models.projection import BilinearGram, polish_gram, project_gram, reduced_solutions
@@ -66,66 +66,140 @@ def check_oracle_model(model, n_vertices: int | None = None) -> None:
                              f"{n_vertices} (different topologies)")
 
 
+def _reconstruct(model: MultilinearModel, w2: np.ndarray, w3: np.ndarray) -> np.ndarray:
+    """:meth:`MultilinearModel.reconstruct` for w2 (m2,) or (k, m2) and w3 likewise, as one
+    product with the contiguous ``M_(1)ᵀ`` (n, 3) or (k, n, 3) mm."""
+    w2, w3 = np.asarray(w2, float), np.asarray(w3, float)
+    z = (w2[..., :, None] * w3[..., None, :]).reshape(*w2.shape[:-1], -1)
+    flat = model.vertex_tensor.reshape(-1, z.shape[-1])
+    out = (flat @ z.T).T + model.mean.reshape(-1)
+    return out.reshape(*w2.shape[:-1], -1, 3)
+
+
 def _mean_shape(model) -> np.ndarray:
-    return model.mean if isinstance(model, PCAModel) else model.reconstruct()
+    if isinstance(model, PCAModel):
+        return model.mean
+    return _reconstruct(model, model.identity_mean, model.expression_mean)
 
 
 def _project_one(model, shape: np.ndarray) -> np.ndarray:
     """Least-squares model shape (n, 3) for a shape (n, 3) in the model frame."""
     if isinstance(model, PCAModel):
         return model.reconstruct(model.project(shape))
-    return model.reconstruct(*model.project(shape))
+    return _reconstruct(model, *model.project(shape))
+
+
+def _converged(prev: float, err: float, tol: float, floor: float) -> bool:
+    """Whether a squared error fell from ``prev`` to ``err`` by at most ``tol`` relative, or
+    is at most ``floor`` (an exact solution: rounding noise is no progress)."""
+    return err <= floor or (np.isfinite(prev) and prev - err <= tol * prev)
+
+
+def _floor(t: np.ndarray) -> float:
+    """Squared errors below this (mm²) count as exact: 1e-16 × the spread of ``t`` (n, 3)
+    (for a face, a root-mean-square error of about 5e-7 mm)."""
+    return 1e-16 * float(((t - t.mean(-2, keepdims=True)) ** 2).sum())
 
 
 class _BatchProjector:
     """Least-squares model shapes for batches of shapes in the model frame.
 
-    A multilinear model's first call per frame is the multi-start projection of
-    :meth:`MultilinearModel.project`, batched (:func:`facespace.models.projection.project_gram`);
-    later calls for the same frames (after a small pose change) polish the frame's previous
-    coefficients by Levenberg-Marquardt (:func:`~facespace.models.projection.polish_gram`),
-    which never raises the error from there.
+    :meth:`start` is the multi-start projection of :meth:`MultilinearModel.project`, batched
+    (:func:`facespace.models.projection.project_gram`); :meth:`polish` refines given
+    coefficients for new targets (after a small pose change) by Levenberg-Marquardt
+    (:func:`~facespace.models.projection.polish_gram`), which never raises the error from
+    there. :meth:`tangent` is the tangent basis of the model at given coefficients.
     """
 
-    def __init__(self, model, frames: int):
+    def __init__(self, model):
         self.model = model
         if isinstance(model, MultilinearModel):
             m2, m3 = model.n_identity_components, model.n_expression_components
             self.q, self.r = model.projection_basis
             self.gram = BilinearGram.from_gram(self.r.T @ self.r, m2, m3)
-            self.w2, self.w3 = np.zeros((frames, m2)), np.zeros((frames, m3))
-            self.started = np.zeros(frames, bool)
 
-    def __call__(self, shapes: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Shapes (k, n, 3) of frames ``idx`` (k,) -> model shapes (k, n, 3), mm."""
+    def _reduced(self, shapes):
         m = self.model
-        if isinstance(m, PCAModel):
-            return m.reconstruct(m.project(shapes))
         # (Qᵀ Xᵀ)ᵀ: the product in this order is many times faster than X Q for X (k, 3n)
         t = (self.q.T @ (shapes.reshape(len(shapes), -1) - m.mean.reshape(-1)).T).T
-        z, h, tt = reduced_solutions(self.r, t), t @ self.r, (t * t).sum(1)
-        new = ~self.started[idx]
-        if new.any():
-            w2, w3 = project_gram(self.gram, h[new], tt[new], z[new], m.expression_mean,
-                                  m.expression_coefficients)
-            self.w2[idx[new]], self.w3[idx[new]] = w2, w3
-        if (~new).any():
-            old = idx[~new]
-            (w2, w3), = polish_gram([self.gram], [z[~new]], [self.w2[old]], [self.w3[old]])
-            self.w2[old], self.w3[old] = w2, w3
-        self.started[idx] = True
-        return m.reconstruct(self.w2[idx], self.w3[idx]).reshape(shapes.shape)
+        return reduced_solutions(self.r, t), t @ self.r, (t * t).sum(1)
+
+    def start(self, shapes: np.ndarray):
+        """Shapes (k, n, 3) -> model shapes (k, n, 3) mm and coefficients."""
+        m = self.model
+        if isinstance(m, PCAModel):
+            w = m.project(shapes)
+            return m.reconstruct(w), (w,)
+        z, h, tt = self._reduced(shapes)
+        w2, w3 = project_gram(self.gram, h, tt, z, m.expression_mean,
+                              m.expression_coefficients)
+        return _reconstruct(m, w2, w3), (w2, w3)
+
+    def polish(self, shapes: np.ndarray, coefficients: tuple):
+        """As :meth:`start`, refining ``coefficients`` (a PCA model: exact again)."""
+        m = self.model
+        if isinstance(m, PCAModel):
+            return self.start(shapes)
+        z, _, _ = self._reduced(shapes)
+        (w2, w3), = polish_gram([self.gram], [z], [coefficients[0]], [coefficients[1]])
+        return _reconstruct(m, w2, w3), (w2, w3)
+
+    def tangent(self, coefficients: tuple) -> np.ndarray:
+        """Columns spanning the model's tangent space, (k, 3n, K)."""
+        m = self.model
+        if isinstance(m, PCAModel):
+            c = m.components.T
+            return np.broadcast_to(c, (len(coefficients[0]),) + c.shape)
+        w2, w3 = coefficients
+        vt = m.vertex_tensor.reshape(-1, m.n_identity_components, m.n_expression_components)
+        j2 = (vt @ w3.T).transpose(2, 0, 1)                          # (k, 3n, m2)
+        j3 = (vt.transpose(0, 2, 1) @ w2.T).transpose(2, 0, 1)        # (k, 3n, m3)
+        return np.concatenate([j2, j3], axis=2)
+
+
+def _pose_step(moved: np.ndarray, residual: np.ndarray, tangent: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton step of the pose with the shape eliminated (variable projection, Golub &
+    Pereyra 1973): the residual ``r = m − f(w*)`` of moved shapes ``m`` (k, n, 3) changes with
+    a small motion ``ξ = (ω, τ)`` (about each centroid) by ``(I − P_T) G ξ``, ``G`` the motion's
+    generators and ``P_T`` the projector onto the model's tangent (k, 3n, K). Returns the
+    rotations (k, 3, 3) and translations (k, 3) of the step (``m ↦ m R_ωᵀ + τ'``)."""
+    k, n, _ = moved.shape
+    c = moved.mean(1, keepdims=True)
+    x = moved - c
+    g = np.zeros((k, n, 3, 6))
+    zero = np.zeros_like(x[..., 0])
+    g[..., 0] = np.stack([zero, -x[..., 2], x[..., 1]], -1)           # e_x × x
+    g[..., 1] = np.stack([x[..., 2], zero, -x[..., 0]], -1)           # e_y × x
+    g[..., 2] = np.stack([-x[..., 1], x[..., 0], zero], -1)           # e_z × x
+    g[..., 3:] = np.eye(3)
+    g = g.reshape(k, 3 * n, 6)
+    r = residual.reshape(k, 3 * n)
+    ttt = tangent.transpose(0, 2, 1) @ tangent                        # (k, K, K)
+    ttg = tangent.transpose(0, 2, 1) @ g                              # (k, K, 6)
+    ttr = (tangent.transpose(0, 2, 1) @ r[..., None])[..., 0]         # (k, K)
+    pinv = np.linalg.pinv(ttt, rcond=1e-10, hermitian=True)
+    s = g.transpose(0, 2, 1) @ g - ttg.transpose(0, 2, 1) @ pinv @ ttg
+    rhs = (g.transpose(0, 2, 1) @ r[..., None])[..., 0] \
+        - (ttg.transpose(0, 2, 1) @ (pinv @ ttr[..., None]))[..., 0]
+    xi = -np.linalg.solve(s + 1e-12 * np.trace(s, axis1=1, axis2=2)[:, None, None]
+                          * np.eye(6), rhs[..., None])[..., 0]
+    rot = np.stack([rotation_matrix(v) for v in xi[:, :3]])
+    # m ↦ R (m − c) + c + τ
+    trans = c[:, 0] + xi[:, 3:] - (rot @ c[:, 0, :, None])[..., 0]
+    return rot, trans
 
 
 def oracle_projection(model, truth: np.ndarray, iterations: int = 50,
                       tol: float = 1e-7) -> tuple[np.ndarray, RigidTransform]:
     """The vertex oracle: least-squares projection of a true shape onto the model after the best
-    rigid alignment.
+    rigid alignment; the floor of any fit's vertex error with that model.
 
-    Alternates rigid Procrustes (truth -> model shape) and least-squares projection of the
-    aligned truth (:meth:`MultilinearModel.project` / :meth:`PCAModel.project`), from the
-    Procrustes alignment to the model's mean shape, until the squared error falls by less than
-    ``tol`` relative. The floor of any fit's vertex error with that model.
+    Minimises ``‖P(truth) − f(w)‖²`` over rigid poses ``P`` and coefficients ``w`` from the
+    Procrustes alignment onto the model's mean shape: the multi-start projection of
+    :meth:`MultilinearModel.project` (:meth:`PCAModel.project`), then alternating pose steps
+    and refinements of the coefficients until the squared error falls by less than ``tol``
+    relative (:func:`oracle_projections` with one shape).
 
     Parameters
     ----------
@@ -144,31 +218,30 @@ def oracle_projection(model, truth: np.ndarray, iterations: int = 50,
     pose : RigidTransform
         Maps ``truth`` into the model frame.
     """
-    check_oracle_model(model)
     t = np.asarray(truth, float)
-    pose = similarity_from_points(t, _mean_shape(model), scale=False)
-    rec, prev = None, np.inf
-    for _ in range(iterations):
-        rec = _project_one(model, pose.apply(t))
-        pose = similarity_from_points(t, rec, scale=False)
-        err = float(((pose.apply(t) - rec) ** 2).sum())
-        if np.isfinite(prev) and prev - err <= tol * prev:
-            break
-        prev = err
-    return pose.inverse().apply(rec), pose
+    if t.ndim != 2 or t.shape[1] != 3:
+        raise FacespaceError(f"truth must be (n, 3), got shape {t.shape}")
+    proj, rot, tr = oracle_projections(model, t[None], iterations, tol)
+    return proj[0], RigidTransform(rot[0], tr[0], 1.0)
 
 
 def oracle_projections(model, truths: np.ndarray, iterations: int = 50, tol: float = 1e-7,
                        poses: tuple[np.ndarray, np.ndarray] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`oracle_projection` of many true shapes at once (e.g. the frames of a sequence).
+    """The vertex oracle (:func:`oracle_projection`) of many true shapes at once (e.g. the
+    frames of a sequence), with a pose step that converges in a few iterations.
 
-    Each alternation is one batched Kabsch (:func:`facespace.geometry.rigid.kabsch`) and one
-    batched projection of all frames not yet converged: the first the multi-start projection
-    of :meth:`MultilinearModel.project` vectorised over frames
-    (:func:`facespace.models.projection.project_gram`), later ones a Levenberg-Marquardt
-    polish of each frame's coefficients (:func:`facespace.models.projection.polish_gram`).
-    Results agree with :func:`oracle_projection` to about 1e-6 mm where both converge.
+    Plain alternation of Procrustes and projection crawls where the model can partly absorb a
+    rotation (tens of iterations). Here each iteration first tries a Gauss-Newton step of the
+    pose with the shape eliminated (variable projection: the linearised change of the
+    projection residual under a small rigid motion, orthogonal to the model's tangent space),
+    accepted where it lowers the error, else takes the Procrustes step; then the coefficients
+    for the new pose are the better of a refinement of the previous ones and a new multi-start
+    projection (the basin of the first projection need not be the best at the new pose). All frames not yet converged are processed together: one
+    batched multi-start projection first (the starts and steps of
+    :meth:`MultilinearModel.project`, :func:`facespace.models.projection.project_gram`), then
+    Levenberg-Marquardt refinements (:func:`facespace.models.projection.polish_gram`). Every
+    step lowers the squared error (or leaves it).
 
     Parameters
     ----------
@@ -178,9 +251,7 @@ def oracle_projections(model, truths: np.ndarray, iterations: int = 50, tol: flo
     iterations, tol : as :func:`oracle_projection`
     poses : (ndarray (F, 3, 3), ndarray (F, 3)), optional
         Starting poses truth -> model (rotations, translations mm), e.g. a registration's
-        ``scan_to_model``: the alternation converges slowly along rotations that the model can
-        partly absorb, so a start near the optimum saves most iterations. Default: Procrustes
-        onto the model's mean shape.
+        ``scan_to_model``. Default: Procrustes onto the model's mean shape.
 
     Returns
     -------
@@ -199,22 +270,57 @@ def oracle_projections(model, truths: np.ndarray, iterations: int = 50, tol: flo
     else:
         rot = np.array(np.broadcast_to(poses[0], (len(t), 3, 3)), float)
         tr = np.array(np.broadcast_to(poses[1], (len(t), 3)), float)
-    rec = np.empty_like(t)
-    prev = np.full(len(t), np.inf)
-    active = np.arange(len(t))
-    project = _BatchProjector(model, len(t))
+    proj = _BatchProjector(model)
+    floors = 1e-16 * ((t - t.mean(1, keepdims=True)) ** 2).sum((1, 2))     # as _floor
+
+    def moved_by(r, s, idx):
+        return t[idx] @ r.transpose(0, 2, 1) + s[:, None]
+
+    def sq(a, b):
+        return ((a - b) ** 2).sum((1, 2))
+
+    rec, coef = proj.start(moved_by(rot, tr, slice(None)))
+    coef = [np.array(c) for c in coef]
+    err = sq(moved_by(rot, tr, slice(None)), rec)
+    active = np.flatnonzero(err > floors)
     for _ in range(iterations):
         if not len(active):
             break
-        moved = t[active] @ rot[active].transpose(0, 2, 1) + tr[active, None]
-        rec[active] = project(moved, active)
-        rot[active], tr[active], _ = kabsch(t[active], rec[active])
-        moved = t[active] @ rot[active].transpose(0, 2, 1) + tr[active, None]
-        err = ((moved - rec[active]) ** 2).sum((1, 2))
-        p = prev[active]
-        done = np.isfinite(p) & (p - err <= tol * np.where(np.isfinite(p), p, 0.0))
-        prev[active] = err
-        active = active[~done]
+        a = active
+        ca = tuple(c[a] for c in coef)
+        m = moved_by(rot[a], tr[a], a)
+        # candidate 1: the variable-projection pose step
+        sr, st = _pose_step(m, m - rec[a], proj.tangent(ca))
+        r1 = sr @ rot[a]
+        t1 = (sr @ tr[a][..., None])[..., 0] + st
+        m1 = moved_by(r1, t1, a)
+        rec1, c1 = proj.polish(m1, ca)
+        e1 = sq(m1, rec1)
+        # the basin of the first projection need not be the best at the new pose
+        rec_s, c_s = proj.start(m1)
+        e_s = sq(m1, rec_s)
+        fresh = e_s < e1
+        rec1[fresh], e1[fresh] = rec_s[fresh], e_s[fresh]
+        for c, cn in zip(c1, c_s):
+            c[fresh] = cn[fresh]
+        # candidate 2 (where 1 does not lower the error): Procrustes, then the projection
+        bad = ~(e1 < err[a])
+        if bad.any():
+            r2, t2, _ = kabsch(t[a[bad]], rec[a[bad]])
+            rec2, c2 = proj.start(moved_by(r2, t2, a[bad]))           # multi-start again
+            r1[bad], t1[bad], rec1[bad] = r2, t2, rec2
+            for c, cn in zip(c1, c2):
+                c[bad] = cn
+            e1[bad] = sq(moved_by(r2, t2, a[bad]), rec2)
+        better = e1 <= err[a]
+        ok = a[better]
+        rot[ok], tr[ok], rec[ok] = r1[better], t1[better], rec1[better]
+        for c, cn in zip(coef, c1):
+            c[ok] = cn[better]
+        new = np.where(better, e1, err[a])
+        done = ~better | (new <= floors[a]) | (err[a] - new <= tol * err[a])
+        err[a] = new
+        active = a[~done]
     back = (rec - tr[:, None]) @ rot                                  # model -> truth frame
     return back, rot, tr
 
@@ -233,20 +339,17 @@ def _box_steps(model: MultilinearModel, t: np.ndarray, w2: np.ndarray, w3: np.nd
         h = h + 1e-12 * (np.trace(h) + 1e-300) * np.eye(len(h))
         return solve_box_qp(h, g, lower, upper, x0).x
 
-    def energy(w2, w3, pose):
-        rec = model.reconstruct(w2, w3)
-        return float(((pose.apply(t) - rec) ** 2).sum()), rec
-
-    err, rec = energy(w2, w3, pose)
+    floor = _floor(t)
+    err = float(((pose.apply(t) - _reconstruct(model, w2, w3)) ** 2).sum())
     for _ in range(iterations):
         x = pose.apply(t).reshape(-1) - mean
         hm = (x @ flat).reshape(m2, m3)                               # M_(1)(x − x̄)
         w2 = solve(np.einsum("b,abcd,d->ac", w3, g4, w3), hm @ w3, lo[:m2], hi[:m2], w2)
         w3 = solve(np.einsum("a,abcd,c->bd", w2, g4, w2), w2 @ hm, lo[m2:], hi[m2:], w3)
-        rec = model.reconstruct(w2, w3)
+        rec = _reconstruct(model, w2, w3)
         pose = similarity_from_points(t, rec, scale=False)
-        new, rec = energy(w2, w3, pose)
-        stop = err - new <= tol * err
+        new = float(((pose.apply(t) - rec) ** 2).sum())
+        stop = _converged(err, new, tol, floor)
         err = min(err, new)
         if stop:
             break
@@ -311,12 +414,12 @@ def box_oracle_projection(model: MultilinearModel, truth: np.ndarray, box_identi
         w3 = np.clip(np.asarray(w3, float), lo[m2:], hi[m2:])
         if w2.shape != (m2,) or w3.shape != (model.n_expression_components,):
             raise FacespaceError("box oracle starts must have the model's coefficient counts")
-        pose = similarity_from_points(t, model.reconstruct(w2, w3), scale=False)
+        pose = similarity_from_points(t, _reconstruct(model, w2, w3), scale=False)
         res = _box_steps(model, t, w2, w3, lo, hi, pose, iterations, tol)
         if best is None or res[3] < best[3]:
             best = res
     w2, w3, pose, _ = best
-    return pose.inverse().apply(model.reconstruct(w2, w3)), pose, (w2, w3)
+    return pose.inverse().apply(_reconstruct(model, w2, w3)), pose, (w2, w3)
 
 
 def surface_oracle_projection(model, truth: np.ndarray, triangles: np.ndarray,
@@ -371,10 +474,10 @@ def surface_oracle_projection(model, truth: np.ndarray, triangles: np.ndarray,
         if best is None or err < best[4]:
             best = (s, pose, d, c, err)
     s, pose, d, c, err = best
-    rec = pose.apply(s)
+    rec, floor = pose.apply(s), _floor(t)
     for _ in range(iterations):
         ok = np.isfinite(d)
-        if ok.sum() < 3:
+        if ok.sum() < 3 or err <= floor:
             break
         c = np.where(ok[:, None], c, s)
         new_pose = similarity_from_points(c, rec, scale=False)
@@ -384,7 +487,7 @@ def surface_oracle_projection(model, truth: np.ndarray, triangles: np.ndarray,
         new_err = float((nd * nd).sum())
         if not new_err < err:
             break
-        stop = err - new_err <= tol * err
+        stop = _converged(err, new_err, tol, floor)
         s, rec, pose, d, c, err = new_s, new_rec, new_pose, nd, nc, new_err
         if stop:
             break
