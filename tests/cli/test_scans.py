@@ -29,11 +29,16 @@ def test_scan_fit_evaluate(acc):
             "seconds", "distance_to_scan_mm"} <= set(rep)
     assert main(["evaluate-fit", str(d / "fit.ply"), "--ground-truth", str(d / "gt.ply"),
                  "--scan", str(d / "scan.ply"), "--model", str(d / "mm.npz"), "--json",
-                 str(d / "eval.json")]) == 0
+                 str(d / "eval.json"), "--fit-json", str(d / "fit.json")]) == 0
     e = json.loads((d / "eval.json").read_text())
-    for key in ("vertex_error_mm", "surface_error_mm", "scan_to_fit_mm", "oracle_vertex_error_mm"):
+    for key in ("vertex_error_mm", "surface_error_mm", "scan_to_fit_mm", "oracle_vertex_error_mm",
+                "oracle_box_vertex_error_mm", "oracle_surface_error_mm",
+                "oracle_vertex_surface_error_mm"):
         assert {"median", "mean", "p90", "fraction_below_1mm"} <= set(e[key])
     assert e["oracle_vertex_error_mm"]["median"] < e["vertex_error_mm"]["median"] < 3.0
+    assert e["oracle_box"] == {"box_identity": rep["options"]["box_identity"],
+                               "box_expression": rep["options"]["box_expression"]}
+    assert e["oracle_surface_error_mm"]["median"] <= e["oracle_vertex_surface_error_mm"]["median"]
     assert (d / "eval_cumulative.png").exists() and (d / "eval_heatmap.png").exists()
     pose = json.loads((d / "scan.pose.json").read_text())
     assert pose["preset"] == "3dmd" and "model_to_scan" in pose

@@ -45,6 +45,12 @@ def test_register_and_evaluate_sequence(seq_dir, capsys):
         assert {"median", "fraction_below_1mm"} <= set(s[k])
     assert 0 < s["vertex_error_mm"]["median"] < 2.5
     assert s["registered_fraction"] in (0.0, 1.0)
+    # the oracle of the recorded (shipped) model: the floor of the registration's error
+    seq0 = ev["sequences"][0]
+    assert 0 < s["oracle_vertex_error_mm"]["median"] <= s["vertex_error_mm"]["median"]
+    assert seq0["registered"] == (seq0["vertex_error_mm"]["median"]
+                                  <= 1.5 * seq0["oracle_vertex_error_mm"]["median"])
+    assert "oracle median" in capsys.readouterr().out
     assert len(ev["sequences"]) == 1 and ev["sequences"][0]["frames"] == 6
     for png in ("eval_vertex_errors.png", "eval_movement.png", "eval_median_error.png"):
         assert (d / png).stat().st_size > 1000
