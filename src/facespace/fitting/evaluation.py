@@ -16,12 +16,14 @@ the model (alternating Procrustes and projection, each step lowering the energy)
 
 Global multilinear models (:class:`~facespace.models.multilinear.MultilinearModel`) have all
 three; linear (PCA) models (:class:`~facespace.models.pca.PCAModel`) the vertex and surface
-oracles (no fit uses a box on them).
+oracles (no fit uses a box on them). They run with one BLAS thread, as the fits
+(:mod:`facespace._threads`: many small products, which threads only slow down).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .._threads import single_threaded
 from ..errors import FacespaceError
 from ..geometry.proximity import MeshProximity
 from ..geometry.rigid import RigidTransform, kabsch, rotation_matrix, similarity_from_points
@@ -154,7 +156,7 @@ class _BatchProjector:
         vt = m.vertex_tensor.reshape(-1, m.n_identity_components, m.n_expression_components)
         j2 = (vt @ w3.T).transpose(2, 0, 1)                          # (k, 3n, m2)
         j3 = (vt.transpose(0, 2, 1) @ w2.T).transpose(2, 0, 1)        # (k, 3n, m3)
-        return np.concatenate([j2, j3], axis=2)
+        return np.ascontiguousarray(np.concatenate([j2, j3], axis=2))
 
 
 def _pose_step(moved: np.ndarray, residual: np.ndarray, tangent: np.ndarray
@@ -162,31 +164,27 @@ def _pose_step(moved: np.ndarray, residual: np.ndarray, tangent: np.ndarray
     """Gauss-Newton step of the pose with the shape eliminated (variable projection, Golub &
     Pereyra 1973): the residual ``r = m − f(w*)`` of moved shapes ``m`` (k, n, 3) changes with
     a small motion ``ξ = (ω, τ)`` (about each centroid) by ``(I − P_T) G ξ``, ``G`` the motion's
-    generators and ``P_T`` the projector onto the model's tangent (k, 3n, K). Returns the
-    rotations (k, 3, 3) and translations (k, 3) of the step (``m ↦ m R_ωᵀ + τ'``)."""
+    generators and ``P_T`` the projector onto the model's tangent (k, 3n, K); ``ξ`` is the
+    pose part of the least-squares solution of ``[T G] (a, ξ) = −r`` (the Schur complement).
+    Returns the rotations (k, 3, 3) and translations (k, 3) of the step
+    (``m ↦ m R_ωᵀ + τ'``)."""
     k, n, _ = moved.shape
     c = moved.mean(1, keepdims=True)
     x = moved - c
-    g = np.zeros((k, n, 3, 6))
-    zero = np.zeros_like(x[..., 0])
-    g[..., 0] = np.stack([zero, -x[..., 2], x[..., 1]], -1)           # e_x × x
-    g[..., 1] = np.stack([x[..., 2], zero, -x[..., 0]], -1)           # e_y × x
-    g[..., 2] = np.stack([-x[..., 1], x[..., 0], zero], -1)           # e_z × x
-    g[..., 3:] = np.eye(3)
-    g = g.reshape(k, 3 * n, 6)
-    r = residual.reshape(k, 3 * n)
-    ttt = tangent.transpose(0, 2, 1) @ tangent                        # (k, K, K)
-    ttg = tangent.transpose(0, 2, 1) @ g                              # (k, K, 6)
-    ttr = (tangent.transpose(0, 2, 1) @ r[..., None])[..., 0]         # (k, K)
-    pinv = np.linalg.pinv(ttt, rcond=1e-10, hermitian=True)
-    s = g.transpose(0, 2, 1) @ g - ttg.transpose(0, 2, 1) @ pinv @ ttg
-    rhs = (g.transpose(0, 2, 1) @ r[..., None])[..., 0] \
-        - (ttg.transpose(0, 2, 1) @ (pinv @ ttr[..., None]))[..., 0]
-    xi = -np.linalg.solve(s + 1e-12 * np.trace(s, axis1=1, axis2=2)[:, None, None]
-                          * np.eye(6), rhs[..., None])[..., 0]
-    rot = np.stack([rotation_matrix(v) for v in xi[:, :3]])
-    # m ↦ R (m − c) + c + τ
-    trans = c[:, 0] + xi[:, 3:] - (rot @ c[:, 0, :, None])[..., 0]
+    rot, trans = np.empty((k, 3, 3)), np.empty((k, 3))
+    for f in range(k):                      # one contiguous BLAS product per frame
+        g = np.zeros((n, 3, 6))
+        xf = x[f]
+        g[:, 1, 0], g[:, 2, 0] = -xf[:, 2], xf[:, 1]                  # e_x × x
+        g[:, 0, 1], g[:, 2, 1] = xf[:, 2], -xf[:, 0]                  # e_y × x
+        g[:, 0, 2], g[:, 1, 2] = -xf[:, 1], xf[:, 0]                  # e_z × x
+        g[:, :, 3:] = np.eye(3)
+        a = np.concatenate([tangent[f], g.reshape(3 * n, 6)], axis=1)
+        xi = -(np.linalg.pinv(a.T @ a, rcond=1e-12, hermitian=True)
+               @ (a.T @ residual[f].reshape(-1)))[-6:]
+        rot[f] = rotation_matrix(xi[:3])
+        # m ↦ R (m − c) + c + τ
+        trans[f] = c[f, 0] + xi[3:] - rot[f] @ c[f, 0]
     return rot, trans
 
 
@@ -225,6 +223,7 @@ def oracle_projection(model, truth: np.ndarray, iterations: int = 50,
     return proj[0], RigidTransform(rot[0], tr[0], 1.0)
 
 
+@single_threaded
 def oracle_projections(model, truths: np.ndarray, iterations: int = 50, tol: float = 1e-7,
                        poses: tuple[np.ndarray, np.ndarray] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -356,6 +355,7 @@ def _box_steps(model: MultilinearModel, t: np.ndarray, w2: np.ndarray, w3: np.nd
     return w2, w3, pose, err
 
 
+@single_threaded
 def box_oracle_projection(model: MultilinearModel, truth: np.ndarray, box_identity: float = 1.0,
                           box_expression: float = 1.0,
                           starts: list[tuple[np.ndarray, np.ndarray]] | None = None,
@@ -422,6 +422,7 @@ def box_oracle_projection(model: MultilinearModel, truth: np.ndarray, box_identi
     return pose.inverse().apply(_reconstruct(model, w2, w3)), pose, (w2, w3)
 
 
+@single_threaded
 def surface_oracle_projection(model, truth: np.ndarray, triangles: np.ndarray,
                               iterations: int = 30, tol: float = 1e-3,
                               starts: list[tuple[np.ndarray, RigidTransform]] | None = None
