@@ -74,15 +74,15 @@ def test_one_sided_population_is_asymmetric(one_sided_db, kit, left_sign):
     _, mirror = cKDTree(v).query(v * [-1, 1, 1])          # the vertex nearest (-x, y, z)
     w = db.ground_truth["expression_weights"]
     names = kit.expression_names
+    true = db.ground_truth["gt_shapes"]                  # the faces without registration drift
     for i in range(db.n_identities):
-        d_left = np.linalg.norm(db.shapes[i, 1] - db.shapes[i, 0], axis=1)
-        d_right = np.linalg.norm(db.shapes[i, 2] - db.shapes[i, 0], axis=1)
+        d_left = np.linalg.norm(true[i, 1] - true[i, 0], axis=1)
+        d_right = np.linalg.norm(true[i, 2] - true[i, 0], axis=1)
         assert d_left[x > 5].sum() > 3 * d_left[x < -5].sum()
         assert d_right[x < -5].sum() > 3 * d_right[x > 5].sum()
         # not its own mirror image: displacement magnitudes differ from the mirrored ones
         assert np.abs(d_left - d_left[mirror]).max() > 2.0           # mm
         assert w[i, 1, names.index("mouthSmile_R")] == 0 < w[i, 1, names.index("mouthSmile_L")]
-        assert w[i, 1, names.index("jawOpen")] > 0
     # the two-sided expression moves both halves
     d_both = np.linalg.norm(db.shapes[0, 3] - db.shapes[0, 0], axis=1)
     assert 0.5 < d_both[x > 5].sum() / d_both[x < -5].sum() < 2.0

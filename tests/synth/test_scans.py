@@ -8,7 +8,7 @@ from facespace.synth.scans import simulate_scan
 
 def test_gt_shapes_are_scanned(small_db):
     # a hand-made "drifted" database: stored shapes moved 4 mm forward, true surface kept
-    true = np.asarray(small_db.shapes, np.float32)
+    true = np.asarray(small_db.ground_truth["gt_shapes"], np.float32)
     drifted = true + np.array([0.0, 0.0, 4.0], np.float32)
     gt = dict(small_db.ground_truth)
     gt["gt_shapes"] = true
@@ -22,5 +22,9 @@ def test_gt_shapes_are_scanned(small_db):
     d_drift, _ = cKDTree(s.vertices).query(drifted[1, j])
     assert np.median(d) < 1.0 < np.median(d_drift)
     # without gt_shapes the stored shapes are scanned
-    plain = simulate_scan(small_db, 1, "happiness", 1, seed=3, pose=False, outliers=False)
-    assert np.allclose(plain.ground_truth, small_db.shapes[1, j])
+    no_gt = {k: v for k, v in gt.items() if k != "gt_shapes"}
+    plain_db = FaceDatabase(drifted, small_db.present, small_db.identity_ids,
+                            small_db.expression_names, small_db.expression_intensities,
+                            small_db.template, ground_truth=no_gt)
+    plain = simulate_scan(plain_db, 1, "happiness", 1, seed=3, pose=False, outliers=False)
+    assert np.allclose(plain.ground_truth, drifted[1, j], atol=1e-4)
