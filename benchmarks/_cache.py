@@ -1,16 +1,37 @@
-"""Pickle cache of the benchmarks' synthetic data (``benchmarks/.cache/``, not committed)."""
+"""Pickle cache of the benchmarks' synthetic data (``benchmarks/.cache/``, not committed).
+
+Entries live in a sub-folder named after :func:`world_key`, a hash of the population defaults
+and of the synthetic world's source code, so a change of the world (issue #11) never serves
+data of an older one.
+"""
 from __future__ import annotations
 
+import hashlib
+import json
 import pickle
+from dataclasses import asdict
 from pathlib import Path
+
+import facespace.synth
+from facespace.synth.population import PopulationSpec
 
 CACHE = Path(__file__).parent / ".cache"
 
 
+def world_key() -> str:
+    """A short hash of the population defaults and of the synthetic-world source code."""
+    h = hashlib.sha1(json.dumps(asdict(PopulationSpec()), sort_keys=True, default=str).encode())
+    for p in sorted(Path(facespace.synth.__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:10]
+
+
 def cached(name: str, make):
-    """The object cached under ``name``, made by ``make()`` the first time."""
-    CACHE.mkdir(exist_ok=True)
-    p = CACHE / name
+    """The object cached under ``name`` (in this world's folder), made by ``make()`` the first
+    time."""
+    folder = CACHE / f"world-{world_key()}"
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
     if p.exists():
         with open(p, "rb") as fh:
             return pickle.load(fh)

@@ -26,6 +26,8 @@ from facespace.models import MultilinearModel
 from facespace.models.quality import evaluate_multilinear, multilinear_specificity
 from facespace.synth import synthesize_population
 
+from _cache import CACHE, world_key  # noqa: E402
+
 
 def timed(fn, *args, **kw):
     tracemalloc.start()
@@ -50,7 +52,8 @@ def main() -> None:
                     help="run one group of rows (default: all)")
     a = ap.parse_args()
     run = {g: a.only in (None, g) for g in ("build", "specificity", "quality")}
-    cache = Path(__file__).parent / ".cache" / f"db_{a.identities}_{a.intensities}.npz"
+    cache = CACHE / f"world-{world_key()}" / f"db_{a.identities}_{a.intensities}.npz"
+    cache.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     if cache.exists():
         db = FaceDatabase.load(cache)

@@ -36,7 +36,7 @@ from facespace.models.wavelet import MultilinearWaveletModel  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-from _cache import CACHE, cached  # noqa: E402
+from _cache import CACHE, cached, world_key  # noqa: E402
 
 
 def main() -> None:
@@ -47,10 +47,10 @@ def main() -> None:
     ap.add_argument("--skip-table", action="store_true")
     a = ap.parse_args()
     train = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
-    db_path = CACHE / "train_pop_100.npz"
+    db_path = CACHE / f"world-{world_key()}" / "train_pop_100.npz"
     if not db_path.exists():
         train.save(db_path)
-    mwm_path = CACHE / "mwm_100.npz"
+    mwm_path = CACHE / f"world-{world_key()}" / "mwm_100.npz"
     t = time.perf_counter()
     if not mwm_path.exists():
         MultilinearWaveletModel.from_database(train).save(mwm_path)
@@ -115,7 +115,7 @@ def main() -> None:
           f"{100 * (move < 1).mean():.1f} %")
     if a.skip_table:
         return
-    out = CACHE / "evaluate_models"
+    out = CACHE / f"world-{world_key()}" / "evaluate_models"
     cmd = [sys.executable, "-m", "facespace", "evaluate-models", "--database", str(db_path),
            "--mwm", str(mwm_path), "--scans", str(a.scans), "--workers", "2",
            "--out", str(out), "--json", str(out / "report.json")]
