@@ -8,11 +8,13 @@ default 30 × 7 model, errors against the ground truth in template topology.
 
 * ``static``: ``--scans`` 3dmd scans (unseen people, training expressions), a grid over the
   landmark weight after the first iteration and the tangential pull (``None`` = the author's
-  projected-target term); the thesis preset as a row. Ranked by the median over scans of the
+  projected-target term), and over the coefficient box ``c`` (thesis: ±1σ) with a Gaussian
+  (Mahalanobis) prior of weight ``p`` (issue #11 §5); the thesis preset as a row. Ranked by the median over scans of the
   per-scan median vertex error.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T. Ranked by
-  the fraction registered (median vertex error ≤ 1.5 mm), then the median vertex error.
+  the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
+  issue #11), then the median vertex error.
 
 Usage: ``python benchmarks/validate_defaults.py [static|sequence|all]``. Data are cached in
 ``benchmarks/.cache/``.
@@ -31,6 +33,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import facespace as fs  # noqa: E402
+from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
 
@@ -54,7 +57,11 @@ def static(scans: int) -> None:
     grid = [("default", {})] + [("thesis preset", "thesis")] + [
         (f"w_L later {wl:g}, tangential {tw}", {"landmark_weight_later": wl,
                                                "tangential_weight": tw})
-        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15), (None, 0.01, 0.03, 0.1))]
+        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15), (None, 0.01, 0.03, 0.1))] + [
+        (f"box {c:g}, Mahalanobis prior {p:g}", {"box_identity": c, "box_expression": c,
+                                                  "prior_identity": p, "prior_expression": p})
+        for c, p in itertools.product((1.0, 2.0, 3.0), (0.0, 1.0, 10.0, 100.0))
+        if (c, p) != (1.0, 0.0)]
     rows = []
     for name, opts in grid:
         errs, secs = [], []
@@ -89,10 +96,17 @@ def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
                         lambda s=s: predict_sequence_landmarks(
                             [(f.vertices, f.triangles) for f in s.scans], lmk))
                  for k, s in enumerate(seqs)]
+    # the per-frame vertex oracle of each sequence (issue #11: registered = median vertex error
+    # within 1.5 x the oracle's)
+    oracles = []
+    for s in seqs:
+        truths = np.stack([f.ground_truth for f in s.scans])
+        proj = oracle_projections(model, truths)[0]
+        oracles.append(float(np.median(np.linalg.norm(proj - truths, axis=2))))
     rows = []
     for wt in weights:
         med, ok, move, secs = [], [], [], []
-        for s, lm in zip(seqs, predicted):
+        for s, lm, orc in zip(seqs, predicted, oracles):
             fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
                   for j, (f, p) in enumerate(zip(s.scans, lm))]
             reg = fs.register_sequence(model, fr, temporal_weight=wt)
@@ -100,7 +114,7 @@ def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
                             for v, f in zip(reg.vertices, s.scans)])
             mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
             med.append(float(np.median(err)))
-            ok.append(med[-1] <= 1.5)
+            ok.append(med[-1] <= 1.5 * orc)
             move.append(float((mv < 1).mean()))
             secs.append(reg.seconds)
         rows.append((-np.mean(ok), float(np.median(med)), wt, float(np.mean(move)),
@@ -109,7 +123,7 @@ def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
               flush=True)
     print(f"\nSequence registration, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}):")
-    print("| w_T | registered (≤ 1.5 mm) | median vertex error mm | movements < 1 mm | s/seq |")
+    print("| w_T | registered (≤ 1.5 × oracle) | median vertex error mm | movements < 1 mm | s/seq |")
     print("|---:|---:|---:|---:|---:|")
     for neg_ok, m, wt, mv, sec in sorted(rows):
         print(f"| {wt:g} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
