@@ -55,6 +55,7 @@ from facespace.synth.population import PopulationSpec  # noqa: E402
 from _cache import CACHE, cached  # noqa: E402
 
 TEST_SEED = 777         # test population: numbers are reported on it
+VALIDATION_SEED = 555   # validation population: the world's detail was calibrated on it
 TRAINING_SEED = 2016    # training population of the wavelet and landmark models
 CASE_SEED = 0           # draws each test person's expression label
 SCAN_SEED = 100         # scan k has seed SCAN_SEED + k
@@ -115,6 +116,9 @@ def main() -> None:
     ap.add_argument("--landmark-identities", type=int, default=20,
                     help="landmark model's training population: identities")
     ap.add_argument("--landmark-intensities", type=int, default=1)
+    ap.add_argument("--validation", action="store_true",
+                    help=f"fit the validation people (seed {VALIDATION_SEED}) instead of the test "
+                    f"people (seed {TEST_SEED}): for calibrating the world, never for reporting")
     ap.add_argument("--quick", action="store_true",
                     help="smoke run: 3 scans, 8 × 1 wavelet and 6 × 1 landmark training people")
     a = ap.parse_args()
@@ -129,7 +133,8 @@ def main() -> None:
     keep = interior_mask(tri, tpl.boundary_loops["outer"], tpl.n_vertices)
 
     t = time.perf_counter()
-    test = fs.synthesize_population(a.scans, 4, seed=TEST_SEED)
+    seed = VALIDATION_SEED if a.validation else TEST_SEED
+    test = fs.synthesize_population(a.scans, 4, seed=seed)
     rng = np.random.default_rng(CASE_SEED)
     labels = [test.expression_labels[int(rng.integers(0, test.n_expressions))]
               for _ in range(a.scans)]
@@ -188,7 +193,7 @@ def main() -> None:
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores (shared; single-threaded BLAS), Python "
           f"{platform.python_version()}, numpy {np.__version__}")
-    print(f"seeds: test population {TEST_SEED} ({a.scans} × 4 intensities, one expression label "
+    print(f"seeds: {'VALIDATION' if a.validation else 'test'} population {seed} ({a.scans} × 4 intensities, one expression label "
           f"each drawn with seed {CASE_SEED}, scan seeds {SCAN_SEED}..{SCAN_SEED + a.scans - 1});"
           f" training population {TRAINING_SEED} (wavelet model {a.train_identities} × "
           f"{a.train_intensities}, landmark model {a.landmark_identities} × "

@@ -48,8 +48,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--identities", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="a smaller grid")
+    ap.add_argument("--defaults-only", action="store_true",
+                    help="only the exact rows at the current PopulationSpec defaults (no grid)")
     a = ap.parse_args()
     t0 = time.perf_counter()
+    if a.defaults_only:
+        d = PopulationSpec()
+        exact_rows(a.identities, d.style_sd, d.capture_sd, d.drift_mm, d.drift_shared, {})
+        print(f"# the defaults; {time.perf_counter() - t0:.0f} s")
+        return
     base = PopulationSpec(identities=a.identities, intensities=4, seed=VALIDATION_SEED)
     gen = PopulationGenerator(base)
     people, d_shared, d_own = [], [], []
@@ -85,13 +92,21 @@ def main() -> None:
     best = min((r for r in rows if r[2] > 0), key=lambda r: abs(r[4] - THESIS["identity_at_30"])
                + abs(r[5] - THESIS["expression_at_7"]))
     spec = dict(style_sd=best[0], capture_sd=best[1], drift_mm=best[2], drift_shared=best[3])
-    db = fs.synthesize_population(a.identities, 4, VALIDATION_SEED, **spec)
-    ci, ce = compactness_at(db.shapes)
-    ci0, ce0 = compactness_at(db.ground_truth["gt_shapes"])
-    print(f"| {best[0]} | {best[1]} | {best[2]} | {best[3]} | {ci:.3f} | {ce:.3f} | exact |")
-    print(f"| {best[0]} | {best[1]} | 0 (gt_shapes) | - | {ci0:.3f} | {ce0:.3f} | exact |")
+    exact_rows(a.identities, *best[:4], spec)
     print(f"# closest to the thesis (86 % / 85 %): {spec}; "
           f"total {time.perf_counter() - t0:.0f} s")
+
+
+def exact_rows(identities: int, style: float, capture: float, drift: float, shared: float,
+               spec: dict) -> None:
+    """Generate the validation population for real with ``spec`` (over the defaults) and print
+    its compactness, drifted and true."""
+    db = fs.synthesize_population(identities, 4, VALIDATION_SEED, **spec)
+    ci, ce = compactness_at(db.shapes)
+    print(f"| {style} | {capture} | {drift} | {shared} | {ci:.3f} | {ce:.3f} | exact |")
+    if "gt_shapes" in db.ground_truth:
+        ci0, ce0 = compactness_at(db.ground_truth["gt_shapes"])
+        print(f"| {style} | {capture} | 0 (gt_shapes) | - | {ci0:.3f} | {ce0:.3f} | exact |")
 
 
 if __name__ == "__main__":

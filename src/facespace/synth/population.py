@@ -13,7 +13,7 @@ People
     unit variance (heavier tails than the kit's Gaussian: some faces are far from the mean), and
     every person gets **identity detail** beyond the kit's 100-mode span: a multi-scale
     displacement along the normals (:func:`~facespace.synth.fields.identity_detail`; RMS
-    ``detail_mm = (1.2, 0.6, 0.25)`` mm at correlation lengths of roughly 24, 12 and 6 mm,
+    ``detail_mm = (0.9, 0.45, 0.2)`` mm at correlation lengths of roughly 24, 12 and 6 mm,
     ``detail_iterations = (80, 20, 5)``), strongest on nose (×1.5), chin (×1.3), cheeks and
     brows, faded to zero at the mesh boundaries, so an unseen person is not exactly
     representable by a model of others.
@@ -102,7 +102,7 @@ class PopulationSpec:
     curve_sd: float = 0.5
     timing_sd: float = 0.08
     capture_sd: float = 0.5
-    detail_mm: tuple[float, float, float] = (1.2, 0.6, 0.25)
+    detail_mm: tuple[float, float, float] = (0.9, 0.45, 0.2)
     detail_iterations: tuple[int, int, int] = (80, 20, 5)
     drift_mm: float = 2.0
     drift_shared: float = 0.0
