@@ -15,9 +15,13 @@ def kit():
 
 @pytest.fixture(scope="session")
 def small_db():
-    """8 identities x 7 expressions (neutral + 6 apex), seeded."""
+    """8 identities x 7 expressions (neutral + 6 apex), seeded: the calibrated world's people
+    and performances, in true correspondence (``drift_mm=0``), so that vertex errors against
+    the ground truth measure the algorithms under test, not the registration drift a model
+    trained on drifted shapes inherits (that is measured in ``benchmarks/``, and in the
+    tests of the drift itself)."""
     from facespace.synth import synthesize_population
-    return synthesize_population(8, 1, seed=5)
+    return synthesize_population(8, 1, seed=5, drift_mm=0)
 
 
 @pytest.fixture(scope="session")

@@ -22,7 +22,8 @@ def test_synth_stats_writes_json_and_plots(tmp_path):
     assert r["identity"]["compactness"] == pytest.approx(lib["identity"]["compactness"])
     assert r["interaction_fraction"] == pytest.approx(lib["interaction_fraction"])
     assert r["intensity_linearity"]["mean"] == pytest.approx(lib["intensity_linearity"]["mean"])
-    assert r["drift_mm"] is None and r["identity"]["at_30"] is None
+    # the default world drifts: the report measures it against the stored true correspondence
+    assert 1.5 < r["drift_mm"]["mean"] < 2.5 and r["identity"]["at_30"] is None
     assert r["additive_vs_multilinear"]["additive"]["median"] == pytest.approx(
         lib["additive_vs_multilinear"]["additive"]["median"])
     for name in ("compactness.png", "expressions.png"):

@@ -37,7 +37,7 @@ def test_evaluate_model_full_rank_generalises_its_training_data(tiny_db):
 
 
 def test_evaluate_fit_oracles_of_a_simulated_scan_fit():
-    db = fs.synthesize_population(identities=6, intensities=1, seed=0)
+    db = fs.synthesize_population(identities=6, intensities=1, seed=0, drift_mm=0)
     model = fs.build_model(db.subset(range(5), range(7)), identity_components=4,
                            expression_components=4)
     scan = fs.simulate_scan(db, 2, "happiness", intensity=1, preset="3dmd", seed=3)

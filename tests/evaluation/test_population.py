@@ -15,7 +15,8 @@ from facespace.evaluation.population import (
 
 @pytest.fixture(scope="module")
 def pop():
-    return fs.synthesize_population(identities=6, intensities=2, seed=0)
+    # true correspondence: the drift of a drifted world is tested on its own below
+    return fs.synthesize_population(identities=6, intensities=2, seed=0, drift_mm=0)
 
 
 def _like(db, shapes, ground_truth=None):
@@ -84,8 +85,8 @@ def test_intensity_linearity_of_a_known_curve(pop):
     lin = intensity_linearity(_levels(pop, lambda f: f ** 2))
     assert lin["mean"] == pytest.approx(0.25, abs=1e-9)
     assert all(v == pytest.approx(0.25, abs=1e-9) for v in lin["per_expression"].values())
-    # the synthetic population lies in between
-    assert 0 < intensity_linearity(pop)["mean"] < 0.25
+    # the synthetic population's activation curves are not proportional either
+    assert 0.05 < intensity_linearity(pop)["mean"] < 1.0
 
 
 def test_intensity_linearity_needs_two_levels():
@@ -130,6 +131,8 @@ def test_drift_against_the_true_correspondence(pop, tmp_path):
     s = fs.population_stats(loaded, compare=False)
     assert s["drift_mm"]["mean"] == pytest.approx(amount.mean(), abs=1e-6)
     assert drift(pop) is None
+    drifted = fs.synthesize_population(identities=2, intensities=1, seed=0, drift_mm=1.5)
+    assert drift(drifted)["mean"] == pytest.approx(1.5, rel=0.2)   # the world's own drift
 
 
 def test_additive_beats_multilinear_on_an_additive_world(pop):

@@ -14,7 +14,7 @@ from facespace.io.sequences import read_sequence_meta, write_registration_arrays
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     d = tmp_path_factory.mktemp("seqeval")
-    db = fs.synthesize_population(identities=6, intensities=1, seed=0)
+    db = fs.synthesize_population(identities=6, intensities=1, seed=0, drift_mm=0)
     seq = fs.simulate_sequence(db, 5, "surprise", frames=4, seed=2)     # an unseen person
     seq.write(d / "seq")
     meta = read_sequence_meta(d / "seq")

@@ -146,7 +146,7 @@ def test_fit_of_a_training_face_reaches_the_oracle(small_db, model):
     # reaches about 1.2 x the oracle's surface error and 1.55 x its vertex error (see the note)
     assert fit_surface <= 1.35 * oracle_surface
     assert fit_vertex <= 1.8 * oracle_vertex
-    assert res.distance_mm["median"] < 1.0
+    assert res.distance_mm["median"] < 1.2        # measured 1.04: identity detail, new scanner
     # the pose is recovered: scan -> model composed with model -> scan is near identity
     err = res.scan_to_model.compose(scan.pose)
     assert err.angle_degrees() < 1.5 and np.linalg.norm(err.translation) < 3.0
@@ -314,11 +314,13 @@ def test_fit_of_an_unseen_face_with_the_default_model():
     db = synthesize_population(2, 1, seed=777)
     gt = db.ground_truth
     j = db.expression_index("happiness_1")
-    scan = simulate_scan(db.shapes[0, j], gt["identity_coefficients"][0],
+    scan = simulate_scan(gt["gt_shapes"][0, j], gt["identity_coefficients"][0],
                          gt["expression_weights"][0, j], preset="3dmd", seed=100)
     res = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, scan.landmarks)
     assert max(res.evaluations_per_call) < FitOptions().max_evaluations
     tri = model.template.triangles
-    # medians 0.91 and 0.35 mm when written (bench_fitting, 20 scans: 1.12 and 0.39 mm)
-    assert np.median(vertex_errors(res.vertices, scan.ground_truth)) < 1.2
-    assert np.median(surface_errors(res.vertices, scan.ground_truth, tri)) < 0.45
+    # the calibrated world (issue #11): identity detail beyond the model's span and a model
+    # trained on drifted registrations. Measured: vertex 1.82 mm (vertex oracle 1.01 mm),
+    # surface 0.51 mm (the oracle's 0.57 mm); on the old drift-free world 0.91 and 0.35 mm
+    assert np.median(vertex_errors(res.vertices, scan.ground_truth)) < 2.2
+    assert np.median(surface_errors(res.vertices, scan.ground_truth, tri)) < 0.65

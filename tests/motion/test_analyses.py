@@ -43,7 +43,16 @@ def model(small_db):
 def held_out():
     """Four identities not in the training population (another seed)."""
     from facespace.synth import synthesize_population
-    return synthesize_population(4, 1, seed=6)
+    return synthesize_population(4, 1, seed=6, drift_mm=0)
+
+
+@pytest.fixture(scope="module")
+def train_db():
+    """The recognizer's training people: with the calibrated world's performance variation
+    (optional AUs, log-normal gains), 8 people per class are too few (58 % on the held-out
+    people); 30 give the thesis's ~90 %."""
+    from facespace.synth import synthesize_population
+    return synthesize_population(30, 1, seed=5, drift_mm=0)
 
 
 def expression_row(model, name):
@@ -200,19 +209,22 @@ def _grid(clf, db, classes=CLASSES):
 
 
 def test_recognizer_separates_clean_classes(model, rng):
-    train, test = _model_database(model, rng, 6, 0.01), _model_database(model, rng, 6, 0.01)
+    train, test = _model_database(model, rng, 12, 0.01), _model_database(model, rng, 6, 0.01)
     for relative in (True, False):
         clf = LandmarkExpressionClassifier.fit(train, CLASSES, relative_to_neutral=relative)
         assert clf.landmark_names[0] == "mp68_00" and len(clf.landmark_names) == 68
         x, n, y = _grid(clf, test)
         pred = clf.predict(x, n if relative else None)
         cm = confusion_matrix(y, pred, CLASSES)
-        np.testing.assert_allclose(cm, 100 * np.eye(3))
+        if relative:
+            np.testing.assert_allclose(cm, 100 * np.eye(3))
+        else:   # absolute positions: the heavy-tailed identities of the calibrated world
+            assert np.diag(cm).mean() >= 80.0          # show through (measured 89 %)
 
 
-def test_recognizer_on_held_out_identities(small_db, held_out, model):
-    clf = LandmarkExpressionClassifier.fit(small_db, CLASSES)
-    assert clf.intensities == ((1,), (1,), (1,)) and clf.counts_.tolist() == [8, 8, 8]
+def test_recognizer_on_held_out_identities(train_db, held_out, model):
+    clf = LandmarkExpressionClassifier.fit(train_db, CLASSES)
+    assert clf.intensities == ((1,), (1,), (1,)) and clf.counts_.tolist() == [30, 30, 30]
     x, n, y = _grid(clf, held_out)
     pred = clf.predict(x, n)
     assert (pred == y).mean() >= 0.9
@@ -222,7 +234,7 @@ def test_recognizer_on_held_out_identities(small_db, held_out, model):
     pose = RigidTransform(rotation_matrix([0.3, -0.4, 0.1]), np.array([20.0, 5.0, -40.0]))
     np.testing.assert_array_equal(clf.predict(pose.apply(x), n), pred)
     # the thesis variant (absolute aligned positions) is also high on this data
-    absolute = LandmarkExpressionClassifier.fit(small_db, CLASSES, relative_to_neutral=False)
+    absolute = LandmarkExpressionClassifier.fit(train_db, CLASSES, relative_to_neutral=False)
     assert (absolute.predict(x) == y).mean() >= 0.75
     # registered sequences of the held-out faces, classified at the apex of their curves
     tpl = model.template
@@ -238,7 +250,7 @@ def test_recognizer_on_held_out_identities(small_db, held_out, model):
     with pytest.raises(FacespaceError, match="neutral landmarks"):
         clf.predict(x)
     with pytest.raises(FacespaceError, match="not in the database"):
-        LandmarkExpressionClassifier.fit(small_db, ("anger", "contempt"))
+        LandmarkExpressionClassifier.fit(train_db, ("anger", "contempt"))
 
 
 def test_confusion_matrix_rows():
@@ -306,9 +318,9 @@ def test_cli_morph_and_synthesize(regs):
         cli(["synthesize-motion", d / "mm.npz", *seqs, "--expression", "fear", "--out", o])
 
 
-def test_cli_recognize(regs, small_db):
+def test_cli_recognize(regs, train_db):
     d, r, _ = regs
-    small_db.save(d / "db.npz")
+    train_db.save(d / "db.npz")
     js = d / "rec" / "recognition.json"
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js]) == 0
     rep = json.loads(js.read_text())
@@ -380,10 +392,10 @@ def test_load_and_select_registered_sequences(regs, model, tmp_path):
         load_registered_sequence(tmp_path / "other.npz", model)
 
 
-def test_recognize_registrations(regs, model, small_db, tmp_path):
+def test_recognize_registrations(regs, model, train_db, tmp_path):
     d, r, coef = regs
     folders = list(r.values())
-    res = recognize_registrations(model, small_db, folders)
+    res = recognize_registrations(model, train_db, folders)
     assert res["classes"] == list(CLASSES) and res["neutral"] == "first-frame"
     assert res["evaluated"] == 12 and len(res["sequences"]) == 12 and res["notes"] == []
     assert res["accuracy"] >= 90.0
@@ -397,20 +409,20 @@ def test_recognize_registrations(regs, model, small_db, tmp_path):
     assert res["classifier"]["relative_to_neutral"] is True
     json.dumps(res)                                             # JSON-ready
     # loaded sequences give the same predictions; a path to the database is loaded
-    small_db.save(tmp_path / "db.npz")
+    train_db.save(tmp_path / "db.npz")
     res2 = recognize_registrations(model, tmp_path / "db.npz",
                                    [load_registered_sequence(p, model) for p in folders])
     assert [s["predicted"] for s in res2["sequences"]] == \
         [s["predicted"] for s in res["sequences"]]
     # sequences with labels outside the classes are classified but not scored
     extra = write_registration(tmp_path / "X", *coef[(0, "anger")], "fear", "X")
-    res3 = recognize_registrations(model, small_db, folders[:3] + [extra])
+    res3 = recognize_registrations(model, train_db, folders[:3] + [extra])
     assert res3["evaluated"] == 3 and not res3["sequences"][-1]["included"]
     assert len(res3["notes"]) == 1 and res3["notes"][0].startswith("note: 1 sequence")
-    res4 = recognize_registrations(model, small_db, [extra], neutral="model")
+    res4 = recognize_registrations(model, train_db, [extra], neutral="model")
     assert res4["accuracy"] is None and res4["evaluated"] == 0
     assert res4["confusion_matrix"] == [[None] * 3] * 3
     assert res4["notes"][0].startswith("warning: no sequence")
     with pytest.raises(FacespaceError, match="another model"):
-        recognize_registrations(model, small_db, [write_registration(
+        recognize_registrations(model, train_db, [write_registration(
             tmp_path / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "B")])
