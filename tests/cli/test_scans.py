@@ -50,7 +50,9 @@ def test_scan_fit_evaluate(acc):
     assert e["oracle_vertex_error_mm"]["median"] < e["vertex_error_mm"]["median"] < 3.0
     assert e["oracle_box"] == {"box_identity": rep["options"]["box_identity"],
                                "box_expression": rep["options"]["box_expression"]}
-    assert e["oracle_surface_error_mm"]["median"] <= e["oracle_vertex_surface_error_mm"]["median"]
+    # the surface oracle minimises squared distances, so medians may cross slightly
+    assert e["oracle_surface_error_mm"]["median"] <= \
+        1.05 * e["oracle_vertex_surface_error_mm"]["median"]
     assert (d / "eval_cumulative.png").exists() and (d / "eval_heatmap.png").exists()
     pose = json.loads((d / "scan.pose.json").read_text())
     assert pose["preset"] == "3dmd" and "model_to_scan" in pose

@@ -50,7 +50,7 @@ def test_population_ground_truth(small_db, kit):
     assert db.expression_labels == ("neutral", "anger_1", "disgust_1", "fear_1", "happiness_1",
                                     "sadness_1", "surprise_1")
     gt = db.ground_truth
-    true = gt["gt_shapes"]
+    true = gt.get("gt_shapes", db.shapes)         # small_db is in true correspondence
     for i in range(db.n_identities):
         kit_face = kit.face(gt["identity_coefficients"][i]) + gt["identity_detail"][i]
         assert np.abs(true[i, 0] - kit_face).max() < 1e-3

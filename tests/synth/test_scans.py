@@ -8,7 +8,7 @@ from facespace.synth.scans import simulate_scan
 
 def test_gt_shapes_are_scanned(small_db):
     # a hand-made "drifted" database: stored shapes moved 4 mm forward, true surface kept
-    true = np.asarray(small_db.ground_truth["gt_shapes"], np.float32)
+    true = np.asarray(small_db.shapes, np.float32)     # small_db: true correspondence
     drifted = true + np.array([0.0, 0.0, 4.0], np.float32)
     gt = dict(small_db.ground_truth)
     gt["gt_shapes"] = true

@@ -145,8 +145,8 @@ def test_wavelet_energy_gradient_matches_finite_differences(small_db, rng):
     f, g = obj.value_and_grad(x)
     for i in rng.choice(len(x), 12, replace=False):
         e = np.zeros_like(x)
-        e[i] = 1e-6
-        fd = (obj.value_and_grad(x + e)[0] - obj.value_and_grad(x - e)[0]) / 2e-6
+        e[i] = 1e-4          # central differences: O(h²) truncation, roundoff ~ |f|·1e-16/h
+        fd = (obj.value_and_grad(x + e)[0] - obj.value_and_grad(x - e)[0]) / 2e-4
         assert fd == pytest.approx(g[i], rel=1e-4, abs=1e-6)
     # the local (α, β) of a term predict its change along one coefficient exactly
     c = m.coefficient_values(x[:3 * k].reshape(k, 3), x[3 * k:].reshape(k, 3))

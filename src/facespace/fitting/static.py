@@ -20,10 +20,11 @@ Departures from the author's tool, each an option: from the third iteration the 
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
 quadratic form, :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``joint_pose``),
 which removed most of the 1-3° pose error that noisy landmarks leave; the landmark term
-(weight 2 in the first iteration, as the author's tool) stays on with weight 0.05 afterwards
+(weight 2 in the first iteration, as the author's tool) stays on with weight 0.15 afterwards
 (``landmark_weight_later``; thesis 0), which reduces tangential sliding; the data term is
-point-to-plane with a small pull to the projected targets (``tangential_weight``, 0.03;
-``None`` = the author's projected-target form). Multi-resolution: 4 iterations on about 10 %
+point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1; ``None`` =
+the author's projected-target form). Both chosen on validation people of the calibrated world
+(``benchmarks/validate_defaults.py static``, issue #11; 0.05 and 0.03 on the old world). Multi-resolution: 4 iterations on about 10 %
 of the template vertices, then 3 on all.
 """
 from __future__ import annotations
@@ -77,7 +78,7 @@ class FitOptions:
     coarse_fraction: float = 0.1
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
-    landmark_weight_later: float = 0.05  # facespace: a weak landmark term afterwards (thesis 0)
+    landmark_weight_later: float = 0.15  # facespace: a weak landmark term afterwards (thesis 0)
     box_identity: float = 1.0            # c2
     box_expression: float = 1.0          # c3
     max_distance_mm: float = 10.0
@@ -93,7 +94,7 @@ class FitOptions:
     rigid_from_iteration: int = 2
     joint_pose: bool = True               # facespace: optimise pose with shape (else alternate)
     landmark_names: tuple[str, ...] | None = None
-    tangential_weight: float | None = 0.03   # facespace (None: the author's point-to-point)
+    tangential_weight: float | None = 0.1    # facespace (None: the author's point-to-point)
     prior_identity: float = 0.0           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.0
 
