@@ -40,8 +40,8 @@ Registration drift
     boundary than inside, none on the mouth boundary's 1-ring, independently per shape
     (``drift_shared = 0``; a part of the variance can be shared by all shapes of a person) —
     the correspondence drift that thesis chapter 6 removes. Our own NICP, registering clean
-    simulated 3dMD scans (``--registered-by nicp``), leaves a comparable drift (mean vertex
-    distance to the true correspondence ≈ 2.4 mm on a sample face). The true faces are kept as ``ground_truth["gt_shapes"]``; scans and
+    simulated 3dMD scans (``--registered-by nicp``), leaves more (mean vertex distance to the
+    true correspondence 3.7 mm, median 3.0 mm on 8 × 7 faces, BENCHMARKS.md). The true faces are kept as ``ground_truth["gt_shapes"]``; scans and
     sequences always show the true surface. ``drift_mm = 0`` stores the true faces as shapes.
 
 Besides the six prototypical expressions, one-sided ones (``happiness-left``, see
