@@ -67,7 +67,7 @@ def main() -> None:
     rows = []
     oracle_cache = {}
     for preset, occ in ([] if a.only_nicp else conditions):
-        scans = [simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+        scans = [simulate_scan(db.true_shapes[i, j], gt["identity_coefficients"][i],
                                gt["expression_weights"][i, j], preset=preset, occlusion=occ,
                                seed=100 + k) for k, (i, j) in enumerate(cases)]
         for k, s in enumerate(scans):
@@ -95,7 +95,7 @@ def main() -> None:
     floor = []
     tpl = load_kit().template
     for k, (i, j) in enumerate([] if (a.only_nicp or a.clean_only) else cases):
-        s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+        s = simulate_scan(db.true_shapes[i, j], gt["identity_coefficients"][i],
                           gt["expression_weights"][i, j], preset="3dmd", seed=100 + k)
         v2, f2 = trimesh.remesh.subdivide(s.ground_truth, tpl.triangles)
         v2, f2 = trimesh.remesh.subdivide(v2, f2)
@@ -106,7 +106,7 @@ def main() -> None:
     if a.only_nicp or not (a.no_nicp or a.clean_only):
         t, v, sf = [], [], []
         for k, (i, j) in enumerate(cases):
-            s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+            s = simulate_scan(db.true_shapes[i, j], gt["identity_coefficients"][i],
                               gt["expression_weights"][i, j], preset="3dmd", seed=100 + k)
             r = fit_template_to_scan(load_kit().template, s.vertices, s.triangles, s.landmarks,
                                      reference=model.reconstruct())
@@ -118,7 +118,7 @@ def main() -> None:
     cli = None
     if not a.only_nicp and a.cli_runs > 0:
         i, j = cases[0]
-        s = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+        s = simulate_scan(db.true_shapes[i, j], gt["identity_coefficients"][i],
                           gt["expression_weights"][i, j], preset="3dmd", seed=100)
         with tempfile.TemporaryDirectory() as d:
             write_mesh(f"{d}/s.ply", s.vertices, s.triangles)

@@ -109,6 +109,14 @@ class FaceDatabase:
                      for n, k in zip(self.expression_names, self.expression_intensities))
 
     @property
+    def true_shapes(self) -> np.ndarray:
+        """The faces in true correspondence, (I, E, n, 3) mm: ``ground_truth["gt_shapes"]``
+        where the stored shapes are drifted registrations (synthetic worlds, issue #11), else
+        the shapes themselves. What a scanner sees and what errors are measured against."""
+        gt = self.ground_truth.get("gt_shapes")
+        return self.shapes if gt is None else np.asarray(gt)
+
+    @property
     def is_complete(self) -> bool:
         return bool(self.present.all())
 

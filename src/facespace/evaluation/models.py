@@ -81,7 +81,7 @@ def make_test_scans(test_db, condition: str, count: int, seed: int, preset: str 
                            detail_mm=detail_mm)
         w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
         w_ex = gt["expression_weights"][i, e] if "expression_weights" in gt else None
-        s = simulate_scan(test_db.shapes[i, e], w_id, w_ex, opts)
+        s = simulate_scan(test_db.true_shapes[i, e], w_id, w_ex, opts)
         seen = cKDTree(s.vertices).query(s.ground_truth)[0] < 2.0
         mask = seen.copy()
         regions = list(OCCLUDED_REGIONS.get(condition, ()))

@@ -73,7 +73,7 @@ def simulate_scan(database: FaceDatabase, identity: int | str, expression: str =
     w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
     w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
     opts = ScanOptions(preset=preset, seed=seed, **options)
-    surface = gt["gt_shapes"][i, j] if "gt_shapes" in gt else database.shapes[i, j]
+    surface = database.true_shapes[i, j]
     scan = _scan_face(np.asarray(surface, float), w_id, w_ex, opts)
     scan.info.update({"identity": database.identity_ids[i], "expression": label})
     return scan
