@@ -57,10 +57,11 @@ def static(scans: int) -> None:
     grid = [("default", {})] + [("thesis preset", "thesis")] + [
         (f"w_L later {wl:g}, tangential {tw}", {"landmark_weight_later": wl,
                                                "tangential_weight": tw})
-        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15), (None, 0.01, 0.03, 0.1))] + [
+        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15, 0.3),
+                                        (None, 0.01, 0.03, 0.1, 0.3))] + [
         (f"box {c:g}, Mahalanobis prior {p:g}", {"box_identity": c, "box_expression": c,
                                                   "prior_identity": p, "prior_expression": p})
-        for c, p in itertools.product((1.0, 2.0, 3.0), (0.0, 1.0, 10.0, 100.0))
+        for c, p in itertools.product((1.0, 2.0, 3.0), (0.0, 0.01, 0.1, 1.0))
         if (c, p) != (1.0, 0.0)]
     rows = []
     for name, opts in grid:
