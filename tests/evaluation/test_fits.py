@@ -46,7 +46,7 @@ def test_evaluate_fit_oracles_of_a_simulated_scan_fit():
     for k in ("oracle_vertex_error_mm", "oracle_box_vertex_error_mm", "oracle_surface_error_mm",
               "oracle_vertex_surface_error_mm"):
         assert set(r[k]) == {"median", "mean", "p90", "fraction_below_1mm"}
-    assert r["oracle_box"] == {"box_identity": 0.5, "box_expression": 1.0}   # the fit's box
+    assert r["oracle_box"] == {"box_identity": 0.5, "box_expression": 2.0}   # the fit's box
     # the box is a constraint (here a binding one); the fit (inside it) is no better than the
     # box oracle; the oracles minimise squared errors, so those are ordered exactly
     assert r["oracle_vertex_error_mm"]["median"] < 0.7 * r["oracle_box_vertex_error_mm"]["median"]

@@ -39,6 +39,8 @@ def test_presets_and_overrides():
     m = fs.default_model()
     d, t = fit_options(m), fit_options(m, "thesis")
     assert d.landmark_weight_later == 0.15 and d.tangential_weight == 0.1 and d.joint_pose
+    assert (d.box_identity, d.prior_identity) == (2.0, 0.1)
+    assert (t.box_identity, t.prior_identity) == (1.0, 0.0)
     assert t.landmark_weight_later == 0.0 and t.tangential_weight is None and not t.joint_pose
     assert fit_options(m, "thesis", box_identity=3.0).box_identity == 3.0
     with pytest.raises(fs.FacespaceError, match="unknown preset"):
@@ -95,7 +97,7 @@ def test_fit_dispatches_an_additive_model(small_db):
     scan = fs.simulate_scan(small_db, identity=2, expression="happiness", seed=1)
     r = fs.fit(m, scan, box_identity=3.0, box_expression=3.0)
     assert r.kind == "additive" and r.identity.shape == (7,) and r.expression.shape == (6,)
-    assert fit_options(m).box_identity == 1.0 and fit_options(m, "thesis").tangential_weight \
+    assert fit_options(m).box_identity == 2.0 and fit_options(m, "thesis").tangential_weight \
         is None
     # the fitted face is the model's face of the reported coefficients, inside the ±3σ box
     assert np.allclose(m.reconstruct(r.identity, r.expression), r.model_vertices, atol=1e-6)

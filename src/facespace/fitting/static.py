@@ -23,8 +23,10 @@ which removed most of the 1-3° pose error that noisy landmarks leave; the landm
 (weight 2 in the first iteration, as the author's tool) stays on with weight 0.15 afterwards
 (``landmark_weight_later``; thesis 0), which reduces tangential sliding; the data term is
 point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1; ``None`` =
-the author's projected-target form). Both chosen on validation people of the calibrated world
-(``benchmarks/validate_defaults.py static``, issue #11; 0.05 and 0.03 on the old world). Multi-resolution: 4 iterations on about 10 %
+the author's projected-target form). The coefficients live in a ±2σ box (thesis ±1σ) with a
+weak Gaussian (Mahalanobis) prior of weight 0.1 per mode (thesis: the box only). All chosen on
+validation people of the calibrated world (``benchmarks/validate_defaults.py static``, issue
+#11; on the old world 0.05 / 0.03 with the thesis's box and no prior). Multi-resolution: 4 iterations on about 10 %
 of the template vertices, then 3 on all.
 """
 from __future__ import annotations
@@ -79,8 +81,8 @@ class FitOptions:
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
     landmark_weight_later: float = 0.15  # facespace: a weak landmark term afterwards (thesis 0)
-    box_identity: float = 1.0            # c2
-    box_expression: float = 1.0          # c3
+    box_identity: float = 2.0            # c2 (thesis 1; chosen on validation, issue #11)
+    box_expression: float = 2.0          # c3 (thesis 1)
     max_distance_mm: float = 10.0
     max_angle_deg: float = 45.0
     reject_boundary: bool = True
@@ -95,8 +97,8 @@ class FitOptions:
     joint_pose: bool = True               # facespace: optimise pose with shape (else alternate)
     landmark_names: tuple[str, ...] | None = None
     tangential_weight: float | None = 0.1    # facespace (None: the author's point-to-point)
-    prior_identity: float = 0.0           # facespace: Gaussian prior weights (thesis: box only)
-    prior_expression: float = 0.0
+    prior_identity: float = 0.1           # facespace: Gaussian prior weights (thesis: box only)
+    prior_expression: float = 0.1
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=(  # options check themselves when built
