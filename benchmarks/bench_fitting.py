@@ -59,7 +59,7 @@ def main() -> None:
                   ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
     # "default": facespace's settings (chosen on validation scans, benchmarks/validate_defaults.py);
     # "thesis preset": the thesis's method and constants (fs.fit(..., preset="thesis"))
-    settings = [("default (c = 1)", fit_options(model)),
+    settings = [("default (c = 2, prior 0.1)", fit_options(model)),
                 ("wide box (c = 3)", fit_options(model, box_identity=3.0, box_expression=3.0)),
                 ("thesis preset (c = 1)", fit_options(model, "thesis"))]
     if a.clean_only:
