@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from scipy.ndimage import gaussian_filter
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -377,13 +378,11 @@ def head_geometry(kit: FaceKit, face: np.ndarray, identity: np.ndarray | None,
 
 
 def _ellipsoid(center, radii, subdivisions=3):
-    import trimesh
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
     return np.asarray(s.vertices) * radii + center, np.asarray(s.faces)
 
 
 def _capsule(a, b, radius):
-    import trimesh
     a, b = np.asarray(a, float), np.asarray(b, float)
     length = float(np.linalg.norm(b - a))
     c = trimesh.creation.capsule(height=length, radius=radius, count=[10, 10])
