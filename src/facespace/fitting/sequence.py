@@ -332,7 +332,8 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                          landmark_weight_later=w_init, box_identity=opt.box_identity,
                          box_expression=opt.box_expression, max_distance_mm=opt.max_distance_mm,
                          max_angle_deg=opt.max_angle_deg, reject_boundary=opt.reject_boundary,
-                         tangential_weight=opt.tangential_weight, rigid_from_iteration=1)
+                         tangential_weight=opt.tangential_weight, rigid_from_iteration=1,
+                         prior_identity=0.0, prior_expression=0.0)   # as validated (w_T grid)
     poses: list[RigidTransform] = []
     w2s, w3s = [], []
     start = (model.identity_mean, model.neutral_expression if opt.neutral_endpoints
