@@ -3,15 +3,12 @@ BU-3DFE numbers (issue #11 §3; :func:`facespace.population_stats`)."""
 from __future__ import annotations
 
 import argparse
-import math
-from pathlib import Path
 
 from rich.table import Table
 
 from ..data.database import FaceDatabase
 from ..evaluation.population import THESIS_COMPACTNESS, population_stats
-from ..viz.plots import plot_compactness_references
-from ..viz.render import Panel, render_panels
+from ..viz.plots import plot_population_stats
 from ._common import console, out, progress_bar, write_json
 
 
@@ -39,26 +36,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run_stats)
 
 
-def plot_stats(report: dict, db: FaceDatabase, plots: str | Path, identity: int = 0) -> list:
-    """``compactness.png`` (both modes beside the thesis's values) and ``expressions.png``
-    (every expression of one identity); returns the paths."""
-    plots = Path(plots)
-    curves = {m: report[m]["compactness"] for m in ("identity", "expression")}
-    refs = {m: (k, c, "thesis (BU-3DFE)") for m, (k, c) in THESIS_COMPACTNESS.items()}
-    d = report["database"]
-    paths = [plot_compactness_references(
-        curves, refs, plots / "compactness.png",
-        f"compactness of {d['identities']} identities × {d['expressions']} expressions")]
-    tri = db.template.triangles
-    panels = [Panel(db.shapes[identity, j], tri, title=label)
-              for j, label in enumerate(db.expression_labels)]
-    paths.append(render_panels(panels, plots / "expressions.png",
-                               ncols=math.ceil(math.sqrt(len(panels))), panel_size=1.7,
-                               title=f"identity {db.identity_ids[identity]}: all "
-                               f"{len(panels)} expressions"))
-    return paths
-
-
 def stats(db_path, json_path, plots=None, identity_components: int = 30,
           expression_components: int = 7, folds: int = 5, compare: bool = True,
           identity: str = "0") -> dict:
@@ -71,7 +48,9 @@ def stats(db_path, json_path, plots=None, identity_components: int = 30,
                                   compare=compare, progress=update)
     report["database_file"] = str(db_path)
     if plots:
-        report["plots"] = [str(p) for p in plot_stats(report, db, plots, row)]
+        report["plots"] = [str(p) for p in plot_population_stats(
+            report, db.shapes[row], db.template.triangles, db.expression_labels,
+            db.identity_ids[row], plots)]
     write_json(json_path, report)
     return report
 

@@ -86,6 +86,11 @@ class FaceDatabase:
             raise FacespaceError("expression labels (name + intensity) are not unique")
         if len(set(self.identity_ids)) != I:
             raise FacespaceError("identity ids are not unique")
+        true = self.ground_truth.get("gt_shapes")
+        if true is not None and (np.shape(true) != shapes.shape
+                                 or not np.isfinite(np.asarray(true)[self.present]).all()):
+            raise FacespaceError(f"ground-truth shapes (true correspondence) must be finite "
+                                 f"with the shapes' shape {shapes.shape}, got {np.shape(true)}")
         shapes.setflags(write=False)
         self.present.setflags(write=False)
 

@@ -322,5 +322,6 @@ def population_stats(db: FaceDatabase, *, identity_components: int = 30,
 
 
 __all__ = ["THESIS_COMPACTNESS", "additive_vs_multilinear", "drift", "identity_folds",
+
            "intensity_linearity", "interaction_fraction", "mode_compactness",
            "population_stats"]

@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import scipy.sparse as sp
 import trimesh
 from scipy.ndimage import gaussian_filter
 from scipy.spatial import cKDTree
@@ -44,10 +43,11 @@ from scipy.special import ndtr
 from ..data.kit import FaceKit, load_kit
 from ..data.landmarks import annotation_frames, landmark_set_names
 from ..errors import FacespaceError
-from ..geometry.mesh import edges, vertex_normals
+from ..geometry.mesh import vertex_normals
 from ..geometry.proximity import MeshProximity
 from ..geometry.rigid import RigidTransform
 from ..io.meshes import Mesh
+from .fields import Smoother
 from .raster import Camera, look_at, rasterize, ray_hits
 
 OCCLUSIONS = ("hand-mouth", "hand-eye", "glasses", "hair")
@@ -278,19 +278,8 @@ def umbrella_smooth(values: np.ndarray, triangles: np.ndarray, iterations: int) 
     -------
     ndarray, same shape as ``values``
     """
-    x = np.array(values, float)
-    n = len(x)
-    e = edges(triangles)
-    i, j = np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
-    adj = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
-    deg = np.asarray(adj.sum(1)).ravel()
-    avg = sp.diags(np.divide(1.0, deg, out=np.zeros(n), where=deg > 0)) @ adj
-    keep = deg == 0                      # isolated vertices keep their value
-    for _ in range(iterations):
-        y = avg @ x
-        y[keep] = x[keep]
-        x = y
-    return x
+    x = np.asarray(values, float)
+    return Smoother(triangles, len(x)).smooth(x, iterations)
 
 
 def skin_detail_field(triangles: np.ndarray, n_vertices: int, rms_mm: float,

@@ -2,6 +2,7 @@
 4.9), confusion matrices (Table 4.4), compactness beside reference values (§4.2.2)."""
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Sequence
@@ -11,7 +12,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_path
-from .render import _figure
+from .render import Panel, _figure, render_panels
 
 
 def plot_quality(report: dict, path: str | os.PathLike) -> Path:
@@ -167,3 +168,42 @@ def plot_compactness_references(curves: dict, references: dict, path: str | os.P
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+def plot_population_stats(report: dict, faces: np.ndarray, triangles: np.ndarray,
+                          labels: Sequence[str], person: str, folder: str | Path) -> list[Path]:
+    """The pictures of a population report (``facespace synth stats --plots``).
+
+    Parameters
+    ----------
+    report : dict
+        A :func:`facespace.population_stats` report: the modes' ``compactness`` lists and their
+        ``thesis_at_30`` / ``thesis_at_7`` values, ``database`` sizes.
+    faces : ndarray, shape (E, n, 3)
+        One person's shapes (mm), every expression.
+    triangles : ndarray, shape (t, 3)
+    labels : sequence of str, length E
+        Expression labels of ``faces``.
+    person : str
+        The person's id (title).
+    folder : path-like
+        Where ``compactness.png`` (both modes beside the thesis's values) and
+        ``expressions.png`` (the person's expressions) are written.
+
+    Returns
+    -------
+    list of Path
+    """
+    folder = Path(folder)
+    curves = {m: report[m]["compactness"] for m in ("identity", "expression")}
+    refs = {m: (k, report[m][f"thesis_at_{k}"], "thesis (BU-3DFE)")
+            for m, k in (("identity", 30), ("expression", 7))}
+    d = report["database"]
+    paths = [plot_compactness_references(
+        curves, refs, folder / "compactness.png",
+        f"compactness of {d['identities']} identities × {d['expressions']} expressions")]
+    panels = [Panel(f, triangles, title=lab) for f, lab in zip(faces, labels)]
+    paths.append(render_panels(panels, folder / "expressions.png",
+                               ncols=math.ceil(math.sqrt(len(panels))), panel_size=1.7,
+                               title=f"identity {person}: all {len(panels)} expressions"))
+    return paths
