@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from facespace.errors import FacespaceError
-from facespace.geometry.rigid import RigidTransform
+from facespace.geometry.curvature import curvature_descriptors
+from facespace.geometry.rigid import RigidTransform, similarity_from_points
 from facespace.landmarks import (
     LANDMARK_GRAPH_EDGES,
     LANDMARK_GRAPH_NODES,
@@ -16,6 +17,7 @@ from facespace.landmarks import (
     predict_sequence_landmarks,
     track_sequence_landmarks,
 )
+from facespace.synth import synthesize_population
 
 N_FRAMES = 5
 
@@ -150,6 +152,38 @@ def test_model_file_errors(tmp_path, small_db):
         LandmarkModel.train(small_db.subset([0], [0, 1]))
     with pytest.raises(FacespaceError, match="unknown landmark"):
         LandmarkModel.train(small_db, names=("nose_tip", "pinky"))
+
+
+def test_annotations_from_the_true_correspondence():
+    """On a drifted world the landmarks are trained where they truly are (as manual landmarks
+    are), not where the drifted registration put the landmark vertices."""
+    db = synthesize_population(4, 1, seed=5, drift_mm=2.0)
+    truth = LandmarkModel.train(db, pdm_vertex_spacing=0)
+    reg = LandmarkModel.train(db, annotations="registered", pdm_vertex_spacing=0)
+    auto = LandmarkModel.train(db, annotations="truth", pdm_vertex_spacing=0)
+    np.testing.assert_allclose(truth.edge_mean, auto.edge_mean)     # auto = truth here
+    idx = db.template.landmark_indices(truth.names)
+    # descriptors are measured where the landmarks truly are
+    faces = np.argwhere(db.present)
+    d_true = np.mean([curvature_descriptors(db.true_shapes[i, e], db.template.triangles,
+                                            truth.smoothing_mm)[idx] for i, e in faces], 0)
+    np.testing.assert_allclose(truth.descriptor_mean, d_true, atol=1e-9)
+    # the mean landmarks: the true landmarks of each face brought into the model's frame by
+    # the rigid fit of its registered rigid part, averaged (what the drift-free labels give)
+    rigid = truth.alignment_vertices
+    mean_true = np.mean([similarity_from_points(db.shapes[i, e][rigid], truth.mean_face[rigid],
+                                                scale=False).apply(db.true_shapes[i, e][idx])
+                         for i, e in faces], 0)
+    err = {name: float(np.linalg.norm(m.mean_landmarks - mean_true, axis=1).mean())
+           for name, m in (("truth", truth), ("registered", reg))}
+    assert err["truth"] < 0.01 and err["registered"] > 0.2, err     # measured 0.0009, 0.52
+    drift = np.linalg.norm(db.shapes - db.true_shapes, axis=-1)[..., idx].mean()
+    assert drift > 0.5                                     # the drift is there to be removed
+    with pytest.raises(FacespaceError, match="true correspondence"):
+        LandmarkModel.train(synthesize_population(3, 1, seed=5, drift_mm=0),
+                            annotations="truth")
+    with pytest.raises(FacespaceError, match="annotations must be"):
+        LandmarkModel.train(db, annotations="manual")
 
 
 # -- prediction ----------------------------------------------------------------------------------

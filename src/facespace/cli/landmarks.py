@@ -52,6 +52,10 @@ def add_parser(sub) -> None:
                    help="radius of the curvature descriptors' smoothing, mm (default 3)")
     t.add_argument("--temporal-min", type=float, default=1.0,
                    help="smallest frame-to-frame landmark motion sd, mm (default 1)")
+    t.add_argument("--annotations", choices=("auto", "registered", "truth"), default="auto",
+                   help="where the training landmarks are: at the registered shapes' landmark "
+                        "vertices, or at the stored true correspondence (as manual landmarks "
+                        "are); auto: truth when the database stores one (default auto)")
     s = p.add_argument_group("prediction options")
     s.add_argument("--radius", type=float, default=4.0,
                    help="label sphere around the previous frame's landmark, mm (default 4)")
@@ -90,6 +94,7 @@ def run_train(a: argparse.Namespace, db_path: str) -> int:
     with progress_bar() as update:
         model = train_landmark_model(db_path, smoothing_mm=a.smoothing,
                                      temporal_min_mm=a.temporal_min,
+                                     annotations=a.annotations,
                                      progress=simple(update, "curvature descriptors"))
     model.save(a.out)
     console.print(f"wrote {a.out}: {model.n_landmarks} landmarks, {len(model.edges)} edges, "

@@ -1,6 +1,8 @@
 """The learned landmark MRF of thesis §4.1.1: node, edge and temporal Gaussians and a mean face.
 
-Training (:meth:`LandmarkModel.train`) uses registered faces in template topology:
+Training (:meth:`LandmarkModel.train`) uses registered faces in template topology, with the
+landmarks where they were annotated (``annotations``: the registered landmark vertices, or the
+database's true correspondence, as manual landmarks on real scans are):
 
 1. all present shapes are rigidly aligned by generalised Procrustes on the rigid part of the
    face (forehead, eyes, nose), which defines the model's canonical frame; the **mean face** is
@@ -253,6 +255,7 @@ class LandmarkModel:
               edge_floor_mm: float = 1.5, temporal_fraction: float = 0.1,
               temporal_min_mm: float = 1.0, procrustes_iterations: int = 3,
               pdm_vertex_spacing: int = 3, pdm_components: int = 60,
+              annotations: str = "auto",
               progress: Callable[[int, int], None] | None = None) -> "LandmarkModel":
         """Learn the landmark graph's potentials from a registered database (thesis §4.1.1).
 
@@ -285,7 +288,14 @@ class LandmarkModel:
         pdm_components : int
             Most principal components kept in the PDM (those with a standard deviation above
             0.05 mm, at most ``S − 1``).
-
+        annotations : {'auto', 'registered', 'truth'}
+            Where the training landmarks are. ``registered``: at the landmark vertices of the
+            registered shapes (their drift included). ``truth``: at the database's true
+            correspondence (``FaceDatabase.true_shapes``), as manually annotated landmarks on
+            real scans are (thesis §4.1.1 trains on BU-3DFE's manual landmarks); the curvature
+            descriptors are then measured there, the rigid alignment and the PDM's other
+            vertices stay those of the registration. ``auto``: ``truth`` when the database
+            stores a true correspondence (a synthetic world with drift), else ``registered``.
         progress : callable(done, total), optional
 
         Returns
@@ -311,8 +321,19 @@ class LandmarkModel:
         if len(present) < 3:
             raise FacespaceError(f"training a landmark model needs at least 3 faces, the "
                                  f"database has {len(present)}")
+        if annotations not in ("auto", "registered", "truth"):
+            raise FacespaceError(f"annotations must be 'auto', 'registered' or 'truth', got "
+                                 f"{annotations!r}")
+        has_truth = "gt_shapes" in db.ground_truth
+        if annotations == "truth" and not has_truth:
+            raise FacespaceError("annotations='truth' needs a database with a stored true "
+                                 "correspondence (gt_shapes)")
         shapes = np.asarray(db.shapes[db.present], dtype=np.float64)        # (S, n, 3)
         lm_idx = tpl.landmark_indices(names)
+        # the faces the landmarks are read from (and their descriptors measured on)
+        annotated = (np.asarray(db.true_shapes[db.present], dtype=np.float64)
+                     if annotations == "truth" or (annotations == "auto" and has_truth)
+                     else shapes)
         rigid = np.zeros(tpl.n_vertices, bool)
         for r in _RIGID_REGIONS:
             if r in tpl.region_names:
@@ -326,12 +347,13 @@ class LandmarkModel:
             for s in range(len(shapes)):
                 t = similarity_from_points(shapes[s][rigid], ref[rigid], scale=False)
                 aligned[s] = t.apply(shapes[s])
+                aligned[s, lm_idx] = t.apply(annotated[s, lm_idx])
             ref = aligned.mean(0)
         mean_face = ref
         # 2. node Gaussians over curvature descriptors
         desc = np.empty((len(shapes), len(names), 3))
         for s in range(len(shapes)):
-            desc[s] = curvature_descriptors(shapes[s], tpl.triangles, smoothing_mm)[lm_idx]
+            desc[s] = curvature_descriptors(annotated[s], tpl.triangles, smoothing_mm)[lm_idx]
             if progress:
                 progress(s + 1, len(shapes))
         floor = np.diag(np.asarray(descriptor_floor, float) ** 2)
