@@ -4,14 +4,19 @@
 Test data: ``--sequences`` (default 30) simulated ``di3d`` sequences of *unseen* identities
 (population seed 777; the shipped default 30 × 7 model is trained on seed 2016), the six
 expressions in turn, ``--frames`` frames each (default 60), seeds fixed. The landmark model is
-trained on the default model's training population. Reported:
+trained on the default model's training population, its landmarks at the true correspondence
+(``annotations="auto"``, as manual landmarks are). Reported:
 
 * timing of one 100-frame sequence (registration, one core; landmark tracking);
 * over all sequences, with predicted landmarks: median vertex error to ground truth and
-  fraction below 1 mm, the fraction of sequences registered successfully (median vertex error
-  ≤ 1.5 mm), consecutive-frame movement (fraction below 1 mm, Fig. 4.11), landmark error and
-  success rate (all landmarks within 5 mm), for the defaults (w_T = 1000), facespace's method at
-  the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
+  fraction below 1 mm, the fraction of sequences registered successfully (issue #11: median
+  vertex error ≤ 1.5 × the median of the sequence's per-frame vertex oracle, the least-squares
+  projection of each true frame onto the model; the old absolute rule, ≤ 1.5 mm, beside it),
+  consecutive-frame movement (fraction below 1 mm, Fig. 4.11), for the defaults, facespace's
+  method at the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
+* landmark errors per landmark and the success rate per frame: all 18 landmarks within 5 mm,
+  and all landmarks the scanner saw within 5 mm (a landmark in a hole has no data to be found
+  on; the occluded ones are listed per frame by the scanner);
 * success counts of the four variants of Table 4.3 (on the first ``--variant-sequences``);
 * consecutive-frame movement of per-frame template fitting (NICP) on a subsequence;
 * expression recognition at the apex for {anger, happiness, surprise} and
@@ -34,6 +39,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.fitting.registration import sequence_options  # noqa: E402
 from facespace.fitting.sequence import SequenceFrame, register_sequence  # noqa: E402
 from facespace.models import load_model  # noqa: E402
@@ -43,6 +49,7 @@ from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 from _cache import cached  # noqa: E402
 
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
+ORACLE_FACTOR = 1.5       # registered: median vertex error ≤ 1.5 × the per-frame oracle's
 
 
 def frames_of(seq, lms):
@@ -61,9 +68,15 @@ _JOB = None
 
 
 def _register(job):
-    """Worker: one registration (forked; reads the sequences from the parent's globals)."""
+    """Worker: one registration, or the oracle of a sequence (``setting`` "oracle": the median
+    vertex error of its per-frame vertex oracles); forked, reads the sequences from the
+    parent's globals."""
     k, setting, variant = job
     model, seqs, predicted, frames_of = _JOB
+    if setting == "oracle":
+        truths = np.stack([f.ground_truth for f in seqs[k].scans])
+        proj = oracle_projections(model, truths)[0]
+        return float(np.median(np.linalg.norm(proj - truths, axis=2)))
     r = register_sequence(model, frames_of(seqs[k], predicted[k]),
                           options_for(model, setting, variant))
     err, move = errors(r, seqs[k])
@@ -85,14 +98,21 @@ def options_for(model, setting: str, variant: str = "combined"):
     return sequence_options(model, preset, variant=variant, **over)
 
 
-def landmark_score(pred, seq):
-    errs, ok = [], []
+def landmark_score(pred, seq, per: dict | None = None):
+    """Median landmark error (mm), the fraction of frames with all landmarks within 5 mm and
+    with all seen landmarks within 5 mm; ``per`` collects (error, seen) per landmark."""
+    errs, ok, ok_seen = [], [], []
     for p, s in zip(pred, seq.scans):
-        e = [np.linalg.norm(p[k] - v) if k in p else np.inf for k, v in s.true_landmarks.items()
-             if not k.startswith("mp68_")]
-        errs += [x for x in e if np.isfinite(x)]
-        ok.append(max(e) <= 5.0)
-    return float(np.median(errs)), float(np.mean(ok))
+        e = {k: np.linalg.norm(p[k] - v) if k in p else np.inf
+             for k, v in s.true_landmarks.items() if not k.startswith("mp68_")}
+        seen = {k: k not in s.occluded_landmarks for k in e}
+        errs += [x for x in e.values() if np.isfinite(x)]
+        ok.append(max(e.values()) <= 5.0)
+        ok_seen.append(all(x <= 5.0 for k, x in e.items() if seen[k]))
+        if per is not None:
+            for k, x in e.items():
+                per.setdefault(k, []).append((x, seen[k]))
+    return float(np.median(errs)), float(np.mean(ok)), float(np.mean(ok_seen))
 
 
 def main() -> None:
@@ -127,24 +147,32 @@ def main() -> None:
         predicted.append(predict_sequence_landmarks([(s.vertices, s.triangles)
                                                      for s in seq.scans], lmk))
         lm_times.append(time.perf_counter() - t)
-    lm_scores = [landmark_score(p, s) for p, s in zip(predicted, seqs)]
+    per_landmark = {}
+    lm_scores = [landmark_score(p, s, per_landmark) for p, s in zip(predicted, seqs)]
     print("landmarks", np.median([x[0] for x in lm_scores]), np.mean([x[1] for x in lm_scores]),
           flush=True)
 
 
     global _JOB
     _JOB = (model, seqs, predicted, frames_of)
-    jobs = [(k, name, "combined") for name in SETTINGS for k in range(len(seqs))]
+    jobs = [(k, "oracle", "") for k in range(len(seqs))]
+    jobs += [(k, name, "combined") for name in SETTINGS for k in range(len(seqs))]
     jobs += [(k, "default", v) for v in ("base", "base-multires", "base-lmks")
              for k in range(min(a.variant_sequences, len(seqs)))]
     t = time.perf_counter()
     with ProcessPoolExecutor(a.processes, mp_context=get_context("fork")) as ex:
         results = dict(zip(jobs, ex.map(_register, jobs)))
     print(f"registrations done ({time.perf_counter() - t:.0f} s)", flush=True)
+    oracle = [results[(k, "oracle", "")] for k in range(len(seqs))]
+
+    def registered(r, k):
+        return r["median"] <= ORACLE_FACTOR * oracle[k]
+
     rows = {}
     for name in SETTINGS:
         rs = [results[(k, name, "combined")] for k in range(len(seqs))]
         rows[name] = (np.median([r["median"] for r in rs]), np.mean([r["f1"] for r in rs]),
+                      np.mean([registered(r, k) for k, r in enumerate(rs)]),
                       np.mean([r["median"] <= 1.5 for r in rs]), np.mean([r["move"] for r in rs]),
                       np.median([r["seconds"] for r in rs]))
         print(name, rows[name], flush=True)
@@ -153,7 +181,7 @@ def main() -> None:
     regs_light = [results[(k, "default", "combined")]["reg"] for k in range(len(seqs))]
     variants = {}
     for v in ("base", "base-multires", "base-lmks", "combined"):
-        ok = [results[(k, "default", v)]["median"] <= 1.5
+        ok = [registered(results[(k, "default", v)], k)
               for k in range(min(a.variant_sequences, len(seqs)))]
         variants[v] = (int(np.sum(ok)), len(ok))
 
@@ -212,13 +240,25 @@ def main() -> None:
     print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |")
     print(f"\n100-frame sequence: vertex error median {np.median(err100):.3f} mm, consecutive "
           f"movement < 1 mm {100 * (move100 < 1).mean():.1f} %\n")
-    print("| setting | median vertex error mm | fraction < 1 mm | registered (≤ 1.5 mm) | "
-          "movement < 1 mm | median s |\n|---|---:|---:|---:|---:|---:|")
+    print(f"per-frame vertex oracle: median over sequences {np.median(oracle):.3f} mm "
+          f"(range {min(oracle):.3f}–{max(oracle):.3f})\n")
+    print("| setting | median vertex error mm | fraction < 1 mm | registered (≤ 1.5 × oracle) | "
+          "registered (≤ 1.5 mm) | movement < 1 mm | median s |\n|---|---:|---:|---:|---:|---:|---:|")
     for name, r in rows.items():
         print(f"| {name} | {r[0]:.3f} | {100 * r[1]:.1f} % | {100 * r[2]:.0f} % | "
-              f"{100 * r[3]:.1f} % | {r[4]:.1f} |")
+              f"{100 * r[3]:.0f} % | {100 * r[4]:.1f} % | {r[5]:.1f} |")
     print(f"\nlandmarks: median error {np.median([x[0] for x in lm_scores]):.2f} mm, success "
-          f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames")
+          f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames, "
+          f"(all seen landmarks within 5 mm) {100 * np.mean([x[2] for x in lm_scores]):.1f} %\n")
+    print("| landmark | median mm | p90 mm | within 5 mm | seen | within 5 mm where seen |\n"
+          "|---|---:|---:|---:|---:|---:|")
+    for k, v in per_landmark.items():
+        e = np.array([x for x, _ in v])
+        seen = np.array([y for _, y in v])
+        fin = e[np.isfinite(e)]
+        print(f"| {k} | {np.median(fin):.2f} | {np.percentile(fin, 90):.2f} | "
+              f"{100 * np.mean(e <= 5):.1f} % | {100 * seen.mean():.1f} % | "
+              f"{100 * np.mean(e[seen] <= 5):.1f} % |")
     print(f"\nper-frame template fitting (NICP), {len(sub)} frames: movement < 1 mm "
           f"{100 * (nicp_move < 1).mean():.1f} % (ours {100 * (ours_move < 1).mean():.1f} %)")
     print("\n| variant (Table 4.3) | registered |\n|---|---:|")

@@ -9,7 +9,9 @@ default 30 × 7 model, errors against the ground truth in template topology.
 * ``static``: ``--scans`` 3dmd scans (unseen people, training expressions), a grid over the
   landmark weight after the first iteration and the tangential pull (``None`` = the author's
   projected-target term), and over the coefficient box ``c`` (thesis: ±1σ) with a Gaussian
-  (Mahalanobis) prior of weight ``p`` (issue #11 §5); the thesis preset as a row. Ranked by the median over scans of the
+  (Mahalanobis) prior of weight ``p`` (issue #11 §5), the weight of the scan-to-model half of
+  a symmetric data term, and the same scans with the 68 Multi-PIE landmarks as well; the thesis
+  preset as a row. Ranked by the median over scans of the
   per-scan median vertex error.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T. Ranked by
@@ -26,6 +28,8 @@ import itertools
 import os
 import platform
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -62,11 +66,25 @@ def static(scans: int) -> None:
         (f"box {c:g}, Mahalanobis prior {p:g}", {"box_identity": c, "box_expression": c,
                                                   "prior_identity": p, "prior_expression": p})
         for c, p in itertools.product((1.0, 2.0, 3.0), (0.0, 0.01, 0.1, 1.0))
-        if (c, p) != (1.0, 0.0)]
+        if (c, p) != (1.0, 0.0)] + [
+        (f"scan-to-model weight {w:g}", {"scan_to_model_weight": w}) for w in (0.3, 1.0, 3.0)]
+    # the same scans with the 68 Multi-PIE landmarks as well as the named ones (an input
+    # choice, not a fit setting: the fit uses every landmark it is given)
+    data68 = [cached(f"val_scan68_{SEED}_{k}.pkl",
+                     lambda i=i, e=e, k=k: fs.simulate_scan(db, i, e, preset="3dmd", seed=900 + k,
+                                                            landmark_set="all"))
+              for k, (i, e) in enumerate(picks)]
+    grid += [("default, 68 + named landmarks", {"_data": data68}),
+             ("scan-to-model weight 1, 68 + named landmarks",
+              {"_data": data68, "scan_to_model_weight": 1.0})]
     rows = []
     for name, opts in grid:
         errs, secs = [], []
-        for s in data:
+        scans_of = data
+        if isinstance(opts, dict) and "_data" in opts:
+            opts = dict(opts)
+            scans_of = opts.pop("_data")
+        for s in scans_of:
             if opts == "thesis":
                 r = fs.fit(model, s, preset="thesis")
             else:
@@ -81,7 +99,30 @@ def static(scans: int) -> None:
         print(f"| {name} | {e:.3f} | {sec:.2f} |")
 
 
-def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
+_JOB = None
+
+
+def _sequence_job(job):
+    """Worker (forked, data from the parent's globals): for ``(k, None)`` the median vertex
+    error of sequence k's per-frame vertex oracle (issue #11: registered = median vertex error
+    within 1.5 × the oracle's); for ``(k, w_T)`` its registration's median vertex error,
+    fraction of consecutive movements < 1 mm and seconds."""
+    k, wt = job
+    model, seqs, predicted = _JOB
+    s, lm = seqs[k], predicted[k]
+    truths = np.stack([f.ground_truth for f in s.scans])
+    if wt is None:
+        proj = oracle_projections(model, truths)[0]
+        return float(np.median(np.linalg.norm(proj - truths, axis=2)))
+    fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
+          for j, (f, p) in enumerate(zip(s.scans, lm))]
+    reg = fs.register_sequence(model, fr, temporal_weight=wt)
+    err = np.linalg.norm(reg.vertices - truths, axis=2)
+    mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
+    return float(np.median(err)), float((mv < 1).mean()), reg.seconds
+
+
+def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2) -> None:
     model = fs.default_model()
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
@@ -97,29 +138,20 @@ def sequence(count: int, frames: int, weights: tuple[float, ...]) -> None:
                         lambda s=s: predict_sequence_landmarks(
                             [(f.vertices, f.triangles) for f in s.scans], lmk))
                  for k, s in enumerate(seqs)]
-    # the per-frame vertex oracle of each sequence (issue #11: registered = median vertex error
-    # within 1.5 x the oracle's)
-    oracles = []
-    for s in seqs:
-        truths = np.stack([f.ground_truth for f in s.scans])
-        proj = oracle_projections(model, truths)[0]
-        oracles.append(float(np.median(np.linalg.norm(proj - truths, axis=2))))
+    global _JOB
+    _JOB = (model, seqs, predicted)
+    jobs = [(k, None) for k in range(len(seqs))] + [(k, wt) for wt in weights
+                                                    for k in range(len(seqs))]
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        res = dict(zip(jobs, ex.map(_sequence_job, jobs)))
+    oracles = [res[(k, None)] for k in range(len(seqs))]
     rows = []
     for wt in weights:
-        med, ok, move, secs = [], [], [], []
-        for s, lm, orc in zip(seqs, predicted, oracles):
-            fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
-                  for j, (f, p) in enumerate(zip(s.scans, lm))]
-            reg = fs.register_sequence(model, fr, temporal_weight=wt)
-            err = np.array([np.linalg.norm(v - f.ground_truth, axis=1)
-                            for v, f in zip(reg.vertices, s.scans)])
-            mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
-            med.append(float(np.median(err)))
-            ok.append(med[-1] <= 1.5 * orc)
-            move.append(float((mv < 1).mean()))
-            secs.append(reg.seconds)
-        rows.append((-np.mean(ok), float(np.median(med)), wt, float(np.mean(move)),
-                     float(np.median(secs))))
+        out = [res[(k, wt)] for k in range(len(seqs))]
+        med = [o[0] for o in out]
+        ok = [m <= 1.5 * orc for m, orc in zip(med, oracles)]
+        rows.append((-np.mean(ok), float(np.median(med)), wt,
+                     float(np.mean([o[1] for o in out])), float(np.median([o[2] for o in out]))))
         print(f"  w_T {wt:g}: registered {100 * np.mean(ok):.0f} %, median {np.median(med):.3f} mm",
               flush=True)
     print(f"\nSequence registration, validation ({count} sequences × {frames} frames, seed "
@@ -137,12 +169,13 @@ def main() -> None:
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
+    ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
         static(a.scans)
     if a.what in ("sequence", "all"):
-        sequence(a.sequences, a.frames, tuple(a.weights))
+        sequence(a.sequences, a.frames, tuple(a.weights), a.processes)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 

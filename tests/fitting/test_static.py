@@ -15,7 +15,15 @@ from facespace.fitting.energies import (
 )
 from facespace.fitting.evaluation import oracle_projection, surface_errors, vertex_errors
 from facespace.fitting.optimize import minimize_lbfgsb
-from facespace.fitting.static import FitOptions, fit_multilinear_to_scan, gauss_newton_scale
+from facespace.fitting.correspondences import ScanSurface
+from facespace.fitting.static import (
+    FitOptions,
+    fit_multilinear_to_scan,
+    gauss_newton_scale,
+    scan_sample,
+    scan_to_model_term,
+)
+from facespace.geometry.mesh import vertex_normals
 from facespace.geometry.rigid import RigidTransform
 from facespace.models import MultilinearModel, load_model
 from facespace.synth import synthesize_population
@@ -324,3 +332,42 @@ def test_fit_of_an_unseen_face_with_the_default_model():
     # surface 0.51 mm (the oracle's 0.57 mm); on the old drift-free world 0.91 and 0.35 mm
     assert np.median(vertex_errors(res.vertices, scan.ground_truth)) < 2.2
     assert np.median(surface_errors(res.vertices, scan.ground_truth, tri)) < 0.65
+
+
+def test_scan_to_model_term(small_db, model):
+    """The scan-to-model half of the symmetric data term: zero with zero gradient where the
+    scan is the model's face, positive once the face moves off it, and a fit with it on stays
+    near the oracle of a training face."""
+    tpl = model.template
+    x = np.concatenate([model.identity_mean, model.expression_mean])
+    face = model.reconstruct(x[:model.n_identity_components], x[model.n_identity_components:])
+    normals = vertex_normals(face, tpl.triangles)
+    surf = ScanSurface(face, tpl.triangles)
+    pick = scan_sample(surf, 2000)
+    assert len(pick) == 2000 and not surf.boundary[pick].any()
+    excluded = np.zeros(tpl.n_vertices, bool)
+    excluded[tpl.boundary_vertices] = True
+    allv = np.arange(tpl.n_vertices)
+    term = scan_to_model_term(BilinearQuadraticTerm.point_plane, model, face, normals, allv,
+                              surf.vertices[pick], surf.normals[pick], excluded, 10.0, 45.0, 1.0)
+    val, grad = term.value_and_grad(x)
+    assert val < 1e-12 and np.abs(grad).max() < 1e-9
+    moved = x.copy()
+    moved[0] += 0.5 * model.identity_coefficients[:, 0].std()
+    assert term.value_and_grad(moved)[0] > 1e-3
+    # everything gated away: no term
+    assert scan_to_model_term(BilinearQuadraticTerm.point_plane, model, face, normals, allv,
+                              surf.vertices[pick] + 500.0, surf.normals[pick], excluded, 10.0,
+                              45.0, 1.0) is None
+    db = small_db
+    i, j = 3, db.expression_index("happiness_1")
+    gt = db.ground_truth
+    scan = simulate_scan(db.shapes[i, j], gt["identity_coefficients"][i],
+                         gt["expression_weights"][i, j], preset="3dmd", seed=11)
+    res = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, scan.landmarks,
+                                  FitOptions(scan_to_model_weight=1.0))
+    oracle, _ = oracle_projection(model, scan.ground_truth)
+    fit_vertex = np.median(vertex_errors(res.vertices, scan.ground_truth))
+    assert fit_vertex <= 1.8 * np.median(vertex_errors(oracle, scan.ground_truth))
+    with pytest.raises(FacespaceError):
+        FitOptions(scan_to_model_weight=-1.0)

@@ -26,7 +26,10 @@ point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1;
 the author's projected-target form). The coefficients live in a ±2σ box (thesis ±1σ) with a
 weak Gaussian (Mahalanobis) prior of weight 0.1 per mode (thesis: the box only). All chosen on
 validation people of the calibrated world (``benchmarks/validate_defaults.py static``, issue
-#11; on the old world 0.05 / 0.03 with the thesis's box and no prior). Multi-resolution: 4 iterations on about 10 %
+#11; on the old world 0.05 / 0.03 with the thesis's box and no prior). A symmetric data term is
+one option away: ``scan_to_model_weight`` adds the scan-to-model half
+(:func:`scan_to_model_term`; each of a fixed subset of scan points pulls its nearest model
+vertex onto its tangent plane), off by default. Multi-resolution: 4 iterations on about 10 %
 of the template vertices, then 3 on all.
 """
 from __future__ import annotations
@@ -36,6 +39,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .._threads import single_threaded
 from ..errors import FacespaceError, check_numbers
@@ -99,13 +103,16 @@ class FitOptions:
     tangential_weight: float | None = 0.1    # facespace (None: the author's point-to-point)
     prior_identity: float = 0.1           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.1
+    scan_to_model_weight: float = 0.0     # facespace: symmetric data term (thesis: model -> scan)
+    scan_to_model_points: int = 4000      # scan points of that term (a fixed random subset)
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=(  # options check themselves when built
             "box_identity", "box_expression", "coarse_iterations", "fine_iterations",
             "landmark_weight", "landmark_iterations", "landmark_weight_later",
-            "rigid_from_iteration", "tangential_weight", "prior_identity", "prior_expression"),
-        positive=(
+            "rigid_from_iteration", "tangential_weight", "prior_identity", "prior_expression",
+            "scan_to_model_weight"),
+        positive=("scan_to_model_points",
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
             "pgtol", "coarse_pgtol"))
         if self.coarse_iterations + self.fine_iterations < 1:
@@ -155,6 +162,62 @@ def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals
     a = np.hstack([np.cross(points, model_normals), model_normals])
     sol = np.linalg.lstsq(a, -r, rcond=None)[0]
     return RigidTransform(rotation_matrix(sol[:3]), sol[3:])
+
+
+def scan_sample(surface: ScanSurface, count: int, seed: int = 0) -> np.ndarray:
+    """Indices of at most ``count`` scan points off the scan's boundary (a fixed random subset,
+    sorted): the points of the scan-to-model term."""
+    inner = np.flatnonzero(~surface.boundary)
+    if len(inner) > count:
+        inner = np.sort(np.random.default_rng(seed).choice(inner, count, replace=False))
+    return inner
+
+
+def scan_to_model_term(term, model: MultilinearModel, face: np.ndarray, normals: np.ndarray,
+                       vertices: np.ndarray, points: np.ndarray, point_normals: np.ndarray,
+                       excluded: np.ndarray, max_distance_mm: float, max_angle_deg: float,
+                       weight: float):
+    """The scan-to-model half of a symmetric data term: each scan point pulls the model
+    vertex nearest to it onto its tangent plane, ``(1/k) Σ_j ((f_v(j) − q_j)·n_j)²``.
+
+    The model-to-scan term alone lets the fit leave scan regions uncovered (a face that is
+    too narrow or slid sideways has nothing pulling it back); this is the reverse direction of
+    the usual symmetric ICP distance (e.g. Chen & Medioni 1992 use one direction; the
+    symmetric form is the standard scan-to-mesh plus mesh-to-scan error of face-model
+    fitting). Point-to-plane only: the nearest *vertex* is a point of the model's sampling,
+    so a pull along the plane would pull the sampling towards the scan's.
+
+    Parameters
+    ----------
+    term : BilinearQuadraticTerm.point_plane or JointPoseQuadraticTerm
+        The term type of the iteration (with the joint pose the scan points move with it).
+    model : MultilinearModel
+    face, normals : ndarray, shape (n, 3)
+        The current fit and its vertex normals (exact at ``vertices``), model frame, mm.
+    vertices : ndarray of int, shape (k,)
+        The model vertices of this resolution.
+    points, point_normals : ndarray, shape (s, 3)
+        Scan points and their unit normals in the model frame, mm.
+    excluded : ndarray of bool, shape (n,)
+        Model vertices that take no scan point (the template's boundary: scan points beyond
+        the model's region map there).
+    max_distance_mm, max_angle_deg : float
+        Gates of a pair.
+    weight : float
+
+    Returns
+    -------
+    The term, or None when fewer than 10 pairs pass the gates.
+    """
+    d, j = cKDTree(face[vertices]).query(points)
+    v = vertices[j]
+    ok = ((d <= max_distance_mm) & ~excluded[v]
+          & ((normals[v] * point_normals).sum(1) >= np.cos(np.radians(max_angle_deg))))
+    if ok.sum() < 10:
+        return None
+    rows = MultilinearRows.of_model(model, v[ok])
+    return term(rows, np.ones(int(ok.sum()), bool), points[ok], point_normals[ok], None, 0.0,
+                weight, "scan_to_model")
 
 
 def align_to_reference(reference: np.ndarray, template, surface: ScanSurface,
@@ -290,6 +353,10 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         np.r_[np.full(m2, opt.prior_identity * d2),
               np.full(model.n_expression_components, opt.prior_expression * d3)])
     step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]   # pose step per iteration
+    s2m = (scan_sample(surface, opt.scan_to_model_points) if opt.scan_to_model_weight > 0
+           else None)
+    model_boundary = np.zeros(tpl.n_vertices, bool)
+    model_boundary[tpl.boundary_vertices] = True
     for it, (rows, triangles) in enumerate(schedule):
         subset = rows.vertices
         face = model.reconstruct(x[:m2], x[m2:])
@@ -326,6 +393,14 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         if lm_rows is not None and w_l > 0:
             terms.append(term(lm_rows, np.ones(len(lm_idx), bool), pose.apply(lm_scan), None,
                               None, 1.0, w_l, "landmarks"))
+        if s2m is not None and opt.tangential_weight is not None:
+            t2 = scan_to_model_term(term, model, face, normals, subset,
+                                    pose.apply(surface.vertices[s2m]),
+                                    pose.apply_vectors(surface.normals[s2m]), model_boundary,
+                                    opt.max_distance_mm, opt.max_angle_deg,
+                                    opt.scan_to_model_weight)
+            if t2 is not None:
+                terms.append(t2)
         terms.append(prior)
         # one merged quadratic form per iteration, solved in variables scaled by its
         # Gauss-Newton diagonal (unit curvatures: L-BFGS-B converges before its cap)
