@@ -9,9 +9,11 @@ of the ground truth onto the model after rigid alignment), their ratio and the f
 vertices below 1 mm (thesis: 56 % on motion data, 62 % for the global model on Bosphorus). Two
 fit settings: the thesis/author defaults (box c = 1) and a wider box (c = 3). Occlusion errors
 are measured on all vertices (the occluded regions included). Template fitting (non-rigid ICP)
-runs on the clean scans. Usage: ``python benchmarks/bench_fitting.py [--scans 20]
-[--clean-only | --only-nicp] [--no-nicp]``; ``--clean-only`` runs only the main row (clean
-3dmd, thesis defaults), ``--only-nicp`` only the template-fitting row.
+runs on the clean scans. Clean 3dmd scans are also fitted with the 68 Multi-PIE landmarks as
+well as the 18 named ones, and scans of the model's own training people (true surfaces) for
+issue #11's training-person target. Usage: ``python benchmarks/bench_fitting.py [--scans 20]
+[--clean-only | --only-nicp] [--no-nicp]``; ``--clean-only`` runs only the clean 3dmd rows
+with the defaults, ``--only-nicp`` only the template-fitting row.
 """
 from __future__ import annotations
 
@@ -37,6 +39,9 @@ from facespace.models import load_model
 from facespace.synth import synthesize_population
 from facespace.synth.scanner import simulate_scan
 
+sys.path.insert(0, os.path.dirname(__file__))
+from _cache import cached  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,27 +60,45 @@ def main() -> None:
     rng = np.random.default_rng(0)
     cases = [(i, int(rng.integers(1, db.n_expressions))) for i in range(a.scans)]
     gt = db.ground_truth
-    conditions = [("3dmd", None), ("3dmd", "hand-mouth"), ("3dmd", "hand-eye"),
-                  ("3dmd", "glasses"), ("3dmd", "hair"), ("kinect", None)]
+    # the default model's training people (seed 2016), scanned on their true surfaces
+    train_db = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
+    rng = np.random.default_rng(1)
+    train_cases = [(int(i), int(rng.integers(1, train_db.n_expressions)))
+                   for i in rng.choice(train_db.n_identities, a.scans, replace=False)]
+    # (scanner, occlusion, landmark set, people): "named" = the 18 named landmarks, "all" = the
+    # 68 Multi-PIE points as well (issue #11 §5); "test" = unseen people, "train" = the model's
+    conditions = [("3dmd", None, "named", "test"), ("3dmd", None, "all", "test"),
+                  ("3dmd", None, "named", "train"), ("3dmd", None, "all", "train"),
+                  ("3dmd", "hand-mouth", "named", "test"), ("3dmd", "hand-eye", "named", "test"),
+                  ("3dmd", "glasses", "named", "test"), ("3dmd", "hair", "named", "test"),
+                  ("kinect", None, "named", "test")]
     # "default": facespace's settings (chosen on validation scans, benchmarks/validate_defaults.py);
     # "thesis preset": the thesis's method and constants (fs.fit(..., preset="thesis"))
-    settings = [("default (c = 2, prior 0.1)", fit_options(model)),
+    settings = [("default (c = 2, prior 0.1, w_L later 0.3)", fit_options(model)),
                 ("wide box (c = 3)", fit_options(model, box_identity=3.0, box_expression=3.0)),
                 ("thesis preset (c = 1)", fit_options(model, "thesis"))]
     if a.clean_only:
-        conditions, settings = conditions[:1], settings[:1]
+        conditions = conditions[:4]
     rows = []
     oracle_cache = {}
-    for preset, occ in ([] if a.only_nicp else conditions):
-        scans = [simulate_scan(db.true_shapes[i, j], gt["identity_coefficients"][i],
-                               gt["expression_weights"][i, j], preset=preset, occlusion=occ,
-                               seed=100 + k) for k, (i, j) in enumerate(cases)]
+    for preset, occ, lset, people in ([] if a.only_nicp else conditions):
+        pdb, pcases = (db, cases) if people == "test" else (train_db, train_cases)
+        pgt = pdb.ground_truth
+        scans = [simulate_scan(pdb.true_shapes[i, j], pgt["identity_coefficients"][i],
+                               pgt["expression_weights"][i, j], preset=preset, occlusion=occ,
+                               seed=100 + k, landmark_set=lset)
+                 for k, (i, j) in enumerate(pcases)]
         for k, s in enumerate(scans):
-            if k not in oracle_cache:
+            if (people, k) not in oracle_cache:
                 o, _ = oracle_projection(model, s.ground_truth)
-                oracle_cache[k] = (float(np.median(vertex_errors(o, s.ground_truth))),
-                                   float(np.median(surface_errors(o, s.ground_truth, tri))))
-        for sname, opt in settings:
+                oracle_cache[(people, k)] = (
+                    float(np.median(vertex_errors(o, s.ground_truth))),
+                    float(np.median(surface_errors(o, s.ground_truth, tri))))
+        label = (f"{preset}" + (f" + {occ}" if occ else "")
+                 + (", 68 + named landmarks" if lset == "all" else "")
+                 + (", training people" if people == "train" else ""))
+        for sname, opt in (settings[:1] if (a.clean_only or lset == "all"
+                                            or people == "train") else settings):
             t, v, f1, sf = [], [], [], []
             for s in scans:
                 r = fit_multilinear_to_scan(model, s.vertices, s.triangles, s.landmarks, opt)
@@ -84,9 +107,9 @@ def main() -> None:
                 v.append(np.median(e))
                 f1.append((e < 1).mean())
                 sf.append(np.median(surface_errors(r.vertices, s.ground_truth, tri)))
-            orc = np.median([oracle_cache[k][0] for k in range(len(scans))])
-            orc_s = np.median([oracle_cache[k][1] for k in range(len(scans))])
-            rows.append((f"{preset}" + (f" + {occ}" if occ else ""), sname, np.median(t),
+            orc = np.median([oracle_cache[(people, k)][0] for k in range(len(scans))])
+            orc_s = np.median([oracle_cache[(people, k)][1] for k in range(len(scans))])
+            rows.append((label, sname, np.median(t),
                          np.median(v), orc, np.median(v) / orc, np.mean(f1), np.median(sf),
                          orc_s, np.median(sf) / orc_s))
             print(rows[-1], flush=True)
@@ -101,7 +124,8 @@ def main() -> None:
         v2, f2 = trimesh.remesh.subdivide(v2, f2)
         r = fit_multilinear_to_scan(model, v2, f2, s.true_landmarks,
                                     FitOptions(reject_boundary=False))
-        floor.append(np.median(vertex_errors(r.vertices, s.ground_truth)) / oracle_cache[k][0])
+        floor.append(np.median(vertex_errors(r.vertices, s.ground_truth))
+                     / oracle_cache[("test", k)][0])
     nicp = None
     if a.only_nicp or not (a.no_nicp or a.clean_only):
         t, v, sf = [], [], []

@@ -61,7 +61,7 @@ def static(scans: int) -> None:
     grid = [("default", {})] + [("thesis preset", "thesis")] + [
         (f"w_L later {wl:g}, tangential {tw}", {"landmark_weight_later": wl,
                                                "tangential_weight": tw})
-        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15, 0.3),
+        for wl, tw in itertools.product((0.0, 0.02, 0.05, 0.15, 0.3, 0.6, 1.2),
                                         (None, 0.01, 0.03, 0.1, 0.3))] + [
         (f"box {c:g}, Mahalanobis prior {p:g}", {"box_identity": c, "box_expression": c,
                                                   "prior_identity": p, "prior_expression": p})
@@ -76,7 +76,10 @@ def static(scans: int) -> None:
               for k, (i, e) in enumerate(picks)]
     grid += [("default, 68 + named landmarks", {"_data": data68}),
              ("scan-to-model weight 1, 68 + named landmarks",
-              {"_data": data68, "scan_to_model_weight": 1.0})]
+              {"_data": data68, "scan_to_model_weight": 1.0})] + [
+        (f"w_L later {wl:g}, 68 + named landmarks", {"_data": data68,
+                                                     "landmark_weight_later": wl})
+        for wl in (0.05, 0.3, 0.6, 1.2)]
     rows = []
     for name, opts in grid:
         errs, secs = [], []

@@ -12,6 +12,7 @@ from ..errors import FacespaceError
 from ..evaluation.fits import evaluate_fit
 from ..fitting.align import align
 from ..fitting.engine import fit
+from ..fitting.static import FitOptions
 from ..geometry.rigid import similarity_from_points
 from ..io import read_mesh, write_mesh
 from ..models import load_model
@@ -25,6 +26,7 @@ STATIC_FLAGS = {"box_identity": "box_identity", "box_expression": "box_expressio
                 "landmark_weight_later": "landmark_weight_later",
                 "tangential_weight": "tangential_weight", "prior_identity": "prior_identity",
                 "prior_expression": "prior_expression",
+                "scan_to_model_weight": "scan_to_model_weight",
                 "coarse_iterations": "coarse_iterations",
                 "fine_iterations": "fine_iterations", "max_distance": "max_distance_mm",
                 "max_angle": "max_angle_deg"}
@@ -67,21 +69,30 @@ def add_parser(sub) -> None:
     f.add_argument("--out", required=True, help="fitted mesh (template topology)")
     f.add_argument("--json", help="report: coefficients, pose, iterations, seconds, distances")
     add_preset_option(f)
-    f.add_argument("--box-identity", type=float, help="c2 (default 1)")
-    f.add_argument("--box-expression", type=float, help="c3 (default 1)")
+    d = FitOptions()
+    f.add_argument("--box-identity", type=float,
+                   help=f"c2 (default {d.box_identity:g}; thesis 1)")
+    f.add_argument("--box-expression", type=float,
+                   help=f"c3 (default {d.box_expression:g}; thesis 1)")
     f.add_argument("--landmark-weight", type=float,
                    help="w_L in the first iteration (default 2, as the author's tool)")
     f.add_argument("--landmark-weight-later", type=float,
-                   help="w_L in later iterations (default 0.05; thesis 0)")
+                   help=f"w_L in later iterations (default {d.landmark_weight_later:g}; "
+                        "thesis 0)")
     f.add_argument("--tangential-weight", type=float,
                    help="pull towards the projected targets beside point-to-plane (default "
-                   "0.03)")
+                        f"{d.tangential_weight:g})")
+    f.add_argument("--scan-to-model-weight", type=float,
+                   help="weight of the scan-to-model half of a symmetric data term (default "
+                        f"{d.scan_to_model_weight:g}: off; measured worse on validation)")
     f.add_argument("--point-to-point", action="store_true",
                    help="the author's projected-target data term instead of point-to-plane")
     f.add_argument("--prior-identity", type=float,
-                   help="weight of a Gaussian prior on identity coefficients (default 0: box only)")
+                   help="weight of a Gaussian (Mahalanobis) prior on identity coefficients "
+                        f"(default {d.prior_identity:g}; thesis 0: box only)")
     f.add_argument("--prior-expression", type=float,
-                   help="weight of a Gaussian prior on expression coefficients (default 0)")
+                   help="weight of a Gaussian prior on expression coefficients (default "
+                        f"{d.prior_expression:g}; thesis 0)")
     f.add_argument("--coarse-iterations", type=int, help="default 4")
     f.add_argument("--fine-iterations", type=int, help="default 3")
     f.add_argument("--max-distance", type=float, help="mm (default 10)")

@@ -20,7 +20,7 @@ Departures from the author's tool, each an option: from the third iteration the 
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
 quadratic form, :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``joint_pose``),
 which removed most of the 1-3° pose error that noisy landmarks leave; the landmark term
-(weight 2 in the first iteration, as the author's tool) stays on with weight 0.15 afterwards
+(weight 2 in the first iteration, as the author's tool) stays on with weight 0.3 afterwards
 (``landmark_weight_later``; thesis 0), which reduces tangential sliding; the data term is
 point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1; ``None`` =
 the author's projected-target form). The coefficients live in a ±2σ box (thesis ±1σ) with a
@@ -29,7 +29,7 @@ validation people of the calibrated world (``benchmarks/validate_defaults.py sta
 #11; on the old world 0.05 / 0.03 with the thesis's box and no prior). A symmetric data term is
 one option away: ``scan_to_model_weight`` adds the scan-to-model half
 (:func:`scan_to_model_term`; each of a fixed subset of scan points pulls its nearest model
-vertex onto its tangent plane), off by default. Multi-resolution: 4 iterations on about 10 %
+vertex onto its tangent plane), off by default (it measured worse on validation people). Multi-resolution: 4 iterations on about 10 %
 of the template vertices, then 3 on all.
 """
 from __future__ import annotations
@@ -84,7 +84,7 @@ class FitOptions:
     coarse_fraction: float = 0.1
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
-    landmark_weight_later: float = 0.15  # facespace: a weak landmark term afterwards (thesis 0)
+    landmark_weight_later: float = 0.3   # facespace: a weak landmark term afterwards (thesis 0)
     box_identity: float = 2.0            # c2 (thesis 1; chosen on validation, issue #11)
     box_expression: float = 2.0          # c3 (thesis 1)
     max_distance_mm: float = 10.0
