@@ -14,7 +14,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   preset as a row. Ranked by the median over scans of the
   per-scan median vertex error.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
-  turn) with landmarks predicted by the landmark model, over the temporal weight w_T. Ranked by
+  turn) with landmarks predicted by the landmark model, over the temporal weight w_T and, at
+  w_T = 1000, a landmark term during the optimisation, the tangential pull and the box. Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 
@@ -110,16 +111,16 @@ def _sequence_job(job):
     error of sequence k's per-frame vertex oracle (issue #11: registered = median vertex error
     within 1.5 × the oracle's); for ``(k, w_T)`` its registration's median vertex error,
     fraction of consecutive movements < 1 mm and seconds."""
-    k, wt = job
+    k, setting = job
     model, seqs, predicted = _JOB
     s, lm = seqs[k], predicted[k]
     truths = np.stack([f.ground_truth for f in s.scans])
-    if wt is None:
+    if setting is None:
         proj = oracle_projections(model, truths)[0]
         return float(np.median(np.linalg.norm(proj - truths, axis=2)))
     fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
           for j, (f, p) in enumerate(zip(s.scans, lm))]
-    reg = fs.register_sequence(model, fr, temporal_weight=wt)
+    reg = fs.register_sequence(model, fr, **dict(setting))
     err = np.linalg.norm(reg.vertices - truths, axis=2)
     mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
@@ -143,26 +144,37 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                  for k, s in enumerate(seqs)]
     global _JOB
     _JOB = (model, seqs, predicted)
-    jobs = [(k, None) for k in range(len(seqs))] + [(k, wt) for wt in weights
+    # the temporal weight, then at the default w_T the settings the static fit's validation
+    # changed (issue #11): a landmark term during the optimisation, the tangential pull, the box
+    settings = [(("temporal_weight", wt),) for wt in weights] + [
+        (("temporal_weight", 1000.0),) + extra for extra in (
+            (("landmark_weight", 0.3),), (("tangential_weight", 0.1),),
+            (("box_identity", 2.0), ("box_expression", 2.0)),
+            (("landmark_weight", 0.3), ("tangential_weight", 0.1), ("box_identity", 2.0),
+             ("box_expression", 2.0)))]
+    jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_sequence_job, jobs)))
     oracles = [res[(k, None)] for k in range(len(seqs))]
     rows = []
-    for wt in weights:
-        out = [res[(k, wt)] for k in range(len(seqs))]
+    for st in settings:
+        out = [res[(k, st)] for k in range(len(seqs))]
+        name = ", ".join(f"{k} {v:g}" for k, v in st)
         med = [o[0] for o in out]
         ok = [m <= 1.5 * orc for m, orc in zip(med, oracles)]
-        rows.append((-np.mean(ok), float(np.median(med)), wt,
+        rows.append((-np.mean(ok), float(np.median(med)), name,
                      float(np.mean([o[1] for o in out])), float(np.median([o[2] for o in out]))))
-        print(f"  w_T {wt:g}: registered {100 * np.mean(ok):.0f} %, median {np.median(med):.3f} mm",
+        print(f"  {name}: registered {100 * np.mean(ok):.0f} %, median {np.median(med):.3f} mm",
               flush=True)
     print(f"\nSequence registration, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}):")
-    print("| w_T | registered (≤ 1.5 × oracle) | median vertex error mm | movements < 1 mm | s/seq |")
-    print("|---:|---:|---:|---:|---:|")
-    for neg_ok, m, wt, mv, sec in sorted(rows):
-        print(f"| {wt:g} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
+    print("| setting | registered (≤ 1.5 × oracle) | median vertex error mm | movements < 1 mm "
+          "| s/seq |")
+    print("|---|---:|---:|---:|---:|")
+    print(f"per-frame vertex oracle: median over sequences {np.median(oracles):.3f} mm")
+    for neg_ok, m, name, mv, sec in sorted(rows):
+        print(f"| {name} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
 
 
 def main() -> None:
