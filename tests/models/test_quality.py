@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from facespace.models import MultilinearModel, PCAModel
+from facespace.models import MultilinearModel, PCAModel, quality
 from facespace.models.multilinear import bilinear_least_squares, orthonormal_columns
 from facespace.models.projection import project_reduced
 from facespace.models.quality import (
@@ -294,3 +294,13 @@ def test_model_show_shows_largest_variance_first(small_db):
         assert shown[0] == int(np.argmax(rms))             # largest displacement at +3σ
         assert list(shown) == list(np.argsort(rms)[::-1][:3])
         assert np.allclose(np.sqrt(component_variances(m)[mode == "expression"]) * 3, rms)
+
+
+def test_parallel_folds_give_the_same_report(tiny_db):
+    """Folds shared by forked workers: the same sums pooled in the same order, bit for bit."""
+    pop = quality._population(tiny_db)
+    one = quality._generalization(pop, "identity", 2, [1, 3], scalar_components=3, chunk=2)
+    two = quality._generalization(pop, "identity", 2, [1, 3], scalar_components=3, chunk=2,
+                                  workers=2)
+    assert one == two and one["curve"]["mean"][0] > one["curve"]["mean"][1] > 0
+    assert not quality._FORKED                        # the fork's data are released

@@ -69,6 +69,9 @@ def add_parser(sub) -> None:
                    help="training shapes compared exactly per specificity sample, nearest by "
                    "RMS distance first (default 8; 0 = all, brute force)")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--workers", type=int, default=1,
+                   help="processes sharing the leave-one-out folds (default 1; the report "
+                   "does not depend on it)")
     e.set_defaults(func=run_evaluate)
 
     w = s.add_parser("show", help="render ±3σ variations of the first components (Fig. 3.4)")
@@ -96,14 +99,15 @@ def run_build(a: argparse.Namespace) -> int:
 
 
 def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=10000,
-             curve_samples=1000, curve_points=12, candidates=8, seed=0) -> dict:
+             curve_samples=1000, curve_points=12, candidates=8, seed=0, workers=1) -> dict:
     """Evaluate a model file on a database file; write JSON (and plots); return the report."""
     model = load_model(model_path)
     db = FaceDatabase.load(db_path)
     with progress_bar() as update:
         report = evaluate_model(model, db, specificity_samples=specificity_samples,
                                 curve_samples=curve_samples, curve_points=curve_points,
-                                candidates=candidates or None, seed=seed, progress=update)
+                                candidates=candidates or None, seed=seed, progress=update,
+                                workers=workers)
     report["model_file"], report["database_file"] = str(model_path), str(db_path)
     if plots:
         plot = plot_quality if "identity" in report else plot_pca_quality
@@ -114,7 +118,7 @@ def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=100
 
 def run_evaluate(a: argparse.Namespace) -> int:
     r = evaluate(a.model, a.database, a.json, a.plots, a.specificity_samples, a.curve_samples,
-                 a.curve_points, a.candidates, a.seed)
+                 a.curve_points, a.candidates, a.seed, a.workers)
     print_quality(r)
     console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else ""))
     return 0

@@ -93,8 +93,8 @@ def build_model(database: FaceDatabase, kind: str = "multilinear",
 
 def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 10000,
                    curve_samples: int = 1000, curve_points: int = 12, candidates: int | None = 8,
-                   seed: int = 0, progress: Callable[[str, int, int], None] | None = None
-                   ) -> dict:
+                   seed: int = 0, progress: Callable[[str, int, int], None] | None = None,
+                   workers: int = 1) -> dict:
     """Compactness, generalisation and specificity of a model on a database (thesis §4.2.2,
     Fig. 4.5 for multilinear models, §3.2 for PCA).
 
@@ -112,6 +112,9 @@ def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 
         first (None: all, brute force).
     seed : int
     progress : callable(stage, done, total), optional
+    workers : int
+        Processes sharing the leave-one-out folds of a multilinear model (forked where the
+        platform can; the report does not depend on it).
 
     Returns
     -------
@@ -137,7 +140,8 @@ def evaluate_model(model, database: FaceDatabase, *, specificity_samples: int = 
     if isinstance(model, MultilinearModel):
         report = evaluate_multilinear(model, database, specificity_samples=specificity_samples,
                                       curve_samples=curve_samples, curve_points=curve_points,
-                                      seed=seed, candidates=cand, progress=progress)
+                                      seed=seed, candidates=cand, progress=progress,
+                                      workers=workers)
     elif isinstance(model, PCAModel):
         report = evaluate_pca(model, database.shapes[database.present], seed=seed,
                               specificity_samples=specificity_samples, candidates=cand,

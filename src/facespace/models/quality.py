@@ -27,7 +27,9 @@ then all z) so that per-vertex distances read contiguous memory.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_all_start_methods, get_context
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -395,11 +397,12 @@ def _fold_sums(pop: _Population, i: int, red: _Reduced, mu: np.ndarray,
     return sums
 
 
-def _generalization_chunk(pop: _Population, folds: Sequence[int], jobs) -> None:
+def _generalization_chunk(pop: _Population, folds: Sequence[int], jobs) -> list:
     """Leave-one-out errors of ``folds``: for each job ``(method, ks, mb, accs)``, learn a
     ``max(ks) × mb`` model without the fold, project the left-out shapes with the first ``k``
     components for each ``k`` in ``ks`` (screened per fold, the polish batched over the
-    folds) and pool their per-vertex errors (mm) into ``accs[k]``, fold by fold."""
+    folds); returns, fold by fold, ``(job, k, count, sum, sum of squares)`` of their
+    per-vertex errors (mm), to be pooled into ``accs[k]`` in this order."""
     screened = [_fold_screen(pop, i, jobs) for i in folds]
     products = [[{} for _ in jobs] for _ in folds]
     for jn, (_, ks, _, _) in enumerate(jobs):
@@ -409,17 +412,31 @@ def _generalization_chunk(pop: _Population, folds: Sequence[int], jobs) -> None:
             for f, (a, b) in enumerate(polished):
                 products[f][jn][k] = (a[:, :, None] * b[:, None, :]).reshape(len(a), -1)
 
+    out = []
     for f, i in enumerate(folds):
         for jn, (red, mu, _) in enumerate(screened[f]):
             for k, (n, s, ss) in _fold_sums(pop, i, red, mu, products[f][jn]).items():
-                jobs[jn][3][k].add_sums(n, s, ss)
+                out.append((jn, k, n, s, ss))
+    return out
+
+
+_FORKED: dict = {}          # the population and jobs of a parallel evaluation (forked workers)
+
+
+@single_threaded
+def _forked_chunk(folds: Sequence[int]) -> list:
+    """Worker of a parallel :func:`_generalization`: one chunk of folds, data from the fork."""
+    return _generalization_chunk(_FORKED["pop"], folds, _FORKED["jobs"])
 
 
 @single_threaded
 def _generalization(pop: _Population, mode: str, fixed_components: int,
                     components: Sequence[int], scalar_components: int | None = None,
-                    method: str = "hosvd", progress: Progress = None, chunk: int = 10) -> dict:
-    """:func:`multilinear_generalization` of a population; ``chunk`` folds share a polish."""
+                    method: str = "hosvd", progress: Progress = None, chunk: int = 10,
+                    workers: int = 1) -> dict:
+    """:func:`multilinear_generalization` of a population; ``chunk`` folds share a polish;
+    ``workers`` > 1 runs the chunks in forked processes (results identical: the same sums,
+    pooled in the same order)."""
     da, db_ = pop.x.shape[:2]
     ksc = None if scalar_components is None else min(scalar_components, da - 1)
     ks = {min(int(k), da - 1) for k in components if k >= 1}
@@ -434,11 +451,28 @@ def _generalization(pop: _Population, mode: str, fixed_components: int,
         jobs.append((method, [ksc], mb, {ksc: sc_acc}))
     else:
         sc_acc = accs[ksc] if ksc is not None else None
-    for f0 in range(0, da, chunk):
-        folds = range(f0, min(f0 + chunk, da))
-        _generalization_chunk(pop, folds, jobs)
-        if progress:
-            progress(f"generalization ({mode})", folds[-1] + 1, da)
+    chunks = [range(f0, min(f0 + chunk, da)) for f0 in range(0, da, chunk)]
+
+    def pool(parts):
+        for jn, k, n, s, ss in parts:
+            jobs[jn][3][k].add_sums(n, s, ss)
+
+    if workers > 1 and len(chunks) > 1 and "fork" in get_all_start_methods():
+        _FORKED.update(pop=pop, jobs=jobs)
+        try:
+            with ProcessPoolExecutor(min(workers, len(chunks)),
+                                     mp_context=get_context("fork")) as ex:
+                for folds, parts in zip(chunks, ex.map(_forked_chunk, chunks)):
+                    pool(parts)
+                    if progress:
+                        progress(f"generalization ({mode})", folds[-1] + 1, da)
+        finally:
+            _FORKED.clear()
+    else:
+        for folds in chunks:
+            pool(_generalization_chunk(pop, folds, jobs))
+            if progress:
+                progress(f"generalization ({mode})", folds[-1] + 1, da)
     res = {"curve": {"components": ks, **{key: [accs[k].result()[key] for k in ks]
                                           for key in ("mean", "std")}}}
     if ksc is not None:
@@ -448,7 +482,8 @@ def _generalization(pop: _Population, mode: str, fixed_components: int,
 
 def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: int,
                                components: Sequence[int], scalar_components: int | None = None,
-                               method: str = "hosvd", progress: Progress = None) -> dict:
+                               method: str = "hosvd", progress: Progress = None,
+                               workers: int = 1) -> dict:
     """Leave-one-identity-out (``mode='identity'``) or leave-one-expression-out generalisation.
 
     Each left-out shape is reconstructed by the least-squares projection of
@@ -469,7 +504,9 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
         Component count of the reported scalar, computed with ``method``.
     method : {'hosvd', 'hooi'}
     progress : callable, optional
-        Called as ``progress(label, fold, folds)`` after each fold.
+        Called as ``progress(label, fold, folds)`` after each chunk of folds.
+    workers : int
+        Processes for the folds (forked; 1: this process). The result does not depend on it.
 
     Returns
     -------
@@ -477,7 +514,7 @@ def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: in
     ({mean, std, components}); errors in mm.
     """
     return _generalization(_population(db, mode), mode, fixed_components, components,
-                           scalar_components, method, progress)
+                           scalar_components, method, progress, workers=workers)
 
 
 # -- multilinear specificity -----------------------------------------------------------------------
@@ -588,12 +625,13 @@ def compactness(eigenvalues: np.ndarray) -> list[float]:
 def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
                          specificity_samples: int = 10000, curve_samples: int = 1000,
                          curve_points: int = 12, seed: int = 0, candidates: int | None = 8,
-                         progress: Progress = None) -> dict:
+                         progress: Progress = None, workers: int = 1) -> dict:
     """All quality measures of a multilinear model on its training database (Fig. 4.5).
 
     Returns a JSON-ready dict with, per mode ``identity`` and ``expression``: ``compactness``
     (cumulative list ending at 1), ``generalization_mm`` and ``specificity_mm`` ({mean, std} at
     the model's components), and curves ``generalization_curve_mm``, ``specificity_curve_mm``.
+    ``workers`` processes share the leave-one-out folds (the report does not depend on it).
     """
     d2, d3 = db.n_identities, db.n_expressions
     m2, m3 = model.n_identity_components, model.n_expression_components
@@ -611,7 +649,8 @@ def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
     for mode, d, m, fixed, eig in (("identity", d2, m2, m3, eig2),
                                    ("expression", d3, m3, m2, eig3)):
         gen = _generalization(pops[mode], mode, fixed, default_curve_points(d - 1, curve_points),
-                              scalar_components=m, method=model.method, progress=progress)
+                              scalar_components=m, method=model.method, progress=progress,
+                              workers=workers)
         sc = _specificity_curve(pops[mode], fixed, default_curve_points(d, curve_points),
                                 curve_samples, seed, candidates)
         if progress:
