@@ -50,6 +50,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=10000)
     ap.add_argument("--only", choices=["build", "specificity", "quality"],
                     help="run one group of rows (default: all)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes of the Fig. 4.5 evaluation (`model evaluate --workers`)")
     a = ap.parse_args()
     run = {g: a.only in (None, g) for g in ("build", "specificity", "quality")}
     cache = CACHE / f"world-{world_key()}" / f"db_{a.identities}_{a.intensities}.npz"
@@ -99,9 +101,10 @@ def main() -> None:
     if run["quality"]:
         # the defaults of `facespace model evaluate` (10 000 samples, 12 curve points of
         # 1 000 samples, 8 candidates, seed 0)
-        (rep, dt, peak) = timed(evaluate_multilinear, m, db)
+        (rep, dt, peak) = timed(evaluate_multilinear, m, db, workers=a.workers)
         gi, ge = rep["identity"]["generalization_mm"], rep["expression"]["generalization_mm"]
-        rows.append(("Fig. 4.5 model evaluation (30x7 model, both modes, all curves)", dt, peak,
+        rows.append((f"Fig. 4.5 model evaluation (30x7 model, both modes, all curves, "
+                     f"{a.workers} worker{'s' if a.workers > 1 else ''})", dt, peak,
                      (f"generalisation {gi['mean']:.3f} (identity, {gi['components']}) / "
                       f"{ge['mean']:.3f} mm (expression, {ge['components']}); "
                       "target ≤ 120 s")))

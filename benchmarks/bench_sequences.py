@@ -85,7 +85,7 @@ def _register(job):
             "move": float((move < 1).mean()), "seconds": r.seconds, "reg": r}
 
 
-#: the rows: facespace's defaults (w_T = 1000, chosen on validation sequences), facespace's
+#: the rows: facespace's defaults (w_T = 300, chosen on validation sequences), facespace's
 #: method at the thesis's weight, and the thesis's method (`preset="thesis"`: w_T = 10⁴, poses
 #: fixed after the initialisation, L-BFGS-B only)
 SETTINGS = {"default": ("default", {}),

@@ -20,7 +20,7 @@ def test_global_model_registration_matches_the_ground_truth(seq_world):
     model = fs.build_model(db, identity_components=7, expression_components=7)
     reg = fs.register_sequence(model, d / "seq", d / "seq" / "simulated_landmarks")
     assert reg.kind == "multilinear" and reg.preset == "default"
-    assert reg.options["temporal_weight"] == 1000.0
+    assert reg.options["temporal_weight"] == 300.0
     reg.write(d / "out", model.template.triangles)
     ev = evaluate_registration(d / "out", d / "seq")
     assert ev["vertex_error_mm"]["median"] < 1.6

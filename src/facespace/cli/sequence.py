@@ -129,7 +129,7 @@ def _registration_options(r, variant: bool = True) -> None:
                        help="Table 4.3 variant (default combined: landmarks + "
                        "multi-resolution)")
     r.add_argument("--temporal-weight", type=float, default=None,
-                   help="w_T (default 1000, the best on validation sequences; thesis 10 000, "
+                   help="w_T (default 300, the best on validation sequences; thesis 10 000, "
                    "eq. 4.5; wavelet models: 1, eq. 5.8)")
     r.add_argument("--landmark-weight", type=float,
                    help="w_L during the sequence optimisation (default 0)")

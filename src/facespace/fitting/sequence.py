@@ -73,7 +73,7 @@ class SequenceOptions:
     variant: str = "combined"
     init_landmark_weight: float = 0.2      # w_L of the per-frame initial fits
     landmark_weight: float = 0.0           # w_L during the sequence optimisation
-    temporal_weight: float = 1000.0        # w_T (thesis 1e4; 1000 measures best on validation)
+    temporal_weight: float = 300.0         # w_T (thesis 1e4; 300 measures best on validation)
     neutral_endpoints: bool = True         # E_T pulls frames 1 and F to w3ne; init there
     coarse_iterations: int = 6
     fine_iterations: int = 3
