@@ -15,7 +15,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   per-scan median vertex error.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T and, at
-  w_T = 1000, a landmark term during the optimisation, the tangential pull and the box. Ranked by
+  w_T = 1000, a landmark term during the optimisation, the tangential pull and the box, and at
+  w_T = 300 a Gaussian prior (``--grid prior``: those rows alone). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 
@@ -126,7 +127,8 @@ def _sequence_job(job):
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
 
 
-def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2) -> None:
+def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2,
+             grid: str = "all") -> None:
     model = fs.default_model()
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
@@ -152,6 +154,12 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
             (("box_identity", 2.0), ("box_expression", 2.0)),
             (("landmark_weight", 0.3), ("tangential_weight", 0.1), ("box_identity", 2.0),
              ("box_expression", 2.0)))]
+    # the Gaussian (Mahalanobis) prior that the static fit gained from, at w_T = 300
+    prior_rows = [(("temporal_weight", 300.0),)] + [
+        (("temporal_weight", 300.0), ("prior_identity", p), ("prior_expression", p)) + box
+        for p, box in ((0.03, ()), (0.1, ()), (0.3, ()),
+                       (0.1, (("box_identity", 2.0), ("box_expression", 2.0))))]
+    settings = {"all": settings + prior_rows[1:], "prior": prior_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -185,12 +193,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
+    ap.add_argument("--grid", choices=["all", "prior"], default="all",
+                    help="sequence settings: all, or only the prior rows and their baseline")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
         static(a.scans)
     if a.what in ("sequence", "all"):
-        sequence(a.sequences, a.frames, tuple(a.weights), a.processes)
+        sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 

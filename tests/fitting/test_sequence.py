@@ -5,7 +5,7 @@ from facespace.fitting.evaluation import oracle_projections
 import pytest
 
 from facespace.errors import FacespaceError
-from facespace.fitting.energies import Objective
+from facespace.fitting.energies import GaussianPriorTerm, Objective
 from facespace.fitting.optimize import minimize_lbfgsb
 from facespace.fitting.sequence import (
     SequenceDataTerm,
@@ -61,6 +61,19 @@ def test_block_coordinate_solve_reaches_the_quasi_newton_optimum(rng):
     xb = block_coordinate_solve(data, temporal, x0, lo, hi, sweeps=6)
     ref = minimize_lbfgsb(obj, x0, (lo, hi), 400, 1e3, 1e-8)
     assert obj(xb)[0] <= ref.value + 1e-6 * abs(ref.value)
+
+
+def test_block_coordinate_solve_with_a_gaussian_prior(rng):
+    data, temporal, x0 = _random_problem(rng, F=12)
+    prior = GaussianPriorTerm(rng.normal(0, 0.1, len(x0)), rng.uniform(0.5, 5.0, len(x0)))
+    obj = Objective([data, temporal, prior])
+    lo, hi = -np.ones_like(x0), np.ones_like(x0)
+    xb = block_coordinate_solve(data, temporal, x0, lo, hi, sweeps=40, prior=prior)
+    ref = minimize_lbfgsb(obj, x0, (lo, hi), 600, 1e3, 1e-9)
+    assert obj(xb)[0] <= ref.value + 1e-6 * abs(ref.value)     # alternation: linear rate
+    # the prior moves the solution (it is not ignored by the block solves)
+    plain = block_coordinate_solve(data, temporal, x0, lo, hi, sweeps=40)
+    assert obj(plain)[0] > obj(xb)[0] + 1e-6 * abs(obj(xb)[0])
 
 
 def test_arc_length_resampling_of_a_known_curve():

@@ -33,7 +33,8 @@ from .wavelet import WaveletFitOptions, register_sequence_wavelet
 #: 0 in the sequence, w_T = 10⁴, 6 + 3 multi-resolution steps, L-BFGS only, fixed poses).
 THESIS_SEQUENCE = {"temporal_weight": 1e4, "landmark_weight": 0.0, "init_landmark_weight": 0.2,
                    "coarse_iterations": 6, "fine_iterations": 3, "refine_poses": False,
-                   "block_sweeps": 0, "max_evaluations": 200}
+                   "block_sweeps": 0, "max_evaluations": 200, "prior_identity": 0.0,
+                   "prior_expression": 0.0, "box_identity": 1.0, "box_expression": 1.0}
 
 #: The thesis's constants of the wavelet sequence tracking (§5.2.2: w_T = 1, landmark init).
 THESIS_WAVELET_SEQUENCE = {"temporal_weight": 1.0, "init": "landmarks",

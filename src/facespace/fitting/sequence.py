@@ -43,7 +43,7 @@ from ..geometry.rigid import RigidTransform
 from ..io.sequences import SequenceFrame
 from ..models.multilinear import MultilinearModel
 from .correspondences import ScanSurface
-from .energies import BilinearQuadraticTerm, MultilinearRows, Objective
+from .energies import BilinearQuadraticTerm, GaussianPriorTerm, MultilinearRows, Objective
 from .evaluation import error_summary
 from .optimize import minimize_lbfgsb
 from .qp import box_qp
@@ -91,6 +91,8 @@ class SequenceOptions:
     init_fine_iterations: int = 0
     refine_poses: bool = True              # facespace: per-frame rigid updates (thesis: fixed)
     block_sweeps: int = 5                  # exact alternating solves before L-BFGS-B (0: off)
+    prior_identity: float = 0.0            # facespace: Gaussian (Mahalanobis) prior weights,
+    prior_expression: float = 0.0          # as the static fit's (thesis: the box only)
 
     def __post_init__(self) -> None:
         self.validate()                  # options check themselves when built
@@ -101,7 +103,8 @@ class SequenceOptions:
         check_numbers(self, nonnegative=(  # options check themselves when built
             "box_identity", "box_expression", "init_landmark_weight", "landmark_weight",
             "temporal_weight", "coarse_iterations", "fine_iterations", "tangential_weight",
-            "init_coarse_iterations", "init_fine_iterations", "block_sweeps"),
+            "init_coarse_iterations", "init_fine_iterations", "block_sweeps",
+            "prior_identity", "prior_expression"),
         positive=(
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations"))
 
@@ -217,7 +220,8 @@ class TemporalSmoothnessTerm:
 
 def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessTerm,
                            x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                           sweeps: int = 3) -> np.ndarray:
+                           sweeps: int = 3, prior: GaussianPriorTerm | None = None
+                           ) -> np.ndarray:
     """Alternating exact minimisation over the expression curve and the identity.
 
     With the identity fixed the sequence energy is a box-constrained quadratic in all
@@ -225,7 +229,8 @@ def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessT
     sparse block-tridiagonal system; with the expressions fixed it is one in ``w2``. Both are
     solved exactly (:func:`box_qp`; bounds = box prior), which sidesteps the poor conditioning
     that the stiff temporal chain (w_T = 10⁴) gives a first-order method. facespace
-    improvement; L-BFGS-B then polishes the joint problem.
+    improvement; L-BFGS-B then polishes the joint problem. A Gaussian ``prior`` over ``x``
+    (diagonal) adds to both systems.
     """
     m2, m3 = data.m2, data.m3
     x = np.clip(np.asarray(x, float).copy(), lower, upper)
@@ -239,12 +244,21 @@ def block_coordinate_solve(data: SequenceDataTerm, temporal: TemporalSmoothnessT
         g_t[:m3] += temporal.neutral
         g_t[-m3:] += temporal.neutral
     h_t = sp.kron(lap, sp.identity(m3)) * s
+    p2 = p3 = np.zeros(0)
+    g2 = g3 = 0.0
+    if prior is not None:                    # Σ p_j (x_j − μ_j)²: H += diag(p), g += p·μ
+        pr = prior.weight * np.asarray(prior.precision, float)
+        p2, p3 = pr[:m2], pr[m2:]
+        g2, g3 = p2 * prior.mean[:m2], p3 * prior.mean[m2:]
+        h_t = h_t + sp.diags(p3)
     for _ in range(sweeps):
         a3, b3 = data.expression_forms(x[:m2])
         h = sp.block_diag(list(a3)) + h_t
-        x[m2:] = box_qp(h, b3.ravel() + s * g_t, lower[m2:], upper[m2:], x[m2:])
+        x[m2:] = box_qp(h, b3.ravel() + s * g_t + g3, lower[m2:], upper[m2:], x[m2:])
         a2, b2 = data.identity_form(x[m2:].reshape(F, m3))
-        x[:m2] = box_qp(a2, b2, lower[:m2], upper[:m2], x[:m2])
+        if len(p2):
+            a2 = a2 + np.diag(p2)
+        x[:m2] = box_qp(a2, b2 + g2, lower[:m2], upper[:m2], x[:m2])
     return x
 
 
@@ -333,7 +347,8 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                          box_expression=opt.box_expression, max_distance_mm=opt.max_distance_mm,
                          max_angle_deg=opt.max_angle_deg, reject_boundary=opt.reject_boundary,
                          tangential_weight=opt.tangential_weight, rigid_from_iteration=1,
-                         prior_identity=0.0, prior_expression=0.0)   # as validated (w_T grid)
+                         prior_identity=opt.prior_identity,
+                         prior_expression=opt.prior_expression)
     poses: list[RigidTransform] = []
     w2s, w3s = [], []
     start = (model.identity_mean, model.neutral_expression if opt.neutral_endpoints
@@ -383,6 +398,14 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                 if opt.multi_resolution else [full] * n_steps)
     temporal = TemporalSmoothnessTerm(m2, m3, np.asarray(model.neutral_expression, float),
                                       opt.temporal_weight, opt.neutral_endpoints)
+    d2, d3 = model.training_shape
+    prior = None
+    if opt.prior_identity > 0 or opt.prior_expression > 0:
+        # the static fit's prior per frame; the identity's once (the frames are its data)
+        prior = GaussianPriorTerm(
+            np.concatenate([model.identity_mean, np.tile(model.expression_mean, F)]),
+            np.r_[np.full(m2, opt.prior_identity * d2),
+                  np.full(F * m3, opt.prior_expression * d3)])
     w_l = opt.landmark_weight if opt.uses_landmarks else 0.0
     lm = [_landmark_arrays(tpl, fr.landmarks) for fr in frames]
     lm_rows = [MultilinearRows(model.mean, model.tensor, idx) if w_l > 0 and len(idx) else None
@@ -425,9 +448,9 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                     "landmarks"))
             per_frame.append(terms)
         data = SequenceDataTerm.from_terms(per_frame, m2, m3)
-        objective = Objective([data, temporal])
+        objective = Objective([data, temporal] + ([prior] if prior is not None else []))
         if opt.block_sweeps:
-            x = block_coordinate_solve(data, temporal, x, lo, hi, opt.block_sweeps)
+            x = block_coordinate_solve(data, temporal, x, lo, hi, opt.block_sweeps, prior)
         res = minimize_lbfgsb(objective, x, (lo, hi), opt.max_evaluations, opt.factr, opt.pgtol)
         if res.value > objective(x)[0]:      # never worse than the block solution
             res.x = x
