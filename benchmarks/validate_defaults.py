@@ -16,7 +16,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T and, at
   w_T = 1000, a landmark term during the optimisation, the tangential pull and the box, and at
-  w_T = 300 a Gaussian prior (``--grid prior``: those rows alone). Ranked by
+  w_T = 300 a Gaussian prior (``--grid prior``: those rows alone; ``--grid around``: the rows
+  around the best of them). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 
@@ -159,7 +160,16 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
         (("temporal_weight", 300.0), ("prior_identity", p), ("prior_expression", p)) + box
         for p, box in ((0.03, ()), (0.1, ()), (0.3, ()),
                        (0.1, (("box_identity", 2.0), ("box_expression", 2.0))))]
-    settings = {"all": settings + prior_rows[1:], "prior": prior_rows}[grid]
+    # around the best of those (prior 0.1, ±2σ box): wider boxes, stronger priors, w_T, τ
+    box2, box3 = (("box_identity", 2.0), ("box_expression", 2.0)), (("box_identity", 3.0),
+                                                                    ("box_expression", 3.0))
+    around = [(("temporal_weight", wt), ("prior_identity", p), ("prior_expression", p))
+              + box + extra for wt, p, box, extra in (
+                  (300.0, 0.3, box2, ()), (300.0, 0.1, box3, ()), (300.0, 0.3, box3, ()),
+                  (1000.0, 0.1, box2, ()), (100.0, 0.1, box2, ()),
+                  (300.0, 0.1, box2, (("tangential_weight", 0.1),)))]
+    settings = {"all": settings + prior_rows[1:] + around, "prior": prior_rows,
+                "around": around}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -193,8 +203,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--grid", choices=["all", "prior"], default="all",
-                    help="sequence settings: all, or only the prior rows and their baseline")
+    ap.add_argument("--grid", choices=["all", "prior", "around"], default="all",
+                    help="sequence settings: all, only the prior rows and their baseline, or "
+                    "the rows around the best prior setting")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

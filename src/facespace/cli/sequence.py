@@ -14,6 +14,7 @@ from ..data.kit import default_template
 from ..errors import FacespaceError
 from ..evaluation.sequences import evaluate_registration, summarise
 from ..fitting.registration import register_sequence
+from ..fitting.sequence import SequenceOptions
 from ..models import default_model_path, load_model
 from ..motion.recognition import recognize_registrations
 from ..synth.scans import simulate_sequence
@@ -142,13 +143,27 @@ def _registration_options(r, variant: bool = True) -> None:
                    "a rigid update per frame and step")
     r.add_argument("--coarse-iterations", type=int, help="default 6")
     r.add_argument("--fine-iterations", type=int, help="default 3")
+    d = SequenceOptions()
+    r.add_argument("--box-identity", type=float,
+                   help=f"c2 of the coefficient box, global models (default {d.box_identity:g}; "
+                        "thesis 1)")
+    r.add_argument("--box-expression", type=float,
+                   help=f"c3, global models (default {d.box_expression:g}; thesis 1)")
+    r.add_argument("--prior-identity", type=float,
+                   help="weight of a Gaussian (Mahalanobis) prior on the identity, global "
+                        f"models (default {d.prior_identity:g}; thesis 0)")
+    r.add_argument("--prior-expression", type=float,
+                   help="the same on each frame's expression (default "
+                        f"{d.prior_expression:g}; thesis 0)")
 
 
 def registration_overrides(a: argparse.Namespace) -> dict:
     """The registration options given on the command line (None = keep the preset's)."""
     opts = {k: getattr(a, k) for k in ("variant", "temporal_weight", "landmark_weight",
                                        "init_landmark_weight", "coarse_iterations",
-                                       "fine_iterations") if getattr(a, k, None) is not None}
+                                       "fine_iterations", "box_identity", "box_expression",
+                                       "prior_identity", "prior_expression")
+            if getattr(a, k, None) is not None}
     if a.no_neutral_endpoints:
         opts["neutral_endpoints"] = False
     if a.fixed_poses:

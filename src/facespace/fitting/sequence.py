@@ -18,6 +18,13 @@ For fixed correspondences each frame's data and landmark terms are quadratic in
 so an energy evaluation costs ``O(F (m2 m3)²)`` independent of the number of vertices, and
 L-BFGS-B (box priors of §4.2.1 on every coefficient) runs to convergence at every step.
 
+facespace defaults (chosen on validation sequences of the calibrated world, issue #11;
+``benchmarks/validate_defaults.py sequence``): w_T = 300 (thesis 10⁴), a ±3σ box (thesis ±1σ)
+with a Gaussian (Mahalanobis) prior of weight 0.3 on the identity and on every frame's
+expression, as the static fit's (the prior alone moved 0 → 42 % of the validation sequences
+within 1.5 × their oracle); the per-frame poses are updated at every step (thesis: fixed).
+``preset="thesis"`` restores the thesis's constants.
+
 Initialisation (§4.3.2, Fig. 4.6): per frame, a rigid alignment from the eye and nose landmarks
 plus ICP, then per-frame fits with ``w_L = 0.2``: the first frame from the mean identity and the
 neutral expression, each later frame from the previous one (the last frame's expression starts
@@ -78,8 +85,8 @@ class SequenceOptions:
     coarse_iterations: int = 6
     fine_iterations: int = 3
     coarse_fraction: float = 0.1
-    box_identity: float = 1.0
-    box_expression: float = 1.0
+    box_identity: float = 3.0              # c2 (thesis 1; ±3σ with the prior below: validation)
+    box_expression: float = 3.0            # c3 (thesis 1)
     max_distance_mm: float = 10.0
     max_angle_deg: float = 45.0
     reject_boundary: bool = True
@@ -91,8 +98,8 @@ class SequenceOptions:
     init_fine_iterations: int = 0
     refine_poses: bool = True              # facespace: per-frame rigid updates (thesis: fixed)
     block_sweeps: int = 5                  # exact alternating solves before L-BFGS-B (0: off)
-    prior_identity: float = 0.0            # facespace: Gaussian (Mahalanobis) prior weights,
-    prior_expression: float = 0.0          # as the static fit's (thesis: the box only)
+    prior_identity: float = 0.3            # facespace: Gaussian (Mahalanobis) prior weights,
+    prior_expression: float = 0.3          # as the static fit's (thesis: the box only)
 
     def __post_init__(self) -> None:
         self.validate()                  # options check themselves when built
