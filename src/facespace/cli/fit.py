@@ -70,10 +70,7 @@ def add_parser(sub) -> None:
     f.add_argument("--json", help="report: coefficients, pose, iterations, seconds, distances")
     add_preset_option(f)
     d = FitOptions()
-    f.add_argument("--box-identity", type=float,
-                   help=f"c2 (default {d.box_identity:g}; thesis 1)")
-    f.add_argument("--box-expression", type=float,
-                   help=f"c3 (default {d.box_expression:g}; thesis 1)")
+    add_box_prior_options(f, d)
     f.add_argument("--landmark-weight", type=float,
                    help="w_L in the first iteration (default 2, as the author's tool)")
     f.add_argument("--landmark-weight-later", type=float,
@@ -87,12 +84,6 @@ def add_parser(sub) -> None:
                         f"{d.scan_to_model_weight:g}: off; measured worse on validation)")
     f.add_argument("--point-to-point", action="store_true",
                    help="the author's projected-target data term instead of point-to-plane")
-    f.add_argument("--prior-identity", type=float,
-                   help="weight of a Gaussian (Mahalanobis) prior on identity coefficients "
-                        f"(default {d.prior_identity:g}; thesis 0: box only)")
-    f.add_argument("--prior-expression", type=float,
-                   help="weight of a Gaussian prior on expression coefficients (default "
-                        f"{d.prior_expression:g}; thesis 0)")
     f.add_argument("--coarse-iterations", type=int, help="default 4")
     f.add_argument("--fine-iterations", type=int, help="default 3")
     f.add_argument("--max-distance", type=float, help="mm (default 10)")
@@ -127,6 +118,24 @@ def add_parser(sub) -> None:
     e.add_argument("--json", required=True)
     e.add_argument("--plots", help="folder for PNGs (default: next to the JSON)")
     e.set_defaults(func=run_evaluate)
+
+
+def add_box_prior_options(p: argparse.ArgumentParser, defaults, scope: str = "") -> None:
+    """``--box-identity/--box-expression`` (the coefficient box ``w̄ ± c/√d``) and
+    ``--prior-identity/--prior-expression`` (Gaussian prior weights), their help showing the
+    defaults of the option object ``defaults``; ``scope`` qualifies them (e.g. ", global
+    models")."""
+    d = defaults
+    p.add_argument("--box-identity", type=float,
+                   help=f"c2 of the coefficient box{scope} (default {d.box_identity:g}; thesis 1)")
+    p.add_argument("--box-expression", type=float,
+                   help=f"c3{scope} (default {d.box_expression:g}; thesis 1)")
+    p.add_argument("--prior-identity", type=float,
+                   help=f"weight of a Gaussian (Mahalanobis) prior on the identity{scope} "
+                        f"(default {d.prior_identity:g}; thesis 0: the box only)")
+    p.add_argument("--prior-expression", type=float,
+                   help=f"the same on the expression{scope} (default "
+                        f"{d.prior_expression:g}; thesis 0)")
 
 
 def add_preset_option(p) -> None:

@@ -21,7 +21,7 @@ from ..synth.scans import simulate_sequence
 from ..viz.plots import plot_cumulative_errors
 from ..viz.render import render_mesh
 from ._common import console, out, progress_bar, simple, write_json
-from .fit import add_preset_option
+from .fit import add_box_prior_options, add_preset_option
 
 
 def add_synth_parser(synth_sub) -> None:
@@ -143,18 +143,7 @@ def _registration_options(r, variant: bool = True) -> None:
                    "a rigid update per frame and step")
     r.add_argument("--coarse-iterations", type=int, help="default 6")
     r.add_argument("--fine-iterations", type=int, help="default 3")
-    d = SequenceOptions()
-    r.add_argument("--box-identity", type=float,
-                   help=f"c2 of the coefficient box, global models (default {d.box_identity:g}; "
-                        "thesis 1)")
-    r.add_argument("--box-expression", type=float,
-                   help=f"c3, global models (default {d.box_expression:g}; thesis 1)")
-    r.add_argument("--prior-identity", type=float,
-                   help="weight of a Gaussian (Mahalanobis) prior on the identity, global "
-                        f"models (default {d.prior_identity:g}; thesis 0)")
-    r.add_argument("--prior-expression", type=float,
-                   help="the same on each frame's expression (default "
-                        f"{d.prior_expression:g}; thesis 0)")
+    add_box_prior_options(r, SequenceOptions(), ", global models")
 
 
 def registration_overrides(a: argparse.Namespace) -> dict:
