@@ -24,7 +24,7 @@ from .data import (  # noqa: E402
     load_kit,
 )
 from .errors import FacespaceError  # noqa: E402
-from .evaluation import evaluate_fit  # noqa: E402
+from .evaluation import evaluate_fit, evaluate_sequences  # noqa: E402
 from .evaluation.population import population_stats  # noqa: E402
 from .fitting.align import AlignResult, align  # noqa: E402
 from .fitting.engine import fit, fit_options, prepare_scan  # noqa: E402
@@ -76,7 +76,7 @@ def load_database(path) -> FaceDatabase:
 __all__ = ["AdditiveModel", "AlignResult", "FaceDatabase", "FacespaceError", "FitResult",
            "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
            "SequenceResult", "Template", "__version__", "align", "build_model", "default_model",
-           "default_template", "evaluate_fit", "evaluate_model", "export_database", "fit",
+           "default_template", "evaluate_fit", "evaluate_model", "evaluate_sequences", "export_database", "fit",
            "fit_batch", "fit_options", "import_database", "load_database", "load_kit",
            "load_model", "population_stats", "prepare_scan", "read_landmarks", "read_mesh",
            "register", "register_batch", "register_scans", "register_sequence",

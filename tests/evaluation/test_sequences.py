@@ -5,10 +5,15 @@ import numpy as np
 import pytest
 
 import facespace as fs
-from facespace.evaluation.sequences import evaluate_registration, summarise
+from facespace.evaluation.sequences import (
+    evaluate_registration,
+    evaluate_sequences,
+    summarise,
+)
 from facespace.geometry.rigid import RigidTransform
 from facespace.io.meshes import read_mesh, write_mesh
 from facespace.io.sequences import read_sequence_meta, write_registration_arrays
+from facespace.viz.plots import plot_sequence_evaluation
 
 
 @pytest.fixture(scope="module")
@@ -85,3 +90,26 @@ def test_missing_recorded_model_is_an_error(world):
         evaluate_registration(reg, d / "seq")
     with pytest.raises(fs.FacespaceError, match="oracle factor"):
         evaluate_registration(reg, d / "seq", oracle_factor=0.0)
+
+
+def test_evaluate_sequences_pools_the_registrations(world, tmp_path):
+    """The library call behind ``evaluate-sequences``: per-sequence reports equal to
+    :func:`evaluate_registration`, pooled arrays for the pictures, clear count errors."""
+    db, d, truths, frames = world
+    tri = db.template.triangles
+    a = fake_registration(d, "pool_a", truths + [0.4, 0.0, 0.0], frames, tri)
+    b = fake_registration(d, "pool_b", truths + [0.0, 0.8, 0.0], frames, tri)
+    rep = evaluate_sequences([a, b], [d / "seq", d / "seq"], model=fs.build_model(db))
+    arr = rep.pop("_arrays")
+    assert arr["vertex_error"].shape == (2 * len(frames), db.n_vertices)    # PLY: float32
+    np.testing.assert_allclose(np.median(arr["vertex_error"][:len(frames)]), 0.4, atol=1e-4)
+    np.testing.assert_allclose(np.median(arr["vertex_error"][len(frames):]), 0.8, atol=1e-4)
+    assert rep["summary"]["sequences"] == 2 and "_arrays" not in rep["sequences"][0]
+    one = evaluate_registration(b, d / "seq", model=fs.build_model(db))
+    assert rep["sequences"][1]["vertex_error_mm"] == one["vertex_error_mm"]
+    pngs = plot_sequence_evaluation(arr, tmp_path / "ev", db.template.vertices, tri, 2)
+    assert len(pngs) == 3 and all((tmp_path / p).stat().st_size > 1000 for p in pngs)
+    with pytest.raises(fs.FacespaceError, match="ground-truth folders"):
+        evaluate_sequences([a, b], [d / "seq"])
+    with pytest.raises(fs.FacespaceError, match="landmarks folder"):
+        evaluate_sequences([a], [d / "seq"], landmarks=[d, d])

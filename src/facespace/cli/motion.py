@@ -18,7 +18,6 @@ import numpy as np
 from ..errors import FacespaceError
 from ..fitting.engine import landmarks_for, prepare_scan
 from ..fitting.static import FitOptions
-from ..io import write_mesh
 from ..models import load_model
 from ..motion import (
     animate_scan,
@@ -30,7 +29,7 @@ from ..motion import (
     select_by_expression,
 )
 from ..motion.synthesis import synthesize_motion
-from ..viz.animation import write_frame_strip, write_gif
+from ..viz.animation import write_face_sequence, write_frame_strip
 from ..viz.plots import plot_confusion_matrix
 from ._common import console, out, write_json
 
@@ -155,20 +154,12 @@ def _select(regs, expression):
 def _write_sequence(folder: Path, frames: np.ndarray, triangles, display: np.ndarray,
                     stem: str, a: argparse.Namespace, label: str | None = None,
                     strip: bool = True) -> dict:
-    """One PLY per frame (``frames``) into ``folder``, a PNG strip (if ``strip``) and a GIF of
-    ``display`` (the same frames, frontal) beside it; returns the paths."""
-
+    """:func:`~facespace.motion.outputs.write_face_sequence` with the command's picture flags."""
     if a.strip_frames < 1 or a.gif_size < 32:
         raise FacespaceError("--strip-frames must be at least 1 and --gif-size at least 32")
-    meshes = [str(write_mesh(folder / f"frame_{k:03d}.ply", v, triangles))
-              for k, v in enumerate(frames)]
-    files = {"meshes_folder": str(folder), "meshes": meshes}
-    if strip:
-        files["strip"] = str(write_frame_strip(folder.parent / f"{stem}.png", display,
-                                               triangles, a.strip_frames, title=label))
-    files["gif"] = str(write_gif(folder.parent / f"{stem}.gif", display, triangles, a.fps,
-                                 a.gif_size))
-    return files
+    return write_face_sequence(folder, frames, triangles, display, stem, fps=a.fps,
+                               gif_size=a.gif_size, strip_frames=a.strip_frames, label=label,
+                               strip=strip)
 
 
 def _positive_frames(n: int, what: str = "--frames") -> int:

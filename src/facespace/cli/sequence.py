@@ -5,21 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
 from rich.table import Table
 
 from ..batch.jobs import register_batch
 from ..data.database import FaceDatabase
 from ..data.kit import default_template
 from ..errors import FacespaceError
-from ..evaluation.sequences import evaluate_registration, summarise
+from ..evaluation.sequences import evaluate_sequences
 from ..fitting.registration import register_sequence
 from ..fitting.sequence import SequenceOptions
 from ..models import default_model_path, load_model
 from ..motion.recognition import recognize_registrations
 from ..synth.scans import simulate_sequence
-from ..viz.plots import plot_cumulative_errors
-from ..viz.render import render_mesh
+from ..viz.plots import plot_sequence_evaluation
 from ._common import console, out, progress_bar, simple, write_json
 from .fit import add_box_prior_options, add_preset_option
 
@@ -217,26 +215,17 @@ def run_register_batch(a: argparse.Namespace) -> int:
 
 
 def run_evaluate_sequences(a: argparse.Namespace) -> int:
-    if len(a.ground_truth) != len(a.registrations):
-        raise FacespaceError(f"{len(a.registrations)} registrations but {len(a.ground_truth)} "
-                             "ground-truth folders (give one per registration, same order)")
-    if a.landmarks and len(a.landmarks) != len(a.registrations):
-        raise FacespaceError("give one --landmarks folder per registration")
-    results = []
-    for k, (reg, gt) in enumerate(zip(a.registrations, a.ground_truth)):
-        results.append(evaluate_registration(reg, gt, a.landmarks[k] if a.landmarks else None,
-                                             a.success_mm, model=a.model,
-                                             oracle_factor=a.oracle_factor))
-    summary = summarise(results)
-    report = {"summary": summary,
-              "sequences": [{k: v for k, v in r.items() if k != "_arrays"} for r in results]}
+    if a.train_database and not a.model:
+        raise FacespaceError("expression recognition needs both --model and --train-database")
+    report = evaluate_sequences(a.registrations, a.ground_truth, a.landmarks, a.success_mm,
+                                model=a.model, oracle_factor=a.oracle_factor)
+    tpl = default_template()
+    report["plots"] = plot_sequence_evaluation(report.pop("_arrays"), Path(a.json).with_suffix(""),
+                                               tpl.vertices, tpl.triangles, len(a.registrations))
     if a.model and a.train_database:
         report["recognition"] = _recognition(a.model, a.train_database, a.registrations)
-    elif a.train_database:
-        raise FacespaceError("expression recognition needs both --model and --train-database")
     write_json(a.json, report)
-    _plots(results, Path(a.json))
-    s = summary
+    s = report["summary"]
     msg = (f"{s['sequences']} sequences: vertex error median {s['vertex_error_mm']['median']:.2f}"
            f" mm ({100 * s['vertex_error_mm']['fraction_below_1mm']:.0f} % < 1 mm)")
     if "oracle_vertex_error_mm" in s:
@@ -259,22 +248,3 @@ def _recognition(model_path, db_path, reg_dirs) -> dict:
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
         out["/".join(classes)] = recognize_registrations(model, db, reg_dirs, classes)
     return out
-
-
-def _plots(results: list[dict], json_path: Path) -> None:
-    stem = json_path.with_suffix("")
-    err = np.concatenate([r["_arrays"]["vertex_error"] for r in results])      # (ΣF, n)
-    move = np.concatenate([r["_arrays"]["movement"].ravel() for r in results])
-    plot_cumulative_errors({"vertex error to ground truth": err.ravel()},
-                           f"{stem}_vertex_errors.png")
-    curves = {"registration": move}
-    gtm = [r["_arrays"]["ground_truth_movement"] for r in results]
-    if all(g is not None for g in gtm):
-        curves["ground truth"] = np.concatenate([g.ravel() for g in gtm])
-    plot_cumulative_errors(curves, f"{stem}_movement.png", max_mm=2.0,
-                           xlabel="consecutive-frame movement [mm]")
-    tpl = default_template()
-    med = np.median(err, axis=0)
-    render_mesh(f"{stem}_median_error.png", tpl.vertices, tpl.triangles, values=med,
-                title=f"per-vertex median error, {len(results)} sequences",
-                colorbar_label="vertex error [mm]", vmin=0.0, vmax=max(2.0, float(med.max())))

@@ -256,3 +256,45 @@ def summarise(results: list[dict]) -> dict:
     if secs:
         s["seconds"] = {"median": float(np.median(secs)), "total": float(np.sum(secs))}
     return s
+
+
+def evaluate_sequences(registrations, ground_truths, landmarks=None,
+                       success_mm: float = SUCCESS_MM, *, model=None,
+                       oracle_factor: float = ORACLE_FACTOR) -> dict:
+    """``facespace evaluate-sequences``: every registration against its ground truth, pooled.
+
+    Parameters
+    ----------
+    registrations, ground_truths : sequences of paths
+        Registration folders and their sequence folders, one each, in the same order.
+    landmarks : sequence of paths, optional
+        One predicted-landmark folder per registration.
+    success_mm, model, oracle_factor
+        As :func:`evaluate_registration`.
+
+    Returns
+    -------
+    dict
+        ``summary`` (:func:`summarise`) and ``sequences`` (the per-sequence reports without
+        their raw arrays); the pooled raw arrays, for pictures
+        (:func:`facespace.viz.plots.plot_sequence_evaluation`), under ``_arrays``
+        (``vertex_error`` (ΣF, n), ``movement`` and ``ground_truth_movement`` (flat, or
+        None where a sequence lacks its true poses); mm; not for JSON).
+    """
+    registrations, ground_truths = list(registrations), list(ground_truths)
+    if len(ground_truths) != len(registrations):
+        raise FacespaceError(f"{len(registrations)} registrations but {len(ground_truths)} "
+                             "ground-truth folders (give one per registration, same order)")
+    if landmarks and len(landmarks) != len(registrations):
+        raise FacespaceError("give one landmarks folder per registration")
+    results = [evaluate_registration(reg, gt, landmarks[k] if landmarks else None, success_mm,
+                                     model=model, oracle_factor=oracle_factor)
+               for k, (reg, gt) in enumerate(zip(registrations, ground_truths))]
+    gtm = [r["_arrays"]["ground_truth_movement"] for r in results]
+    arrays = {"vertex_error": np.concatenate([r["_arrays"]["vertex_error"] for r in results]),
+              "movement": np.concatenate([r["_arrays"]["movement"].ravel() for r in results]),
+              "ground_truth_movement": (np.concatenate([g.ravel() for g in gtm])
+                                        if all(g is not None for g in gtm) else None)}
+    return {"summary": summarise(results),
+            "sequences": [{k: v for k, v in r.items() if k != "_arrays"} for r in results],
+            "_arrays": arrays}

@@ -12,6 +12,7 @@ from PIL import Image
 
 from ..errors import FacespaceError
 from ..io.atomic import atomic_path
+from ..io.meshes import write_mesh
 from .render import Panel, draw_mesh, render_panels, view_rotation
 
 
@@ -108,3 +109,33 @@ def write_gif(path: str | os.PathLike, frames: np.ndarray, triangles: np.ndarray
 
 
 __all__ = ["evenly_spaced", "render_frames", "write_frame_strip", "write_gif"]
+
+
+def write_face_sequence(folder: str | Path, frames: np.ndarray, triangles: np.ndarray,
+                        display: np.ndarray | None = None, stem: str = "sequence", *,
+                        fps: float = 10.0, gif_size: int = 256, strip_frames: int = 8,
+                        label: str | None = None, strip: bool = True) -> dict:
+    """Write ``frames`` (F, n, 3) mm as ``folder/frame_000.ply`` …, and beside ``folder`` a
+    PNG strip ``<stem>.png`` of ``strip_frames`` frames (if ``strip``) and a GIF
+    ``<stem>.gif`` (``fps``, ``gif_size`` pixels) of ``display`` (the same frames posed for
+    viewing, e.g. in the model frame; default ``frames``).
+
+    Returns
+    -------
+    dict
+        ``meshes_folder``, ``meshes`` (paths), ``strip`` (when written) and ``gif``.
+    """
+    if strip_frames < 1 or gif_size < 32:
+        raise FacespaceError("the strip needs at least 1 frame and the GIF at least 32 pixels "
+                             f"(got {strip_frames}, {gif_size})")
+    folder = Path(folder)
+    display = frames if display is None else display
+    meshes = [str(write_mesh(folder / f"frame_{k:03d}.ply", v, triangles))
+              for k, v in enumerate(frames)]
+    files = {"meshes_folder": str(folder), "meshes": meshes}
+    if strip:
+        files["strip"] = str(write_frame_strip(folder.parent / f"{stem}.png", display,
+                                               triangles, strip_frames, title=label))
+    files["gif"] = str(write_gif(folder.parent / f"{stem}.gif", display, triangles, fps,
+                                 gif_size))
+    return files

@@ -12,7 +12,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_path
-from .render import Panel, _figure, render_panels
+from .render import Panel, _figure, render_mesh, render_panels
 
 
 def plot_quality(report: dict, path: str | os.PathLike) -> Path:
@@ -207,3 +207,28 @@ def plot_population_stats(report: dict, faces: np.ndarray, triangles: np.ndarray
                                ncols=math.ceil(math.sqrt(len(panels))), panel_size=1.7,
                                title=f"identity {person}: all {len(panels)} expressions"))
     return paths
+
+
+def plot_sequence_evaluation(arrays: dict, stem: str | Path, vertices: np.ndarray,
+                             triangles: np.ndarray, sequences: int) -> list[str]:
+    """The pictures of ``evaluate-sequences`` from its pooled arrays (``_arrays`` of
+    :func:`facespace.evaluation.sequences.evaluate_sequences`): cumulative vertex errors,
+    consecutive-frame movement beside the ground truth's (Fig. 4.11), and the per-vertex
+    median error drawn on the template (``vertices`` (n, 3), ``triangles``; skipped when the
+    registrations have another vertex count). Returns the PNG paths."""
+    stem = Path(stem)
+    err = arrays["vertex_error"]
+    paths = [plot_cumulative_errors({"vertex error to ground truth": err.ravel()},
+                                    f"{stem}_vertex_errors.png")]
+    curves = {"registration": arrays["movement"]}
+    if arrays.get("ground_truth_movement") is not None:
+        curves["ground truth"] = arrays["ground_truth_movement"]
+    paths.append(plot_cumulative_errors(curves, f"{stem}_movement.png", max_mm=2.0,
+                                        xlabel="consecutive-frame movement [mm]"))
+    med = np.median(err, axis=0)
+    if med.shape == (len(vertices),):
+        paths.append(render_mesh(f"{stem}_median_error.png", vertices, triangles, values=med,
+                                 title=f"per-vertex median error, {sequences} sequences",
+                                 colorbar_label="vertex error [mm]", vmin=0.0,
+                                 vmax=max(2.0, float(med.max()))))
+    return [str(p) for p in paths]
