@@ -103,7 +103,7 @@ class FitOptions:
     tangential_weight: float | None = 0.1    # facespace (None: the author's point-to-point)
     prior_identity: float = 0.1           # facespace: Gaussian prior weights (thesis: box only)
     prior_expression: float = 0.1
-    scan_to_model_weight: float = 0.0     # facespace: symmetric data term (thesis: model -> scan)
+    scan_to_model_weight: float = 0.0     # facespace: symmetric data term, point-to-plane mode
     scan_to_model_points: int = 4000      # scan points of that term (a fixed random subset)
 
     def __post_init__(self) -> None:
@@ -353,10 +353,11 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         np.r_[np.full(m2, opt.prior_identity * d2),
               np.full(model.n_expression_components, opt.prior_expression * d3)])
     step_lim = np.r_[np.full(3, np.radians(3.0)), np.full(3, 5.0)]   # pose step per iteration
-    s2m = (scan_sample(surface, opt.scan_to_model_points) if opt.scan_to_model_weight > 0
-           else None)
-    model_boundary = np.zeros(tpl.n_vertices, bool)
-    model_boundary[tpl.boundary_vertices] = True
+    s2m = model_boundary = None
+    if opt.scan_to_model_weight > 0 and opt.tangential_weight is not None:
+        s2m = scan_sample(surface, opt.scan_to_model_points)
+        model_boundary = np.zeros(tpl.n_vertices, bool)
+        model_boundary[tpl.boundary_vertices] = True
     for it, (rows, triangles) in enumerate(schedule):
         subset = rows.vertices
         face = model.reconstruct(x[:m2], x[m2:])
@@ -393,7 +394,7 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         if lm_rows is not None and w_l > 0:
             terms.append(term(lm_rows, np.ones(len(lm_idx), bool), pose.apply(lm_scan), None,
                               None, 1.0, w_l, "landmarks"))
-        if s2m is not None and opt.tangential_weight is not None:
+        if s2m is not None:
             t2 = scan_to_model_term(term, model, face, normals, subset,
                                     pose.apply(surface.vertices[s2m]),
                                     pose.apply_vectors(surface.normals[s2m]), model_boundary,
