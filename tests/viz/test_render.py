@@ -33,7 +33,6 @@ def test_view_rotation_is_orthonormal():
 
 
 def test_sequence_movement_plot_is_labelled_movement(tmp_path, monkeypatch):
-    from facespace.cli import sequence
     from facespace.viz import plots
 
     figures = []
@@ -44,11 +43,12 @@ def test_sequence_movement_plot_is_labelled_movement(tmp_path, monkeypatch):
         return figures[-1]
 
     monkeypatch.setattr(plots, "_figure", keep)
-    monkeypatch.setattr(sequence, "render_mesh", lambda *a, **k: None)
     n = 10
-    arrays = {"vertex_error": np.full((3, n), 0.5), "movement": np.full((2, n), 0.2),
-              "ground_truth_movement": np.full((2, n), 0.1)}
-    sequence._plots([{"_arrays": arrays}], tmp_path / "eval.json")
-    assert (tmp_path / "eval_movement.png").exists()
+    arrays = {"vertex_error": np.full((3, n), 0.5), "movement": np.full(2 * n, 0.2),
+              "ground_truth_movement": np.full(2 * n, 0.1)}
+    # a template of another vertex count: no median-error rendering, the two curves only
+    pngs = plots.plot_sequence_evaluation(arrays, tmp_path / "eval", np.zeros((n + 1, 3)),
+                                          np.zeros((0, 3), int), 1)
+    assert len(pngs) == 2 and (tmp_path / "eval_movement.png").exists()
     labels = [f.axes[0].get_xlabel() for f in figures]
     assert labels == ["error [mm]", "consecutive-frame movement [mm]"]
