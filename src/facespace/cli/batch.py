@@ -36,7 +36,7 @@ def add_parser(sub) -> None:
             int if flag.endswith("iterations") else float)
         b.add_argument("--" + flag.replace("_", "-"), type=typ, help="as for `fit`")
     b.add_argument("--point-to-point", action="store_true", help="as for `fit`")
-    b.set_defaults(func=run_fit_batch)
+    b.set_defaults(func=run_fit_batch, incremental=True)
 
     r = sub.add_parser("register", help="template fitting (non-rigid ICP) of scans",
                        description="Register a scan into template topology by optimal-step "
@@ -49,7 +49,7 @@ def add_parser(sub) -> None:
     r.add_argument("--work", help="batch: folder for per-scan results (default: OUT.parts)")
     r.add_argument("--workers", type=int)
     r.add_argument("--scheduler")
-    r.set_defaults(func=run_register)
+    r.set_defaults(func=run_register, incremental=True)
 
 
 def print_records(recs: list[dict], title: str) -> None:
@@ -85,7 +85,16 @@ def run_fit_batch(a: argparse.Namespace) -> int:
                                outdir / "cumulative_errors.png")
         console.print(f"wrote {outdir / 'median_error_heatmap.png'} and "
                       f"{outdir / 'cumulative_errors.png'}")
-    return 0 if s["failed"] == 0 else 1
+    _fail_if_any(s["failed"], len(s["records"]), a.manifest, Path(a.out) / "summary.json")
+    return 0
+
+
+def _fail_if_any(failed: int, total: int, manifest, summary) -> None:
+    """A batch with failed items ends as a user error naming the manifest (the finished items
+    are kept; the table above and the summary say which failed and why)."""
+    if failed:
+        raise FacespaceError(f"{failed} of {total} items failed (see the table above and "
+                             f"{summary}); the others are done and kept", manifest)
 
 
 def run_register(a: argparse.Namespace) -> int:
@@ -103,4 +112,6 @@ def run_register(a: argparse.Namespace) -> int:
                              scheduler=a.scheduler, progress=simple(update, "registering scans"))
     print_records(res["summary"]["records"], "register")
     console.print(f"wrote {a.out}: {res['present']} registered shapes")
-    return 0 if res["summary"]["failed"] == 0 else 1
+    _fail_if_any(res["summary"]["failed"], len(res["summary"]["records"]), a.scan,
+                 Path(a.work or f"{a.out}.parts"))
+    return 0

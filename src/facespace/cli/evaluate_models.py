@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     p.add_argument("--out", required=True, help="folder for the PNGs")
     p.add_argument("--json", required=True)
-    p.set_defaults(func=run_evaluate_models)
+    p.set_defaults(func=run_evaluate_models, incremental=True)
 
 
 def _settings(a: argparse.Namespace) -> str:

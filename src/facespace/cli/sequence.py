@@ -91,7 +91,7 @@ def add_parser(sub) -> None:
     _registration_options(b, variant=False)
     b.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     b.add_argument("--scheduler", help="address of an existing dask scheduler")
-    b.set_defaults(func=run_register_batch)
+    b.set_defaults(func=run_register_batch, incremental=True)
 
     e = sub.add_parser(
         "evaluate-sequences", help="errors of registered sequences against ground truth",
@@ -211,7 +211,12 @@ def run_register_batch(a: argparse.Namespace) -> int:
     for v, pv in s["variants"].items():
         out.print(f"{v}: {pv['ok']}/{pv['sequences']} ran, {pv['registered']} registered "
                   f"successfully (median vertex error ≤ 1.5 mm, where ground truth is known)")
-    return 0 if all(r["ok"] for r in recs) else 1
+    failed = sum(not r["ok"] for r in recs)
+    if failed:
+        raise FacespaceError(f"{failed} of {len(recs)} registrations failed (see the table "
+                             "above and summary.json); the others are done and kept",
+                             a.manifest)
+    return 0
 
 
 def run_evaluate_sequences(a: argparse.Namespace) -> int:

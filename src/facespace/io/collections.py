@@ -17,8 +17,9 @@ import os
 import re
 from pathlib import Path
 
-from ..errors import FacespaceError
+from ..errors import FacespaceError, excerpt
 from .meshes import MESH_SUFFIXES
+from .validate import read_text, safe_name
 
 MANIFEST_COLUMNS = ("identity", "expression", "intensity", "path")
 _ID_EXP = re.compile(r"^Id_(\d+)_Exp(\d+)$")
@@ -27,20 +28,26 @@ _ID_EXP = re.compile(r"^Id_(\d+)_Exp(\d+)$")
 def read_manifest(path: str | os.PathLike) -> list[tuple[str, str, int, Path]]:
     """Rows ``(identity, expression, intensity, absolute path)`` of a manifest."""
     path = Path(path)
+    reader = csv.DictReader(io.StringIO(read_text(path, "manifest")))
     try:
-        text = path.read_text()
-    except OSError as e:
-        raise FacespaceError(f"cannot read manifest ({e.strerror})", path) from None
-    reader = csv.DictReader(io.StringIO(text))
-    if reader.fieldnames is None or not set(MANIFEST_COLUMNS) <= set(reader.fieldnames):
+        fields = reader.fieldnames
+    except csv.Error as e:
+        raise FacespaceError(f"not a readable CSV file ({e})", path) from None
+    if fields is None or not set(MANIFEST_COLUMNS) <= set(reader.fieldnames):
         raise FacespaceError(f"manifest must have columns {','.join(MANIFEST_COLUMNS)}", path)
     rows = []
-    for i, r in enumerate(reader, 2):
+    try:
+        records = list(reader)
+    except csv.Error as e:
+        raise FacespaceError(f"not a readable CSV file ({e})", path) from None
+    for i, r in enumerate(records, 2):
+        if any(r.get(c) is None for c in MANIFEST_COLUMNS):
+            raise FacespaceError(f"line {i}: fewer fields than the header", path)
         try:
             intensity = int(r["intensity"] or 0)
         except ValueError:
-            raise FacespaceError(f"line {i}: intensity {r['intensity']!r} is not an integer",
-                                 path) from None
+            raise FacespaceError(f"line {i}: intensity {excerpt(r['intensity'])} is not an "
+                                 "integer", path) from None
         if not r["identity"] or not r["expression"] or not r["path"]:
             raise FacespaceError(f"line {i}: empty identity, expression or path", path)
         rows.append((r["identity"], r["expression"], intensity, path.parent / r["path"]))
@@ -52,13 +59,17 @@ def read_manifest(path: str | os.PathLike) -> list[tuple[str, str, int, Path]]:
 def read_file_collection(path: str | os.PathLike) -> tuple[int, int, list[Path]]:
     """``(E, I, files)`` of the author's FileCollection.txt (identity fastest)."""
     path = Path(path)
-    toks = [ln.split("#", 1)[0].strip() for ln in path.read_text().splitlines()]
+    toks = [ln.split("#", 1)[0].strip()
+            for ln in read_text(path, "file collection").splitlines()]
     toks = [t for t in toks if t]
     try:
         n_exp, n_id = int(toks[0]), int(toks[1])
     except (ValueError, IndexError):
         raise FacespaceError("file collection must start with the expression and identity "
                              "counts", path) from None
+    if n_exp < 1 or n_id < 1:
+        raise FacespaceError(f"file collection counts must be positive, got {n_exp} "
+                             f"expressions and {n_id} identities", path)
     files = [path.parent / t for t in toks[2:]]
     if len(files) != n_exp * n_id:
         raise FacespaceError(f"file collection lists {len(files)} files, expected "
@@ -95,24 +106,8 @@ def collection_rows(source: Path) -> list[tuple[str, str, int, Path]]:
     return rows
 
 
-def safe_name(name: str, path=None) -> str:
-    """``name`` if it is usable as one path component inside an output folder, else an error
-    (no path separators, no ``..``, not absolute, no NUL or control characters)."""
-    n = str(name)
-    if (not n or n in (".", "..") or "/" in n or "\\" in n or "\0" in n or n.startswith("~")
-            or any(ord(c) < 32 for c in n) or os.path.isabs(n)):
-        raise FacespaceError(f"id {n!r} cannot name an output file (no path separators, '..' "
-                             "or control characters)", path)
-    return n
-
-
 def _read_csv(path: Path) -> list[dict]:
-    if not path.exists():
-        raise FacespaceError("no such file", path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise FacespaceError("not a text (UTF-8) CSV file", path) from None
+    text = read_text(path, "CSV manifest")
     try:
         return list(csv.DictReader(io.StringIO(text)))
     except csv.Error as e:

@@ -18,8 +18,9 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from ..errors import MeshFormatError
+from ..errors import MeshFormatError, excerpt
 from .atomic import write_text
+from .validate import read_text
 
 #: The author's 13 landmarks (fixed order) and their names in facespace's vocabulary.
 #: "left"/"right" are taken as the subject's sides.
@@ -56,7 +57,8 @@ def _finish(path, out: dict[str, np.ndarray], known: Iterable[str] | None):
         known = set(known)
         bad = [k for k in out if k not in known]
         if bad:
-            raise MeshFormatError(f"unknown landmark name(s): {', '.join(bad)}", path)
+            raise MeshFormatError("unknown landmark name(s): "
+                                  f"{', '.join(excerpt(b) for b in bad[:5])}", path)
     return out
 
 
@@ -85,9 +87,7 @@ def read_landmarks(path: str | os.PathLike, known: Iterable[str] | None = None
     [0.0, 1.5, 90.0]
     """
     path = Path(path)
-    if not path.exists():
-        raise MeshFormatError("no such file", path)
-    text = path.read_text(errors="replace")
+    text = read_text(path, "landmark file", strict=False, error=MeshFormatError)
     if path.suffix.lower() == ".tlmk":
         return _finish(path, _read_tlmk(path, text), known)
     rows = [ln.split("#", 1)[0].replace(",", " ").split() for ln in text.splitlines()]
@@ -124,7 +124,7 @@ def read_landmarks(path: str | os.PathLike, known: Iterable[str] | None = None
         except ValueError:
             raise MeshFormatError(f"line {i}: coordinates are not numbers", path) from None
         if r[0] in out:
-            raise MeshFormatError(f"landmark {r[0]!r} appears twice", path)
+            raise MeshFormatError(f"landmark {excerpt(r[0])} appears twice", path)
         out[r[0]] = p
     return _finish(path, out, known)
 
@@ -147,14 +147,16 @@ def _read_tlmk(path, text) -> dict[str, np.ndarray]:
     for k in range(n):
         label, xyz = body[2 * k], body[2 * k + 1].split()
         if label not in TLMK_NAMES:
-            raise MeshFormatError(f"unknown landmark name {label!r}", path)
+            raise MeshFormatError(f"unknown landmark name {excerpt(label)}", path)
         try:
             out[TLMK_NAMES[label]] = np.array([float(t) for t in xyz[:3]], dtype=np.float32
                                               ).astype(np.float64)
         except ValueError:
-            raise MeshFormatError(f"coordinates of {label!r} are not numbers", path) from None
+            raise MeshFormatError(f"coordinates of {excerpt(label)} are not numbers",
+                                  path) from None
         if len(xyz) < 3:
-            raise MeshFormatError(f"coordinates of {label!r} have fewer than 3 values", path)
+            raise MeshFormatError(f"coordinates of {excerpt(label)} have fewer than 3 values",
+                                  path)
     return out
 
 

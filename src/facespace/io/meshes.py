@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshFormatError
+from ..errors import MeshFormatError, excerpt
 from .atomic import atomic_path
+from .validate import MAX_MESH_BYTES, check_millimetres, existing_file, read_text  # noqa: F401
 
 MESH_SUFFIXES = (".off", ".obj", ".ply")
 
@@ -53,28 +54,6 @@ def _check(path, vertices, triangles, allow_empty=False) -> Mesh:
     return Mesh(v, t)
 
 
-def check_millimetres(vertices: np.ndarray, path=None, min_extent_mm: float = 20.0,
-                      max_extent_mm: float = 2000.0) -> None:
-    """Raise if a face-sized point set is clearly not in millimetres.
-
-    A face is 100-300 mm across; an extent below ``min_extent_mm`` means metres (or
-    centimetres, below 50 mm the message says so), above ``max_extent_mm`` means micrometres or
-    a scene far larger than a head.
-    """
-    v = np.asarray(vertices, float)
-    if len(v) == 0:
-        return
-    extent = float(np.ptp(v, axis=0).max())
-    if extent < min_extent_mm:
-        unit = "metres" if extent < 2.0 else "centimetres"
-        factor = 1000 if extent < 2.0 else 10
-        raise MeshFormatError(f"coordinates span only {extent:.3g} units: this looks like "
-                              f"{unit}, facespace works in millimetres (scale by {factor})", path)
-    if extent > max_extent_mm:
-        raise MeshFormatError(f"coordinates span {extent:.3g} units: too large for a face in "
-                              "millimetres (wrong units?)", path)
-
-
 def _fan(face: list[int]) -> list[tuple[int, int, int]]:
     return [(face[0], face[k], face[k + 1]) for k in range(1, len(face) - 1)]
 
@@ -82,10 +61,8 @@ def _fan(face: list[int]) -> list[tuple[int, int, int]]:
 def read_off(path: str | os.PathLike) -> Mesh:
     """Read an OFF / COFF file (legacy trailing commas and comments tolerated)."""
     path = Path(path)
-    try:
-        text = path.read_text(errors="replace")
-    except OSError as e:
-        raise MeshFormatError(f"cannot read file ({e.strerror})", path) from None
+    existing_file(path, "mesh file", MAX_MESH_BYTES, error=MeshFormatError)
+    text = read_text(path, "OFF file", strict=False, error=MeshFormatError)
     rows = []
     for line in text.splitlines():
         line = line.split("#", 1)[0].replace(",", " ").strip()
@@ -95,7 +72,7 @@ def read_off(path: str | os.PathLike) -> Mesh:
         raise MeshFormatError("empty file", path)
     head = rows[0]
     if not head[0].upper().endswith("OFF"):
-        raise MeshFormatError(f"not an OFF file (header {head[0]!r})", path)
+        raise MeshFormatError(f"not an OFF file (header {excerpt(head[0])})", path)
     colored = head[0].upper().startswith("C")
     rest = head[1:]
     r = 1
@@ -187,18 +164,24 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     if path.is_dir():
         raise MeshFormatError("is a folder, expected a mesh file", path)
     suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFormatError(f"unknown mesh format {excerpt(suffix)} (use .off, .obj or .ply)",
+                              path)
+    existing_file(path, "mesh file", MAX_MESH_BYTES, error=MeshFormatError)
     if suffix == ".off":
         return read_off(path)
-    if suffix not in MESH_SUFFIXES:
-        raise MeshFormatError(f"unknown mesh format {suffix!r} (use .off, .obj or .ply)", path)
     if path.stat().st_size == 0:
         raise MeshFormatError("empty file", path)
+    header = _ply_header(path) if suffix == ".ply" else None
+    if suffix == ".obj":
+        read_text(path, "OBJ file", strict=False, error=MeshFormatError)  # refuses binary data
     import trimesh
 
     try:
         obj = trimesh.load(path, process=False, maintain_order=True, force=None)
     except Exception as e:  # trimesh raises many kinds for broken files
-        raise MeshFormatError(f"cannot parse {suffix[1:].upper()} file ({e})", path) from None
+        raise MeshFormatError(f"cannot parse {suffix[1:].upper()} file "
+                              f"({type(e).__name__}: {excerpt(str(e), 60)})", path) from None
     if isinstance(obj, trimesh.Scene):
         geoms = list(obj.geometry.values())
         if len(geoms) != 1:
@@ -208,7 +191,41 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     verts = getattr(obj, "vertices", None)
     if verts is None:
         raise MeshFormatError("file has no vertices", path)
-    return _check(path, np.asarray(verts), None if faces is None else np.asarray(faces))
+    verts = np.asarray(verts)
+    faces = None if faces is None else np.asarray(faces)
+    if header is not None:
+        nv, nf = header
+        n_faces = 0 if faces is None else len(faces)
+        if len(verts) != nv or n_faces < nf:
+            raise MeshFormatError(f"truncated or inconsistent file: header promises {nv} "
+                                  f"vertices and {nf} faces, body holds {len(verts)} vertices "
+                                  f"and {n_faces} faces", path)
+    return _check(path, verts, faces)
+
+
+def _ply_header(path: Path) -> tuple[int, int]:
+    """``(vertices, faces)`` promised by a PLY header (checked against what trimesh reads)."""
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    if not head.startswith(b"ply"):
+        raise MeshFormatError(f"not a PLY file (starts with {excerpt(head[:12])})", path)
+    end = head.find(b"end_header")
+    if end < 0:
+        raise MeshFormatError("PLY header has no end_header (truncated or not a PLY file)", path)
+    counts = {}
+    for line in head[:end].decode("latin-1").splitlines():
+        tok = line.split()
+        if len(tok) == 3 and tok[0] == "element":
+            try:
+                counts[tok[1]] = int(tok[2])
+            except ValueError:
+                raise MeshFormatError(f"PLY header: element {excerpt(tok[1])} has count "
+                                      f"{excerpt(tok[2])}, not an integer", path) from None
+            if counts[tok[1]] < 0:
+                raise MeshFormatError(f"PLY header: negative {excerpt(tok[1])} count", path)
+    if "vertex" not in counts:
+        raise MeshFormatError("PLY header declares no vertex element", path)
+    return counts["vertex"], counts.get("face", 0)
 
 
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray,

@@ -19,7 +19,6 @@ last, it marks the folder complete).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +28,8 @@ from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform
 from .landmarks import read_landmarks
 from .meshes import read_mesh
-from .npzfile import read_versioned, write_versioned
+from .npzfile import read_versioned, require, write_versioned
+from .validate import contained, read_json, safe_name
 
 REGISTRATION_FORMAT = "facespace-sequence-registration"
 REGISTRATION_VERSION = 1
@@ -68,13 +68,20 @@ def read_sequence_meta(seq_dir: str | Path) -> dict:
         raise FacespaceError("not a folder (expected a sequence folder)", d)
     meta_path = d / "sequence.json"
     if meta_path.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError) as e:
-            raise FacespaceError(f"not readable as JSON ({e})", meta_path) from None
-        if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list) \
-                or not all(isinstance(f, dict) and "scan" in f for f in meta["frames"]):
-            raise FacespaceError("no 'frames' list with a 'scan' per frame", meta_path)
+        meta = read_json(meta_path, "sequence.json")
+        if not isinstance(meta.get("frames"), list) or not meta["frames"] or not all(
+                isinstance(f, dict) and isinstance(f.get("scan"), str) for f in meta["frames"]):
+            raise FacespaceError("no 'frames' list with a 'scan' file name per frame", meta_path)
+        stems = []
+        for k, fr in enumerate(meta["frames"]):
+            for key in ("scan", "ground_truth", "landmarks_ground_truth"):
+                if key in fr:
+                    if not isinstance(fr[key], str) or not fr[key]:
+                        raise FacespaceError(f"frame {k}: {key!r} is not a file name", meta_path)
+                    contained(d, d / fr[key], meta_path)
+            stems.append(safe_name(frame_stem(fr), meta_path))
+        if len(set(stems)) != len(stems):
+            raise FacespaceError("two frames have the same scan name", meta_path)
         return meta
     scans = sorted(p for p in d.iterdir() if p.suffix.lower() in (".ply", ".off", ".obj"))
     if not scans:
@@ -134,19 +141,17 @@ def read_registration(reg_dir: str | Path) -> dict:
     if not p.exists():
         raise FacespaceError("no registration.npz: not a registered sequence folder", d)
     out = read_versioned(p, REGISTRATION_FORMAT, REGISTRATION_VERSION, legacy_unversioned=True)
-    for k in ("identity", "expression", "scan_to_model", "frames"):
-        if k not in out:
-            raise FacespaceError(f"lacks array {k!r}", p)
+    require(out, "identity", p, shape=(None,))
+    w3 = require(out, "expression", p, shape=(None, None))
+    require(out, "scan_to_model", p, shape=(len(w3), 4, 4))
+    frames = require(out, "frames", p, kind="U", shape=(len(w3),))
     for k in ("expression_label", "subject", "variant", "format"):
         if k in out:
             out[k] = str(out[k])
-    out["frames"] = [str(f) for f in out["frames"]]
+    out["frames"] = [safe_name(str(f), p) for f in frames]
     out["meshes"] = [d / f"{f}.ply" for f in out["frames"]]
     rep = d / "registration.json"
-    try:
-        out["report"] = json.loads(rep.read_text(encoding="utf-8")) if rep.exists() else {}
-    except (OSError, ValueError) as e:
-        raise FacespaceError(f"not readable as JSON ({type(e).__name__})", rep) from None
+    out["report"] = read_json(rep, "registration report") if rep.exists() else {}
     return out
 
 

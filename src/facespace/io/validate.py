@@ -1,0 +1,201 @@
+"""The validation layer every reader goes through: files, text, JSON, units, sizes, names.
+
+Every check raises :class:`~facespace.errors.FacespaceError` with one line that names the file
+(and the key, line or frame) and the problem. Readers of particular formats (meshes, landmarks,
+``.npz`` value files, manifests, sequence folders) call these instead of repeating them, so that
+metres are detected the same way everywhere and the limits below hold for every input.
+
+Limits
+------
+MAX_TEXT_BYTES
+    Text files (manifests, collections, landmark files, JSON): 64 MiB.
+MAX_MESH_BYTES
+    Mesh and point-cloud files: 2 GiB.
+MAX_SCAN_POINTS
+    Distinct points of a scan after exact duplicates are merged: 1 000 000 (a point cloud above
+    it is subsampled with a warning, a mesh is refused: decimate it first).
+MIN_SCAN_POINTS
+    A scan needs at least 100 points (fewer means a truncated file or not a face scan).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FacespaceError, MeshFormatError, excerpt
+
+MAX_TEXT_BYTES = 64 * 2 ** 20
+MAX_MESH_BYTES = 2 * 2 ** 30
+MAX_SCAN_POINTS = 1_000_000
+MIN_SCAN_POINTS = 100
+
+#: A face is 100-300 mm across: extents below this are metres or centimetres.
+MIN_FACE_EXTENT_MM = 20.0
+#: Extents above this are micrometres or a scene far larger than a head.
+MAX_FACE_EXTENT_MM = 2000.0
+
+
+def existing_file(path: str | os.PathLike, what: str = "file", max_bytes: int | None = None,
+                  error=FacespaceError) -> Path:
+    """``path`` as a :class:`Path` if it is a readable regular file no larger than
+    ``max_bytes``; a one-line error otherwise (missing, a folder, too large)."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise error("no such file", p) from None
+    except OSError as e:
+        raise error(f"cannot read {what} ({e.strerror})", p) from None
+    if p.is_dir():
+        raise error(f"is a folder, expected a {what}", p)
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise error(f"{what} is {st.st_size / 2 ** 20:.0f} MiB, more than the limit of "
+                             f"{max_bytes / 2 ** 20:.0f} MiB", p)
+    return p
+
+
+def read_text(path: str | os.PathLike, what: str = "text file", strict: bool = True,
+              error=FacespaceError) -> str:
+    """The text of a UTF-8 file, checked: exists, not a folder, at most
+    :data:`MAX_TEXT_BYTES`, and (``strict``) really text: no NUL bytes, valid UTF-8.
+    ``strict=False`` replaces undecodable bytes (legacy formats that only need ASCII numbers
+    still refuse NUL bytes, the mark of a binary file)."""
+    p = existing_file(path, what, MAX_TEXT_BYTES, error)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise error(f"cannot read {what} ({e.strerror})", p) from None
+    if b"\0" in data:
+        raise error(f"binary data in a {what} (expected text)", p)
+    try:
+        return data.decode("utf-8", errors="strict" if strict else "replace")
+    except UnicodeDecodeError as e:
+        raise error(f"not a UTF-8 {what} (undecodable byte at offset {e.start})", p) from None
+
+
+def read_json(path: str | os.PathLike, what: str = "JSON file", expect: type = dict) -> Any:
+    """A JSON document of type ``expect`` (a dict by default), checked like :func:`read_text`;
+    NaN and infinities are refused (they are not JSON)."""
+    text = read_text(path, what)
+
+    def no_constants(name):
+        raise ValueError(f"{name} is not valid JSON")
+
+    try:
+        doc = json.loads(text, parse_constant=no_constants)
+    except (ValueError, RecursionError) as e:
+        msg = f"line {e.lineno}: {e.msg}" if isinstance(e, json.JSONDecodeError) else str(e)
+        raise FacespaceError(f"not valid JSON ({msg})", path) from None
+    if expect is not None and not isinstance(doc, expect):
+        raise FacespaceError(f"expected a JSON {expect.__name__}, got a "
+                             f"{type(doc).__name__}", path)
+    return doc
+
+
+def check_points(vertices: Any, path=None, what: str = "points", min_points: int = 1
+                 ) -> np.ndarray:
+    """``vertices`` as a finite (n, 3) float64 array with ``n >= min_points``."""
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise FacespaceError(f"{what} are not numbers", path) from None
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise FacespaceError(f"{what} must have 3 coordinates, got shape {v.shape}", path)
+    if len(v) < min_points:
+        raise FacespaceError(f"{what}: only {len(v)}, at least {min_points} needed", path)
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v).all(1)).sum())
+        raise FacespaceError(f"{bad} {what} have NaN or infinite coordinates", path)
+    return v
+
+
+def unit_problem(extent: float, min_extent_mm: float = MIN_FACE_EXTENT_MM,
+                 max_extent_mm: float = MAX_FACE_EXTENT_MM) -> str | None:
+    """What is wrong with the units of a face-sized set spanning ``extent`` units, or None."""
+    if not math.isfinite(extent):
+        return "coordinates are not finite"
+    if extent < min_extent_mm:
+        unit, factor = ("metres", 1000) if extent < 2.0 else ("centimetres", 10)
+        return (f"coordinates span only {extent:.3g} units: this looks like {unit}, "
+                f"facespace works in millimetres (scale by {factor})")
+    if extent > max_extent_mm:
+        return (f"coordinates span {extent:.3g} units: too large for a face in millimetres "
+                "(wrong units?)")
+    return None
+
+
+def check_millimetres(vertices: np.ndarray, path=None, min_extent_mm: float = MIN_FACE_EXTENT_MM,
+                      max_extent_mm: float = MAX_FACE_EXTENT_MM, error=MeshFormatError) -> None:
+    """Raise if a face-sized point set is clearly not in millimetres.
+
+    A face is 100-300 mm across; an extent below ``min_extent_mm`` means metres (or
+    centimetres, below 20 mm but above 2 mm), above ``max_extent_mm`` micrometres or a scene far
+    larger than a head. An empty set passes (counts are checked elsewhere).
+    """
+    v = np.asarray(vertices, float).reshape(-1, 3)
+    if len(v) == 0:
+        return
+    problem = unit_problem(float(np.ptp(v, axis=0).max()), min_extent_mm, max_extent_mm)
+    if problem:
+        raise error(problem, path)
+
+
+def check_landmark_units(landmarks: dict, scan_vertices: np.ndarray | None = None, path=None,
+                         reach_mm: float = 60.0) -> None:
+    """Raise if landmarks are not millimetres in the scan's coordinates.
+
+    Three or more landmarks spread over less than 2 units are metres (a face's landmarks span
+    tens of mm). With the scan given, each landmark must lie within ``reach_mm`` of the scan's
+    bounding box, else the landmarks belong to another scan or are in other units.
+    """
+    if not landmarks:
+        return
+    p = np.array([np.asarray(v, float).reshape(3) for v in landmarks.values()])
+    if len(p) >= 3:
+        spread = float(np.ptp(p, axis=0).max())
+        if spread < 2.0:
+            raise FacespaceError(f"landmarks span only {spread:.3g} units: this looks like "
+                                 "metres, facespace works in millimetres (scale by 1000)", path)
+    if scan_vertices is not None and len(scan_vertices):
+        lo, hi = np.min(scan_vertices, 0) - reach_mm, np.max(scan_vertices, 0) + reach_mm
+        out = ~((p >= lo) & (p <= hi)).all(1)
+        if out.any():
+            names = [n for n, o in zip(landmarks, out) if o]
+            raise FacespaceError(f"landmark(s) {', '.join(names[:4])} lie more than {reach_mm:g} "
+                                 "mm outside the scan (landmarks of another scan, or not in "
+                                 "millimetres?)", path)
+
+
+def safe_name(name: str, path=None) -> str:
+    """``name`` if it is usable as one path component inside an output folder, else an error
+    naming ``path`` (the file the name came from): no path separators, not ``.`` or ``..``, not
+    absolute, no NUL or control characters, not starting with ``~``, at most 200 characters."""
+    n = str(name)
+    if (not n or n in (".", "..") or "/" in n or "\\" in n or n.startswith("~")
+            or any(ord(c) < 32 or ord(c) == 127 for c in n) or os.path.isabs(n)
+            or len(n) > 200):
+        raise FacespaceError(f"id {excerpt(n, 40)} cannot name an output file (no path "
+                             "separators, '..' or control characters)", path)
+    return n
+
+
+def contained(root: str | os.PathLike, path: str | os.PathLike, source=None) -> Path:
+    """``path`` resolved, if it lies inside the folder ``root``; an error naming ``source``
+    (the file the name came from) otherwise. Used for every output path built from a name
+    read from input data."""
+    r = Path(root).resolve()
+    p = Path(path).resolve()
+    if p != r and r not in p.parents:
+        raise FacespaceError(f"output {str(path)!r} would lie outside the output folder {r}",
+                             source)
+    return p
+
+
+__all__ = ["MAX_MESH_BYTES", "MAX_SCAN_POINTS", "MAX_TEXT_BYTES", "MIN_SCAN_POINTS",
+           "check_landmark_units", "check_millimetres", "check_points", "contained",
+           "existing_file", "read_json", "read_text", "safe_name", "unit_problem"]
