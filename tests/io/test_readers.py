@@ -167,10 +167,14 @@ def test_import_marks_missing_and_rejects_wrong_vertex_count(tmp_path, tiny_db):
 
 def test_import_detects_metres(tmp_path, tiny_db):
     from facespace.data.database import FaceDatabase
-    small = FaceDatabase(tiny_db.shapes / 1000, tiny_db.present, tiny_db.identity_ids,
-                         tiny_db.expression_names, tiny_db.expression_intensities,
-                         tiny_db.template)
-    export_database(small.subset([0], [0]), tmp_path / "m")
+    with pytest.raises(FacespaceError, match="metres"):
+        FaceDatabase(tiny_db.shapes / 1000, tiny_db.present, tiny_db.identity_ids,
+                     tiny_db.expression_names, tiny_db.expression_intensities, tiny_db.template)
+    export_database(tiny_db.subset([0], [0]), tmp_path / "m")
+    f = next((tmp_path / "m").glob("Id_1_Exp1.*"))
+    m = read_mesh(f)
+    f.unlink()
+    write_mesh(tmp_path / "m" / "Id_1_Exp1.off", m.vertices / 1000, m.triangles)
     with pytest.raises(FacespaceError, match="metres") as e:
         import_database(tmp_path / "m")
     assert "Id_1_Exp1.off" in str(e.value)

@@ -10,7 +10,8 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
+from ..io.validate import unit_problem
 from .template import Template
 
 FORMAT = "facespace-face-database"
@@ -82,6 +83,11 @@ class FaceDatabase:
                                  f"{self.template.n_vertices}")
         if not np.isfinite(shapes[self.present]).all():
             raise FacespaceError("database has NaN or infinite coordinates in present shapes")
+        if self.present.any():
+            first = shapes[self.present][0]
+            problem = unit_problem(float(np.ptp(first, axis=0).max()))
+            if problem:
+                raise FacespaceError(f"database shapes: {problem}")
         if len(set(self.expression_labels)) != E:
             raise FacespaceError("expression labels (name + intensity) are not unique")
         if len(set(self.identity_ids)) != I:
@@ -196,13 +202,9 @@ class FaceDatabase:
     def load(cls, path: str | os.PathLike) -> "FaceDatabase":
         """Read a database written by :meth:`save`."""
         path = Path(path)
-        a = read_versioned(path, FORMAT, VERSION)
-        try:
-            return cls(a["shapes"], a["present"], a["identity_ids"], a["expression_names"],
-                       a["expression_intensities"], Template.from_arrays(a),
-                       {k[3:]: v for k, v in a.items() if k.startswith("gt_")})
-        except FacespaceError as e:
-            raise FacespaceError(e.problem, path) from None
-        except KeyError as e:
-            raise FacespaceError(f"database file lacks array {e}", path) from None
+        return load_value(path, FORMAT, VERSION, lambda a: cls(
+            a["shapes"], a["present"], a["identity_ids"], a["expression_names"],
+            a["expression_intensities"], Template.from_arrays(a),
+            {k[3:]: v for k, v in a.items() if k.startswith("gt_")}),
+            nonfinite=("shapes", "gt_"))
 

@@ -7,6 +7,8 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from ..errors import FacespaceError
+from ..io.npzfile import require
+from ..io.validate import unit_problem
 
 
 def _frozen(a, dtype=None) -> np.ndarray:
@@ -71,8 +73,27 @@ class Template:
         if self.vertices.shape != (n, 3) or self.triangles.ndim != 2 \
                 or self.triangles.shape[1] != 3:
             raise FacespaceError("template: vertices must be (n, 3) and triangles (t, 3)")
-        if self.triangles.size and (self.triangles.min() < 0 or self.triangles.max() >= n):
-            raise FacespaceError("template: triangle index out of range")
+        if n < 3 or not np.isfinite(self.vertices).all():
+            raise FacespaceError("template: needs at least 3 finite vertices")
+        problem = unit_problem(float(np.ptp(self.vertices, axis=0).max()))
+        if problem:
+            raise FacespaceError(f"template: {problem}")
+        if self.uv.shape != (n, 2) or not np.isfinite(self.uv).all():
+            raise FacespaceError(f"template: uv must be finite (n, 2) = ({n}, 2), got "
+                                 f"{self.uv.shape}")
+        if self.vertex_region.shape != (n,) or (n and (
+                self.vertex_region.min() < 0
+                or self.vertex_region.max() >= max(1, len(self.region_names)))):
+            raise FacespaceError("template: vertex regions must be (n,) indices of the region "
+                                 "names")
+        if self.multipie68.shape != (68,):
+            raise FacespaceError(f"template: multipie68 must be (68,), got "
+                                 f"{self.multipie68.shape}")
+        for what, idx in [("triangle", self.triangles), ("Multi-PIE landmark", self.multipie68),
+                          ("landmark", np.array(list(self.landmarks.values()), np.int64)),
+                          *[(f"boundary loop {k!r}", v) for k, v in self.boundary_loops.items()]]:
+            if idx.size and (idx.min() < 0 or idx.max() >= n):
+                raise FacespaceError(f"template: {what} vertex index out of range")
         for k in self.rigid_landmarks:
             if k not in self.landmarks:
                 raise FacespaceError(f"template: rigid landmark {k!r} is not a named landmark")
@@ -142,20 +163,27 @@ class Template:
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "template_") -> "Template":
         """Inverse of :meth:`to_arrays`."""
         p = prefix
-        off = arrays[p + "loop_offsets"]
-        lv = arrays[p + "loop_vertices"]
-        loops = {str(k): lv[off[i]:off[i + 1]] for i, k in enumerate(arrays[p + "loop_names"])}
+        names = require(arrays, p + "loop_names", kind="U", shape=(None,))
+        off = require(arrays, p + "loop_offsets", kind="i", shape=(len(names) + 1,))
+        lv = require(arrays, p + "loop_vertices", kind="i", shape=(None,))
+        if off[0] != 0 or (np.diff(off) < 0).any() or off[-1] != len(lv):
+            raise FacespaceError(f"array {p + 'loop_offsets'!r} does not partition the loop "
+                                 "vertices")
+        loops = {str(k): lv[off[i]:off[i + 1]] for i, k in enumerate(names)}
+        lm_names = require(arrays, p + "landmark_names", kind="U", shape=(None,))
+        lm_vertices = require(arrays, p + "landmark_vertices", kind="i", shape=(len(lm_names),))
         return cls(
-            vertices=arrays[p + "vertices"],
-            triangles=arrays[p + "triangles"],
-            uv=arrays[p + "uv"],
+            vertices=require(arrays, p + "vertices", shape=(None, 3)),
+            triangles=require(arrays, p + "triangles", kind="i", shape=(None, 3)),
+            uv=require(arrays, p + "uv", shape=(None, 2)),
             boundary_loops=loops,
-            landmarks=dict(zip(map(str, arrays[p + "landmark_names"]),
-                               map(int, arrays[p + "landmark_vertices"]))),
-            multipie68=arrays[p + "landmarks_multipie68"],
-            rigid_landmarks=tuple(map(str, arrays[p + "rigid_landmarks"])),
-            region_names=tuple(map(str, arrays[p + "region_names"])),
-            vertex_region=arrays[p + "vertex_region"],
+            landmarks=dict(zip(map(str, lm_names), map(int, lm_vertices))),
+            multipie68=require(arrays, p + "landmarks_multipie68", kind="i", shape=(68,)),
+            rigid_landmarks=tuple(map(str, require(arrays, p + "rigid_landmarks", kind="U",
+                                                   shape=(None,)))),
+            region_names=tuple(map(str, require(arrays, p + "region_names", kind="U",
+                                                shape=(None,)))),
+            vertex_region=require(arrays, p + "vertex_region", kind="i", shape=(None,)),
         )
 
     def same_topology(self, other: "Template") -> bool:

@@ -53,7 +53,7 @@ def _load_checkpoint(path: Path, models: list[str], count: int, settings: str
     if not path.exists():
         return None
     try:
-        data = read_versioned(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION)
+        data = read_versioned(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, nonfinite=("",))
     except FacespaceError:
         return None
     if str(data.get("settings", "")) != settings:

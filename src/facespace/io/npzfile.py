@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Mapping
+from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 import numpy as np
 
 from ..errors import FacespaceError
 from .atomic import save_npz
+
+T = TypeVar("T")
 
 
 def write_versioned(path: str | os.PathLike, fmt: str, version: int,
@@ -49,10 +52,13 @@ def file_format(path: str | os.PathLike) -> str:
 
 
 def read_versioned(path: str | os.PathLike, fmt: str, version: int,
-                   legacy_unversioned: bool = False) -> dict[str, np.ndarray]:
+                   legacy_unversioned: bool = False, nonfinite: tuple[str, ...] = ()
+                   ) -> dict[str, np.ndarray]:
     """All arrays of a facespace file of format ``fmt``, checked: the format matches, the
-    ``version`` is an integer no newer than ``version``, and no array needs pickle.
-    ``legacy_unversioned`` accepts files written before the format had a version (as 0)."""
+    ``version`` is an integer no newer than ``version``, no array needs pickle, and every
+    floating-point array is finite except those whose key starts with one of ``nonfinite``
+    (e.g. a database's missing shapes, stored as NaN). ``legacy_unversioned`` accepts files
+    written before the format had a version (as 0)."""
     path = Path(path)
     got = file_format(path)
     if got != fmt:
@@ -65,6 +71,12 @@ def read_versioned(path: str | os.PathLike, fmt: str, version: int,
                                  path) from None
         except Exception as e:
             raise FacespaceError(f"damaged .npz file ({type(e).__name__})", path) from None
+    for k, v in a.items():
+        if v.dtype.kind in "fc" and not k.startswith(nonfinite) \
+                and not np.isfinite(v).all():
+            raise FacespaceError(f"array {k!r} has NaN or infinite values", path)
+        if v.dtype.kind not in "biufcUS":
+            raise FacespaceError(f"array {k!r} has unsupported dtype {v.dtype}", path)
     if "version" not in a:
         if legacy_unversioned:
             return a
@@ -75,6 +87,24 @@ def read_versioned(path: str | os.PathLike, fmt: str, version: int,
     if int(v) > version:
         raise FacespaceError(f"file version {int(v)} is newer than supported ({version})", path)
     return a
+
+
+def load_value(path: str | os.PathLike, fmt: str, version: int,
+               build: Callable[[dict[str, np.ndarray]], T], **read_options) -> T:
+    """Read a versioned file and build its value with ``build(arrays)``, every failure a
+    :class:`FacespaceError` naming the file: a missing array, a value's own consistency checks,
+    and any error the arrays cause while building (wrong shapes or index ranges in a damaged
+    file). Every value type's ``load`` goes through here."""
+    a = read_versioned(path, fmt, version, **read_options)
+    try:
+        return build(a)
+    except KeyError as e:
+        raise FacespaceError(f"lacks array {e}", path) from None
+    except FacespaceError as e:
+        raise type(e)(e.problem, path) from None
+    except (ValueError, TypeError, IndexError, AttributeError, np.linalg.LinAlgError) as e:
+        raise FacespaceError(f"inconsistent arrays ({type(e).__name__}: "
+                             f"{' '.join(str(e).split())[:120]})", path) from None
 
 
 def require(arrays: Mapping[str, np.ndarray], key: str, path=None, *, kind: str = "f",
@@ -97,4 +127,4 @@ def require(arrays: Mapping[str, np.ndarray], key: str, path=None, *, kind: str 
     return a
 
 
-__all__ = ["file_format", "read_versioned", "require", "write_versioned"]
+__all__ = ["file_format", "load_value", "read_versioned", "require", "write_versioned"]

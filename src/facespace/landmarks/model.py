@@ -53,7 +53,7 @@ from ..errors import FacespaceError
 from ..geometry.curvature import curvature_descriptors
 from ..geometry.rigid import similarity_from_points
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
 from .graph import LANDMARK_GRAPH_EDGES, LANDMARK_GRAPH_NODES, edge_index_array
 
 __all__ = ["LandmarkModel", "FORMAT", "VERSION"]
@@ -421,17 +421,10 @@ class LandmarkModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LandmarkModel":
         """Read a model written by :meth:`save`."""
-        path = Path(path)
-        a = read_versioned(path, FORMAT, VERSION)
-        try:
-            return cls(tuple(map(str, a["names"])), a["edges"], a["descriptor_mean"],
-                       a["descriptor_cov"], a["edge_mean"], a["edge_cov"],
-                       a["temporal_sigma_mm"], a["mean_face"], a["triangles"],
-                       a["landmark_vertices"], a["mean_landmarks"], a["alignment_vertices"],
-                       float(a["smoothing_mm"]), int(a["n_training"]),
-                       **{k: a[k] for k in ("pdm_vertices", "pdm_mean", "pdm_basis",
-                                            "pdm_sdev") if k in a})
-        except KeyError as e:
-            raise FacespaceError(f"landmark model file lacks array {e}", path) from None
-        except FacespaceError as e:
-            raise FacespaceError(e.problem, path) from None
+        return load_value(path, FORMAT, VERSION, lambda a: cls(
+            tuple(map(str, a["names"])), a["edges"], a["descriptor_mean"], a["descriptor_cov"],
+            a["edge_mean"], a["edge_cov"], a["temporal_sigma_mm"], a["mean_face"],
+            a["triangles"], a["landmark_vertices"], a["mean_landmarks"], a["alignment_vertices"],
+            float(a["smoothing_mm"]), int(a["n_training"]),
+            **{k: a[k] for k in ("pdm_vertices", "pdm_mean", "pdm_basis", "pdm_sdev")
+               if k in a}))

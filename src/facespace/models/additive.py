@@ -22,7 +22,7 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
 from ..tensor.tucker import ranks_for_variance
 from .multilinear import MultilinearModel, orthonormal_columns
 from .projection import reduced_solutions
@@ -370,17 +370,11 @@ class AdditiveModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> AdditiveModel:
         """Read a file written by :meth:`save`."""
-        a = read_versioned(path, FORMAT, VERSION)
-        try:
-            return cls(a["mean"], a["identity_basis"], a["expression_basis"],
-                       a["identity_eigenvalues"], a["expression_eigenvalues"],
-                       a["identity_coefficients"], a["expression_coefficients"],
-                       a["neutral_expression"], Template.from_arrays(a),
-                       tuple(a["expression_labels"]), tuple(a["identity_ids"]))
-        except KeyError as e:
-            raise FacespaceError(f"model file lacks array {e}", path) from None
-        except FacespaceError as e:
-            raise FacespaceError(e.problem, path) from None
+        return load_value(path, FORMAT, VERSION, lambda a: cls(
+            a["mean"], a["identity_basis"], a["expression_basis"], a["identity_eigenvalues"],
+            a["expression_eigenvalues"], a["identity_coefficients"],
+            a["expression_coefficients"], a["neutral_expression"], Template.from_arrays(a),
+            tuple(a["expression_labels"]), tuple(a["identity_ids"])))
 
 
 @dataclass(frozen=True, eq=False)

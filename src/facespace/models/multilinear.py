@@ -12,7 +12,7 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
 from ..tensor.tucker import Tucker2, hooi, hosvd, ranks_for_variance
 
 FORMAT = "facespace-multilinear-model"
@@ -361,13 +361,7 @@ class MultilinearModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearModel":
-        a = read_versioned(path, FORMAT, VERSION)
-        try:
-            return cls.from_arrays(a)
-        except KeyError as e:
-            raise FacespaceError(f"model file lacks array {e}", path) from None
-        except FacespaceError as e:
-            raise FacespaceError(e.problem, path) from None
+        return load_value(path, FORMAT, VERSION, cls.from_arrays)
 
 
 def _lsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:

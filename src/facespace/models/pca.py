@@ -10,7 +10,7 @@ import numpy as np
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
 from ..tensor.tucker import ranks_for_variance
 
 FORMAT = "facespace-pca-model"
@@ -126,9 +126,6 @@ class PCAModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PCAModel":
-        a = read_versioned(path, FORMAT, VERSION)
-        try:
-            return cls(a["mean"], a["components"], a["eigenvalues"], Template.from_arrays(a),
-                       int(a["n_samples"]))
-        except KeyError as e:
-            raise FacespaceError(f"model file lacks array {e}", path) from None
+        return load_value(path, FORMAT, VERSION, lambda a: cls(
+            a["mean"], a["components"], a["eigenvalues"], Template.from_arrays(a),
+            int(a["n_samples"])))

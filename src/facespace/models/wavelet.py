@@ -33,7 +33,7 @@ from ..data.database import FaceDatabase
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
-from ..io.npzfile import read_versioned
+from ..io.npzfile import load_value
 from ..wavelets.colouring import support_colouring
 from ..wavelets.grid import SubdivisionGrid
 from ..wavelets.lifting import WaveletTransform
@@ -326,8 +326,7 @@ class MultilinearWaveletModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MultilinearWaveletModel":
-        a = read_versioned(path, MWM_FORMAT, VERSION)
-        try:
+        def build(a):
             space = WaveletSpace.from_arrays(a)
             return cls(space, _ro(a["mean"]), _ro(a["core"]),
                        _ro(a["identity_mean"]), _ro(a["expression_mean"]),
@@ -336,8 +335,8 @@ class MultilinearWaveletModel:
                        tuple(str(x) for x in a["expression_labels"]),
                        tuple(str(x) for x in a["identity_ids"]),
                        _load_global(a, space.template))
-        except KeyError as e:
-            raise FacespaceError(f"model file lacks array {e}", path) from None
+
+        return load_value(path, MWM_FORMAT, VERSION, build)
 
 
 @dataclass(frozen=True, eq=False)
@@ -438,10 +437,9 @@ class LinearWaveletModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "LinearWaveletModel":
-        a = read_versioned(path, LWM_FORMAT, VERSION)
-        try:
+        def build(a):
             space = WaveletSpace.from_arrays(a)
             return cls(space, _ro(a["mean"]), _ro(a["basis"]), _ro(a["sigma"]),
                        tuple(str(x) for x in a["groups"]), _load_global(a, space.template))
-        except KeyError as e:
-            raise FacespaceError(f"model file lacks array {e}", path) from None
+
+        return load_value(path, LWM_FORMAT, VERSION, build)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.sequences import REGISTRATION_FORMAT
+from ..io.validate import safe_name
 from .synthesis import apex_expression
 
 __all__ = ["RegisteredSequence", "expression_name", "frame_coefficients",
@@ -90,8 +91,8 @@ def load_registered_sequence(path: str | os.PathLike, model) -> RegisteredSequen
                              "model?)", f)
     if not (np.isfinite(w2).all() and np.isfinite(w3).all()):
         raise FacespaceError("registration has NaN or infinite coefficients", f)
-    frames = tuple(map(str, a["frames"])) if "frames" in a else \
-        tuple(f"{i:04d}" for i in range(len(w3)))
+    frames = tuple(safe_name(str(n), f) for n in np.atleast_1d(a["frames"])) \
+        if "frames" in a else tuple(f"{i:04d}" for i in range(len(w3)))
     if len(frames) != len(w3):
         raise FacespaceError(f"registration has {len(frames)} frame names for {len(w3)} "
                              "frames", f)
