@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FacespaceError
+from ..errors import FacespaceError, about
 from ..geometry.rigid import ICPResult, RigidTransform, icp_point_to_plane
 from ..io.meshes import read_mesh
-from .engine import landmarks_for, prepare_scan
+from .engine import input_name, landmarks_for, prepare_scan
 from .static import align_scan_to_model, align_to_reference
 
 #: Template regions that expressions move least: the ICP uses only these.
@@ -85,9 +85,14 @@ def align(model, scan: Any, landmarks: Any = None, *, names: list[str] | None = 
     AlignResult
     """
     prepared = prepare_scan(scan)
+    lm = landmarks_for(model.template, landmarks, prepared)
+    with about(input_name(landmarks, prepared)):
+        return _align(model, prepared, lm, reference, names, scale, icp_iterations, trim)
+
+
+def _align(model, prepared, lm, reference, names, scale, icp_iterations, trim) -> AlignResult:
     surf = prepared.surface
     tpl = model.template
-    lm = landmarks_for(tpl, landmarks, prepared)
     if reference is not None:
         ref_name = str(reference) if isinstance(reference, (str, os.PathLike)) else None
         mean = np.asarray(read_mesh(reference).vertices if ref_name else

@@ -20,8 +20,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..data.template import Template
-from ..errors import FacespaceError
+from ..errors import FacespaceError, about
 from ..io.landmarks import read_landmarks
+from ..io.validate import check_landmark_units
 from ..models import model_kind
 from ..models.additive import AdditiveModel
 from ..models.multilinear import MultilinearModel
@@ -50,20 +51,31 @@ THESIS_WAVELET = {"init": "landmarks", "regularize_deviation": False, "coarse_st
 
 
 def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None = None) -> dict:
-    """Landmarks as a dict name -> (3,) mm: from a dict, a landmark file, or the scan's own."""
+    """Landmarks as a dict name -> (3,) mm: from a dict, a landmark file, or the scan's own;
+    with the scan given, checked to be millimetres in the scan's coordinates
+    (:func:`~facespace.io.validate.check_landmark_units`)."""
+    source = None
     if landmarks is None:
-        return dict(scan.landmarks) if scan is not None else {}
-    if isinstance(landmarks, (str, os.PathLike)):
-        return read_landmarks(landmarks, template.landmark_names)
-    if isinstance(landmarks, Mapping):
+        out = dict(scan.landmarks) if scan is not None else {}
+    elif isinstance(landmarks, (str, os.PathLike)):
+        source = landmarks
+        out = read_landmarks(landmarks, template.landmark_names)
+    elif isinstance(landmarks, Mapping):
         out = {}
         for k, v in landmarks.items():
-            p = np.asarray(v, float)
+            try:
+                p = np.asarray(v, float)
+            except (TypeError, ValueError):
+                p = np.zeros(0)
             if p.shape != (3,) or not np.isfinite(p).all():
                 raise FacespaceError(f"landmark {k!r} must be 3 finite coordinates")
             out[str(k)] = p
-        return out
-    raise FacespaceError(f"landmarks must be a dict or a file, got {type(landmarks).__name__}")
+    else:
+        raise FacespaceError(f"landmarks must be a dict or a file, got "
+                             f"{type(landmarks).__name__}")
+    if scan is not None:
+        check_landmark_units(out, scan.surface.vertices, source)
+    return out
 
 
 def build_options(cls, thesis: Mapping[str, Any], preset: str, base,
@@ -188,7 +200,8 @@ def fit(model, scan: Any, landmarks: Any = None, *, preset: str = "default", opt
     lms = landmarks_for(model.template, landmarks, prepared)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = _FITS[kind](model, prepared, lms, opt)
+        with about(input_name(landmarks, prepared)):
+            res = _FITS[kind](model, prepared, lms, opt)
     notes = list(dict.fromkeys(list(prepared.notes) + list(res.warnings)
                                + [str(w.message) for w in caught]))
     if res.residuals is None:
@@ -249,8 +262,17 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
     opt = build_options(TemplateFitOptions, {}, "default", options, overrides)
     prepared = prepare_scan(scan)
     lms = landmarks_for(template, landmarks, prepared)
-    return fit_template_to_scan(template, None, None, lms, opt, reference,
-                                surface=prepared.surface)
+    with about(input_name(landmarks, prepared)):
+        return fit_template_to_scan(template, None, None, lms, opt, reference,
+                                    surface=prepared.surface)
+
+
+def input_name(landmarks: Any, prepared: PreparedScan) -> str | None:
+    """The file an error of a fit that names none is about: the landmark file (the
+    alignment's and the landmark term's problems come from it) or else the scan file."""
+    if isinstance(landmarks, (str, os.PathLike)):
+        return str(landmarks)
+    return prepared.name or None
 
 
 def scan_name(scan: Any) -> str | None:
@@ -259,4 +281,5 @@ def scan_name(scan: Any) -> str | None:
 
 
 __all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "build_options", "fit",
-           "fit_options", "landmarks_for", "prepare_scan", "register_template", "scan_name"]
+           "fit_options", "input_name", "landmarks_for", "prepare_scan", "register_template",
+           "scan_name"]

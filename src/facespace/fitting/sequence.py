@@ -63,6 +63,11 @@ from .static import (
     subsample_vertices,
 )
 
+def _frame_error(frame: SequenceFrame, index: int, e: FacespaceError) -> FacespaceError:
+    """``e`` about one frame: the frame's name in the message, its scan file as the path."""
+    return type(e)(f"frame {frame.name or index}: {e.problem}", e.path or frame.path or None)
+
+
 #: the variants of thesis Table 4.3
 VARIANTS = ("base", "base-multires", "base-lmks", "combined")
 
@@ -339,7 +344,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
         try:
             v, t, n_ = validate_scan(fr.vertices, fr.triangles)
         except FacespaceError as e:
-            raise FacespaceError(f"frame {fr.name or f}: {e}") from None
+            raise _frame_error(fr, f, e) from None
         notes += [f"frame {fr.name or f}: {x}" for x in n_]
         surfaces.append(ScanSurface(v, t))
     t_prep = time.perf_counter()
@@ -374,7 +379,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
         if pose is None:
             if not poses:
                 raise FacespaceError(f"frame {fr.name or f}: need at least 3 eye/nose landmarks "
-                                     "to align the first frame")
+                                     "to align the first frame", fr.path or None)
             pose = poses[-1]
         lms = fr.landmarks if w_init > 0 else {}
         if f == F - 1 and opt.neutral_endpoints:
@@ -383,7 +388,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             r = fit_multilinear_to_scan(model, None, None, lms, fit_opt, init=pose, start=start,
                                         surface=surf)
         except FacespaceError as e:
-            raise FacespaceError(f"frame {fr.name or f}: {e}") from None
+            raise _frame_error(fr, f, e) from None
         poses.append(r.scan_to_model)
         w2s.append(r.identity)
         w3s.append(r.expression)

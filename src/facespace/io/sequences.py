@@ -49,12 +49,15 @@ class SequenceFrame:
         Name -> (3,) mm in scan coordinates (may be empty).
     name : str
         The frame's name (its scan file's stem).
+    path : str
+        The scan file, where the frame was read from one (named in error messages).
     """
 
     vertices: np.ndarray
     triangles: np.ndarray | None = None
     landmarks: dict = field(default_factory=dict)
     name: str = ""
+    path: str = ""
 
 
 def read_sequence_meta(seq_dir: str | Path) -> dict:
@@ -114,7 +117,8 @@ def load_sequence_frames(seq_dir: str | Path, landmarks_dir: str | Path | None =
             p = lm_dir / f"{frame_stem(fr)}.lmk.txt"
             if p.exists():
                 lm = read_landmarks(p, known_landmarks)
-        frames.append(SequenceFrame(m.vertices, m.triangles, lm, frame_stem(fr)))
+        frames.append(SequenceFrame(m.vertices, m.triangles, lm, frame_stem(fr),
+                                    str(d / fr["scan"])))
     return meta, frames
 
 

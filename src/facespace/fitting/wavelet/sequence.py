@@ -8,7 +8,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..._threads import single_threaded
-from ...errors import FacespaceError
+from ...errors import FacespaceError, about
 from ...geometry.rigid import RigidTransform
 from ...models.wavelet import MultilinearWaveletModel
 from ..scan import prepare_surface
@@ -75,7 +75,8 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
     ops = operators(model)
     cache = ops.slices
     first = frames[0]
-    surface0, notes0 = prepare_surface(first.vertices, first.triangles)
+    with about(first.path or None, f"frame {first.name or 0}"):
+        surface0, notes0 = prepare_surface(first.vertices, first.triangles)
     res0, g = fit_static(model, surface0, first.landmarks, opt, notes0, t0)
     state = MultilinearState(model, res0.identity, res0.expression)
     pose = res0.scan_to_model
@@ -97,7 +98,8 @@ def register_sequence_wavelet(model: MultilinearWaveletModel, frames: Sequence,
         if progress:
             progress("frames", f, len(frames))
         fr = frames[f]
-        surface, n_ = prepare_surface(fr.vertices, fr.triangles)
+        with about(fr.path or None, f"frame {fr.name or f}"):
+            surface, n_ = prepare_surface(fr.vertices, fr.triangles)
         _, prev = grid_positions(state, ops)
         if glob:
             # facespace: the global model tracks the frame from the previous one (a few
