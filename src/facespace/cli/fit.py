@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +14,7 @@ from ..fitting.engine import fit
 from ..fitting.static import FitOptions
 from ..geometry.rigid import similarity_from_points
 from ..io import read_mesh, write_mesh
+from ..io.validate import read_json
 from ..models import load_model
 from ..viz.plots import plot_cumulative_errors
 from ..viz.render import render_mesh
@@ -188,11 +188,9 @@ def run_evaluate(a: argparse.Namespace) -> int:
     gt = read_mesh(a.ground_truth)
     fit_opts = None
     if a.fit_json:
-        try:
-            fit_opts = json.loads(Path(a.fit_json).read_text(encoding="utf-8")).get("options")
-        except (OSError, ValueError, AttributeError) as e:
-            raise FacespaceError(f"not a readable fit report ({type(e).__name__})",
-                                 a.fit_json) from None
+        fit_opts = read_json(a.fit_json, "fit report").get("options")
+        if fit_opts is not None and not isinstance(fit_opts, dict):
+            raise FacespaceError("'options' of a fit report must be an object", a.fit_json)
     report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
                                   return_errors=True, fit_options=fit_opts, preset=a.preset)
     tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else \

@@ -2,15 +2,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..data.database import FaceDatabase
 from ..data.kit import load_kit
-from ..errors import FacespaceError
+from ..errors import FacespaceError, about
 from ..io import write_landmarks, write_mesh
+from ..io.validate import read_json
 from ..synth.population import face_from_coefficients
 from ..synth.scanner import ScanOptions, simulate_scan
 from ..synth.scans import simulate_scan as simulate_database_scan
@@ -81,13 +81,13 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _run_from_coefficients(a: argparse.Namespace) -> int:
-    try:
-        spec = json.loads(Path(a.coefficients).read_text())
-    except (OSError, ValueError) as e:
-        raise FacespaceError(f"cannot read coefficients ({e})", a.coefficients) from None
-    if not isinstance(spec, dict) or "identity" not in spec:
-        raise FacespaceError("coefficients JSON needs an 'identity' list", a.coefficients)
-    face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
+    spec = read_json(a.coefficients, "coefficients file")
+    if not isinstance(spec.get("identity"), list) or not isinstance(spec.get("blendshapes", {}),
+                                                                    (dict, list)):
+        raise FacespaceError("coefficients JSON needs an 'identity' list (and optionally a "
+                             "'blendshapes' object)", a.coefficients)
+    with about(a.coefficients):
+        face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
     w_id = np.zeros(100)
     w_id[: len(spec["identity"])] = spec["identity"]
     scan = simulate_scan(face, w_id, w_ex, ScanOptions(preset=a.preset, seed=a.seed,

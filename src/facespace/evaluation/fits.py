@@ -21,6 +21,7 @@ from ..fitting.evaluation import (
     vertex_errors,
 )
 from ..fitting.result import FitResult
+from ..fitting.scan import validate_scan
 from ..io.meshes import check_millimetres, read_mesh
 from ..models.multilinear import MultilinearModel
 
@@ -126,8 +127,11 @@ def evaluate_fit(fit: Any, ground_truth: Any, *, scan: Any = None,
     fv, _, fname = _points(fit, "fit")
     gv, gt_tri, gname = _points(ground_truth, "ground truth")
     if len(fv) != len(gv):
+        n_tpl = (model.template.n_vertices if model is not None and hasattr(model, "template")
+                 else default_template().n_vertices)
+        wrong = gname if len(fv) == n_tpl else fname   # the one not in template topology
         raise FacespaceError(f"fit has {len(fv)} vertices, ground truth {len(gv)} (mismatched "
-                             "topologies)", fname)
+                             f"topologies; the template has {n_tpl})", wrong)
     for v, name, what in ((fv, fname, "fit"), (gv, gname, "ground truth")):
         if not np.isfinite(v).all():
             raise FacespaceError(f"{what} has NaN or infinite coordinates", name)
@@ -145,10 +149,8 @@ def evaluate_fit(fit: Any, ground_truth: Any, *, scan: Any = None,
               "surface_error_mm": error_summary(se)}
     errors = {"vertex": ve, "surface": se}
     if scan is not None:
-        sv, _, sname = _points(scan, "scan")
-        if len(sv) < 3 or not np.isfinite(sv).all():
-            raise FacespaceError("scan needs at least 3 finite points", sname)
-        check_millimetres(sv, sname)
+        sv, st, sname = _points(scan, "scan")
+        sv, _, _ = validate_scan(sv, st, sname)
         d0, _ = cKDTree(fv).query(sv)
         near = sv[d0 < near_mm]
         sf = surface_errors(near, fv, tri) if len(near) else np.zeros(0)

@@ -482,18 +482,28 @@ def face_from_coefficients(identity: np.ndarray, blendshapes: dict[str, float] |
     kit = kit or load_kit()
     names = kit.expression_names
     w_id = np.zeros(len(kit.identity_modes))
-    ident = np.asarray(identity, float)
+    try:
+        ident = np.asarray(identity, float)
+    except (TypeError, ValueError):
+        raise FacespaceError("identity weights must be a list of numbers") from None
     if ident.ndim != 1 or len(ident) > len(w_id) or not np.isfinite(ident).all():
         raise FacespaceError(f"identity weights must be at most {len(w_id)} finite numbers")
     w_id[: len(ident)] = ident
     if isinstance(blendshapes, dict):
         w_ex = np.zeros(len(names))
         for k, v in blendshapes.items():
-            w_ex[kit.expression_index(k)] = float(v)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) \
+                    or not np.isfinite(v):
+                raise FacespaceError(f"blendshape {str(k)[:40]!r} weight must be a finite "
+                                     "number")
+            w_ex[kit.expression_index(str(k))] = float(v)
     else:
-        w_ex = np.asarray(blendshapes, float)
-        if w_ex.shape != (len(names),):
-            raise FacespaceError(f"blendshape weights must be {len(names)} numbers")
+        try:
+            w_ex = np.asarray(blendshapes, float)
+        except (TypeError, ValueError):
+            raise FacespaceError("blendshape weights must be numbers") from None
+        if w_ex.shape != (len(names),) or not np.isfinite(w_ex).all():
+            raise FacespaceError(f"blendshape weights must be {len(names)} finite numbers")
     neutral = kit.face(w_id)
     used = np.nonzero(w_ex)[0]
     if len(used) == 0:
