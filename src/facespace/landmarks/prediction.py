@@ -15,6 +15,7 @@ from ..io.atomic import write_json
 from ..io.landmarks import read_landmarks, write_landmarks
 from ..io.meshes import read_mesh
 from ..io.sequences import read_sequence_meta
+from ..io.validate import validate_scan
 from .evaluation import landmark_errors
 from .model import LandmarkModel
 from .tracking import LandmarkTrack, track_sequence_landmarks
@@ -59,7 +60,11 @@ def _scan_frames(frames: Any) -> tuple[list[tuple[np.ndarray, np.ndarray]], list
             if m.is_point_cloud:
                 raise FacespaceError("landmark prediction needs triangle meshes, got a point "
                                      "cloud", r["scan"])
-            out.append((m.vertices, m.triangles))
+            v, t, _ = validate_scan(m.vertices, m.triangles, r["scan"])
+            if t is None:
+                raise FacespaceError("landmark prediction needs triangle meshes (every "
+                                     "triangle is degenerate)", r["scan"])
+            out.append((v, t))
         return out, rows
     scans = getattr(frames, "scans", frames)
     out = []
