@@ -25,6 +25,7 @@ from ..fitting.sequence import VARIANTS
 from ..io.atomic import write_json
 from ..io.collections import read_scan_manifest, read_sequence_manifest
 from ..io.meshes import read_mesh, write_mesh
+from ..io.validate import contained
 from ..models import default_model_path, load_model
 from .runner import BatchItem, run_batch
 
@@ -121,6 +122,8 @@ def fit_batch(model: str | os.PathLike, manifest: str | os.PathLike, out: str | 
     rows = read_scan_manifest(manifest)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
+    for r in rows:
+        contained(outdir, outdir / f"{r['id']}.ply", manifest)
     items = [BatchItem(r["id"], str(outdir / f"{r['id']}.json"),
                        dict(model_path=path, scan=r["scan"], landmarks=r["landmarks"],
                             out_mesh=str(outdir / f"{r['id']}.ply"),
@@ -228,6 +231,7 @@ def register_batch(model: str | os.PathLike, manifest: str | os.PathLike,
         lm = r.get("landmarks") or str(Path(r["sequence"]) / "simulated_landmarks")
         for v in variants:
             d = outdir / r["id"] / v if len(variants) > 1 else outdir / r["id"]
+            contained(outdir, d, manifest)
             opts = dict(options) if wavelet else {**options, "variant": v}
             items.append(BatchItem(f"{r['id']}/{v}", str(d / "registration.json"),
                                    dict(model_path=path, seq_dir=r["sequence"], out_dir=str(d),
@@ -290,6 +294,8 @@ def register_scans(manifest: str | os.PathLike, out: str | os.PathLike, *,
                                  "columns", manifest)
     wdir = Path(work or f"{out}.parts")
     wdir.mkdir(parents=True, exist_ok=True)
+    for r in rows:
+        contained(wdir, wdir / f"{r['id']}.ply", manifest)
     items = [BatchItem(r["id"], str(wdir / f"{r['id']}.ply"),
                        dict(scan=r["scan"], landmarks=r["landmarks"],
                             out_mesh=str(wdir / f"{r['id']}.ply"), options=options))
