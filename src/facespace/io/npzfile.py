@@ -46,9 +46,14 @@ def file_format(path: str | os.PathLike) -> str:
         if "format" not in z.files:
             raise FacespaceError("not a facespace file (no 'format' entry)", path)
         try:
-            return str(z["format"])
-        except ValueError:
+            fmt = z["format"]
+        except ValueError:                           # an object array: refused, not unpickled
             raise FacespaceError("its 'format' entry is not a plain string", path) from None
+        except Exception as e:  # noqa: BLE001  (zip, zlib, header errors of a damaged file)
+            raise FacespaceError(f"damaged .npz file ({type(e).__name__})", path) from None
+        if fmt.dtype.kind not in "US" or fmt.shape != ():
+            raise FacespaceError("its 'format' entry is not a plain string", path)
+        return str(fmt)
 
 
 def read_versioned(path: str | os.PathLike, fmt: str, version: int,
@@ -75,7 +80,7 @@ def read_versioned(path: str | os.PathLike, fmt: str, version: int,
         if v.dtype.kind in "fc" and not k.startswith(nonfinite) \
                 and not np.isfinite(v).all():
             raise FacespaceError(f"array {k!r} has NaN or infinite values", path)
-        if v.dtype.kind not in "biufcUS":
+        if v.dtype.kind not in "biufUS":
             raise FacespaceError(f"array {k!r} has unsupported dtype {v.dtype}", path)
     if "version" not in a:
         if legacy_unversioned:
