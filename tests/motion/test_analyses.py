@@ -388,7 +388,7 @@ def test_load_and_select_registered_sequences(regs, model, tmp_path):
     with pytest.raises(FacespaceError, match="no registration.npz"):
         load_registered_sequence(tmp_path, model)
     save_npz(tmp_path / "other.npz", format=np.array("facespace-database"), x=np.zeros(2))
-    with pytest.raises(FacespaceError, match="not a sequence registration"):
+    with pytest.raises(FacespaceError, match="'facespace-database' file, expected"):
         load_registered_sequence(tmp_path / "other.npz", model)
 
 

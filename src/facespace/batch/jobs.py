@@ -16,7 +16,7 @@ import numpy as np
 
 from ..data.database import FaceDatabase
 from ..data.kit import default_template
-from ..errors import FacespaceError
+from ..errors import FacespaceError, excerpt
 from ..evaluation.sequences import evaluate_registration
 from ..fitting.engine import fit, fit_options, register_template
 from ..fitting.evaluation import error_summary, vertex_errors
@@ -292,6 +292,14 @@ def register_scans(manifest: str | os.PathLike, out: str | os.PathLike, *,
         if not r.get("identity") or not r.get("expression"):
             raise FacespaceError("a registration manifest needs identity and expression "
                                  "columns", manifest)
+        try:
+            r["intensity"] = int(r.get("intensity") or 0)
+        except ValueError:
+            raise FacespaceError(f"row {r['row'] + 2}: intensity {excerpt(r['intensity'])} is "
+                                 "not an integer", manifest) from None
+        if not 0 <= r["intensity"] <= 1000:
+            raise FacespaceError(f"row {r['row'] + 2}: intensity {r['intensity']} out of "
+                                 "range", manifest)
     wdir = Path(work or f"{out}.parts")
     wdir.mkdir(parents=True, exist_ok=True)
     for r in rows:

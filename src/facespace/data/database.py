@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import FacespaceError
 from ..io.atomic import save_npz
 from ..io.npzfile import load_value
-from ..io.validate import unit_problem
+from ..io.validate import MIN_FULL_FACE_EXTENT_MM, unit_problem
 from .template import Template
 
 FORMAT = "facespace-face-database"
@@ -85,7 +85,7 @@ class FaceDatabase:
             raise FacespaceError("database has NaN or infinite coordinates in present shapes")
         if self.present.any():
             first = shapes[self.present][0]
-            problem = unit_problem(float(np.ptp(first, axis=0).max()))
+            problem = unit_problem(float(np.ptp(first, axis=0).max()), MIN_FULL_FACE_EXTENT_MM)
             if problem:
                 raise FacespaceError(f"database shapes: {problem}")
         if len(set(self.expression_labels)) != E:

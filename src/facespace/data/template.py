@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.npzfile import require
-from ..io.validate import unit_problem
+from ..io.validate import MIN_FULL_FACE_EXTENT_MM, unit_problem
 
 
 def _frozen(a, dtype=None) -> np.ndarray:
@@ -75,7 +75,8 @@ class Template:
             raise FacespaceError("template: vertices must be (n, 3) and triangles (t, 3)")
         if n < 3 or not np.isfinite(self.vertices).all():
             raise FacespaceError("template: needs at least 3 finite vertices")
-        problem = unit_problem(float(np.ptp(self.vertices, axis=0).max()))
+        problem = unit_problem(float(np.ptp(self.vertices, axis=0).max()),
+                               MIN_FULL_FACE_EXTENT_MM)
         if problem:
             raise FacespaceError(f"template: {problem}")
         if self.uv.shape != (n, 2) or not np.isfinite(self.uv).all():

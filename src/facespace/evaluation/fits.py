@@ -22,7 +22,8 @@ from ..fitting.evaluation import (
 )
 from ..fitting.result import FitResult
 from ..fitting.scan import validate_scan
-from ..io.meshes import check_millimetres, read_mesh
+from ..io.meshes import read_mesh
+from ..io.validate import check_full_face
 from ..models.multilinear import MultilinearModel
 
 
@@ -135,7 +136,7 @@ def evaluate_fit(fit: Any, ground_truth: Any, *, scan: Any = None,
     for v, name, what in ((fv, fname, "fit"), (gv, gname, "ground truth")):
         if not np.isfinite(v).all():
             raise FacespaceError(f"{what} has NaN or infinite coordinates", name)
-        check_millimetres(v, name)
+        check_full_face(v, name)
     tri = triangles if triangles is not None else gt_tri
     if tri is None or len(tri) == 0:
         tpl = default_template()

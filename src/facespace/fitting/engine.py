@@ -74,7 +74,8 @@ def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None 
         raise FacespaceError(f"landmarks must be a dict or a file, got "
                              f"{type(landmarks).__name__}")
     if scan is not None:
-        check_landmark_units(out, scan.surface.vertices, source)
+        check_landmark_units(out, scan.surface.vertices, source, tree=scan.surface.tree,
+                             scan_name=scan.name or None)
     return out
 
 

@@ -174,7 +174,9 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
         raise MeshFormatError("empty file", path)
     header = _ply_header(path) if suffix == ".ply" else None
     if suffix == ".obj":
-        read_text(path, "OBJ file", strict=False, error=MeshFormatError)  # refuses binary data
+        text = read_text(path, "OBJ file", strict=False, error=MeshFormatError)  # no binary
+        if not text.endswith(("\n", "\r")) and not _complete_obj_line(text):
+            raise MeshFormatError("truncated file: the last line is incomplete", path)
     import trimesh
 
     try:
@@ -201,6 +203,21 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
                                   f"vertices and {nf} faces, body holds {len(verts)} vertices "
                                   f"and {n_faces} faces", path)
     return _check(path, verts, faces)
+
+
+def _complete_obj_line(text: str) -> bool:
+    """Whether the last line of an OBJ file (written without a final newline) is whole: a
+    vertex with three numbers, a face with three or more indices, or another statement."""
+    tok = text.rsplit("\n", 1)[-1].split()
+    if not tok or tok[0] not in ("v", "f", "vn", "vt"):
+        return True
+    try:
+        if tok[0] == "f":
+            return len(tok) >= 4 and all(int(t.split("/")[0]) != 0 for t in tok[1:])
+        vals = [float(t) for t in tok[1:]]
+        return len(vals) >= (2 if tok[0] == "vt" else 3)
+    except ValueError:
+        return False
 
 
 def _ply_header(path: Path) -> tuple[int, int]:

@@ -89,6 +89,8 @@ def read_versioned(path: str | os.PathLike, fmt: str, version: int,
     v = a["version"]
     if v.shape != () or v.dtype.kind not in "iu":
         raise FacespaceError(f"'version' must be an integer, got {v.dtype} {v.shape}", path)
+    if int(v) < 0:
+        raise FacespaceError(f"file version {int(v)} is negative", path)
     if int(v) > version:
         raise FacespaceError(f"file version {int(v)} is newer than supported ({version})", path)
     return a

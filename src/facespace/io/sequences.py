@@ -29,7 +29,7 @@ from ..geometry.rigid import RigidTransform
 from .landmarks import read_landmarks
 from .meshes import read_mesh
 from .npzfile import read_versioned, require, write_versioned
-from .validate import contained, read_json, safe_name
+from .validate import check_landmark_units, contained, read_json, safe_name
 
 REGISTRATION_FORMAT = "facespace-sequence-registration"
 REGISTRATION_VERSION = 1
@@ -117,6 +117,7 @@ def load_sequence_frames(seq_dir: str | Path, landmarks_dir: str | Path | None =
             p = lm_dir / f"{frame_stem(fr)}.lmk.txt"
             if p.exists():
                 lm = read_landmarks(p, known_landmarks)
+                check_landmark_units(lm, m.vertices, p, scan_name=d / fr["scan"])
         frames.append(SequenceFrame(m.vertices, m.triangles, lm, frame_stem(fr),
                                     str(d / fr["scan"])))
     return meta, frames

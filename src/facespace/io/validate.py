@@ -35,8 +35,11 @@ MAX_MESH_BYTES = 2 * 2 ** 30
 MAX_SCAN_POINTS = 1_000_000
 MIN_SCAN_POINTS = 100
 
-#: A face is 100-300 mm across: extents below this are metres or centimetres.
-MIN_FACE_EXTENT_MM = 20.0
+#: A face scan is 100-300 mm across (a cropped one at least 40): extents below this are
+#: metres or centimetres.
+MIN_FACE_EXTENT_MM = 40.0
+#: Faces in template topology (databases, models, fits, ground truth) span at least this.
+MIN_FULL_FACE_EXTENT_MM = 80.0
 #: Extents above this are micrometres or a scene far larger than a head.
 MAX_FACE_EXTENT_MM = 2000.0
 
@@ -146,14 +149,25 @@ def check_millimetres(vertices: np.ndarray, path=None, min_extent_mm: float = MI
         raise error(problem, path)
 
 
+def check_full_face(vertices: np.ndarray, path=None, error=FacespaceError) -> None:
+    """:func:`check_millimetres` for a whole face in template topology (a database shape, a
+    model's mean, a fit, ground truth): at least :data:`MIN_FULL_FACE_EXTENT_MM` across."""
+    check_millimetres(vertices, path, MIN_FULL_FACE_EXTENT_MM, error=error)
+
+
 def check_landmark_units(landmarks: dict, scan_vertices: np.ndarray | None = None, path=None,
-                         reach_mm: float = 60.0) -> None:
+                         reach_mm: float = 60.0, tree=None, surface_mm: float = 20.0,
+                         scan_name: str | None = None) -> None:
     """Raise if landmarks are not millimetres in the scan's coordinates.
 
     Three or more landmarks spread over less than 2 units are metres (a face's landmarks span
     tens of mm). With the scan given, each landmark must lie within ``reach_mm`` of the scan's
-    bounding box, else the landmarks belong to another scan or are in other units.
+    bounding box, and (with its kd-tree ``tree``) the landmarks' median distance to the scan's
+    points must be below ``surface_mm`` (landmarks lie on the face; centimetres or another
+    scan's landmarks do not). ``scan_name`` (the scan's file) is named in the message beside
+    ``path`` (the landmark file): either may be the wrong one.
     """
+    scan = f"the scan {os.path.basename(str(scan_name))}" if scan_name else "the scan"
     if not landmarks:
         return
     p = np.array([np.asarray(v, float).reshape(3) for v in landmarks.values()])
@@ -168,8 +182,14 @@ def check_landmark_units(landmarks: dict, scan_vertices: np.ndarray | None = Non
         if out.any():
             names = [n for n, o in zip(landmarks, out) if o]
             raise FacespaceError(f"landmark(s) {', '.join(names[:4])} lie more than {reach_mm:g} "
-                                 "mm outside the scan (landmarks of another scan, or not in "
-                                 "millimetres?)", path)
+                                 f"mm outside {scan} (landmarks of another scan, a truncated "
+                                 "scan, or not millimetres?)", path)
+        if tree is not None and len(p) >= 3:
+            off = float(np.median(tree.query(p)[0]))
+            if off > surface_mm:
+                raise FacespaceError(f"the landmarks lie a median {off:.3g} mm off the surface "
+                                     f"of {scan} (not millimetres, or another scan's "
+                                     "landmarks?)", path)
 
 
 def safe_name(name: str, path=None) -> str:
@@ -255,17 +275,19 @@ def _merge_duplicates(v: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def contained(root: str | os.PathLike, path: str | os.PathLike, source=None) -> Path:
-    """``path`` resolved, if it lies inside the folder ``root``; an error naming ``source``
-    (the file the name came from) otherwise. Used for every output path built from a name
-    read from input data."""
-    r = Path(root).resolve()
-    p = Path(path).resolve()
+    """``path`` made absolute, if it lies inside the folder ``root`` (lexically: after ``..``
+    is resolved; symbolic links are the user's own choice); an error naming ``source`` (the
+    file the name came from) otherwise. Used for every output path built from a name read from
+    input data, and for the files a ``sequence.json`` lists."""
+    r = Path(os.path.abspath(root))
+    p = Path(os.path.abspath(path))            # lexical: '..' and absolute names, not links
     if p != r and r not in p.parents:
-        raise FacespaceError(f"output {str(path)!r} would lie outside the output folder {r}",
+        raise FacespaceError(f"path {excerpt(str(path), 60)} would lie outside the folder {r}",
                              source)
     return p
 
 
-__all__ = ["MAX_MESH_BYTES", "MAX_SCAN_POINTS", "MAX_TEXT_BYTES", "MIN_SCAN_POINTS",
-           "check_landmark_units", "check_millimetres", "check_points", "contained",
-           "existing_file", "read_json", "read_text", "safe_name", "unit_problem", "validate_scan"]
+__all__ = ["MAX_MESH_BYTES", "MAX_SCAN_POINTS", "MAX_TEXT_BYTES", "MIN_FULL_FACE_EXTENT_MM",
+           "MIN_SCAN_POINTS", "check_full_face", "check_landmark_units", "check_millimetres",
+           "check_points", "contained", "existing_file", "read_json", "read_text", "safe_name",
+           "unit_problem", "validate_scan"]

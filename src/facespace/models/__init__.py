@@ -1,8 +1,11 @@
 """Statistical face models and their quality measures."""
 from importlib import resources
 
+import numpy as np
+
 from ..errors import FacespaceError
 from ..io.npzfile import file_format as model_format
+from ..io.validate import MIN_FULL_FACE_EXTENT_MM, unit_problem
 from .additive import AdditiveModel
 from .multilinear import MultilinearModel
 from .pca import PCAModel
@@ -79,8 +82,22 @@ def load_model(path, kinds: tuple[str, ...] | None = None):
             if kinds is not None and kind not in kinds:
                 raise FacespaceError(f"is a {kind} model; this needs a {' or '.join(kinds)} "
                                      "model", path)
-            return cls.load(path)
+            model = cls.load(path)
+            _check_units(model, path)
+            return model
     raise FacespaceError(f"not a model file (format {fmt!r})", path)
+
+
+def _check_units(model, path) -> None:
+    """A model whose mean face is not face-sized in millimetres is refused (e.g. a model
+    trained on a database in metres, beside a template in millimetres)."""
+    face = model.mean if isinstance(model, PCAModel) else model.reconstruct()
+    face = np.asarray(face, float).reshape(-1, 3)
+    problem = unit_problem(float(np.ptp(face, axis=0).max()), MIN_FULL_FACE_EXTENT_MM) \
+        if np.isfinite(face).all() \
+        else "the mean face has NaN or infinite coordinates"
+    if problem:
+        raise FacespaceError(f"model's mean face: {problem}", path)
 
 
 __all__ = ["KINDS", "AdditiveModel", "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel",

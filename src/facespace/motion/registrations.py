@@ -17,7 +17,8 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import FacespaceError
-from ..io.sequences import REGISTRATION_FORMAT
+from ..io.npzfile import read_versioned
+from ..io.sequences import REGISTRATION_FORMAT, REGISTRATION_VERSION
 from ..io.validate import safe_name
 from .synthesis import apex_expression
 
@@ -72,15 +73,8 @@ def load_registered_sequence(path: str | os.PathLike, model) -> RegisteredSequen
     f = p / "registration.npz" if p.is_dir() else p
     if not f.exists():
         raise FacespaceError("no registration.npz (not a registered sequence)", p)
-    try:
-        with np.load(f, allow_pickle=False) as z:
-            a = {k: z[k] for k in z.files}
-    except Exception as e:                        # zip / format errors from numpy
-        raise FacespaceError(f"not a readable registration ({type(e).__name__}: {e})", f) \
-            from None
-    if "format" in a and str(a["format"]) != REGISTRATION_FORMAT:
-        raise FacespaceError(f"is a {str(a['format'])!r} file, not a sequence registration", f)
-    for k in ("identity", "expression"):
+    a = read_versioned(f, REGISTRATION_FORMAT, REGISTRATION_VERSION, legacy_unversioned=True)
+    for k in ("identity", "expression", "frames"):
         if k not in a:
             raise FacespaceError(f"registration lacks array {k!r}", f)
     w2, w3 = np.asarray(a["identity"], float), np.asarray(a["expression"], float)
@@ -91,8 +85,10 @@ def load_registered_sequence(path: str | os.PathLike, model) -> RegisteredSequen
                              "model?)", f)
     if not (np.isfinite(w2).all() and np.isfinite(w3).all()):
         raise FacespaceError("registration has NaN or infinite coefficients", f)
-    frames = tuple(safe_name(str(n), f) for n in np.atleast_1d(a["frames"])) \
-        if "frames" in a else tuple(f"{i:04d}" for i in range(len(w3)))
+    names = a["frames"]
+    if names.dtype.kind not in "US" or names.ndim != 1:
+        raise FacespaceError("registration's 'frames' must be a list of frame names", f)
+    frames = tuple(safe_name(str(n), f) for n in names)
     if len(frames) != len(w3):
         raise FacespaceError(f"registration has {len(frames)} frame names for {len(w3)} "
                              "frames", f)
