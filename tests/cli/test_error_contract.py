@@ -229,3 +229,26 @@ def test_corrupt_json_inputs(acc, tmp_path, capsys):
     assert main(["synth", "scan", "--coefficients", str(tmp_path / "c.json"), "--out",
                  str(tmp_path / "s.ply")]) == 2
     assert "c.json" in _one_error_line(capsys.readouterr().err)
+
+
+def test_duplicated_huge_scan_stays_in_bounded_memory(acc, tmp_path):
+    """The users' case: a 1.5 M-vertex scan of duplicated points grew to 24 GB and was killed.
+    Under a 4 GiB address-space limit the fit must finish (an allocation beyond it would be a
+    MemoryError, exit 2)."""
+    import resource
+    import subprocess
+    import sys
+
+    from facespace.io import read_mesh, write_mesh
+    v = read_mesh(acc / "scan.ply").vertices
+    write_mesh(tmp_path / "big.ply", np.tile(v, (1_500_000 // len(v) + 1, 1))[:1_500_000])
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (4 * 2 ** 30, 4 * 2 ** 30))
+    r = subprocess.run([sys.executable, "-m", "facespace", "fit", str(acc / "mm.npz"),
+                        str(tmp_path / "big.ply"), "--landmarks", str(acc / "scan.lmk.txt"),
+                        "--out", str(tmp_path / "f.ply")], capture_output=True, text=True,
+                       preexec_fn=limit, env={"FACESPACE_QUIET": "1", "MPLBACKEND": "Agg",
+                                              "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr
+    assert "merged" in r.stderr and "Traceback" not in r.stderr
