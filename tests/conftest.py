@@ -33,3 +33,15 @@ def tiny_db(small_db):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def corpus_dir(tmp_path_factory):
+    """A bad-input corpus folder holding the small valid fixtures (``valid/``) of
+    ``tests/bad_inputs/make_corpus.py``; tests add the bad files they need with
+    ``build_corpus(corpus_dir, only=...)``. Its parent folder holds nothing else but the runs'
+    output folders (``runs/``), so a snapshot of it shows what a run wrote outside its own."""
+    from tests.bad_inputs.make_corpus import build_valid
+    d = tmp_path_factory.mktemp("bad_inputs") / "corpus"
+    build_valid(d)
+    return d
