@@ -36,7 +36,7 @@ from ..io.atomic import save_npz
 from ..io.npzfile import load_value
 from ..wavelets.colouring import support_colouring
 from ..wavelets.grid import SubdivisionGrid
-from ..wavelets.lifting import WaveletTransform
+from ..wavelets.lifting import WaveletTransform, check_grid
 from .multilinear import MultilinearModel, _ro
 
 MWM_FORMAT = "facespace-multilinear-wavelet-model"
@@ -65,6 +65,13 @@ class WaveletSpace:
     levels: int = 5
     basis: str = "linear"
     colours: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        check_grid(self.base, self.levels)
+        ref = np.asarray(self.reference)
+        if ref.shape != (self.template.n_vertices, 3) or not np.isfinite(ref).all():
+            raise FacespaceError(f"wavelet space: the reference face must be finite "
+                                 f"({self.template.n_vertices}, 3), got {ref.shape}")
 
     @cached_property
     def transform(self) -> WaveletTransform:

@@ -78,6 +78,21 @@ class _Step:
         return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
 
 
+#: The largest wavelet grid (points) a transform is built for; the thesis's is 129 × 193.
+MAX_GRID_POINTS = 2 ** 22
+
+
+def check_grid(base: tuple[int, int], levels: int) -> None:
+    """Raise unless ``base`` (at least 2 × 2) refined ``levels`` (≥ 0) times gives at most
+    :data:`MAX_GRID_POINTS` grid points."""
+    if len(base) != 2 or min(base) < 2 or levels < 0:
+        raise FacespaceError(f"wavelet grid needs a base of at least 2 × 2 points and "
+                             f"levels ≥ 0, got {tuple(base)} and {levels}")
+    if levels > 12 or max(base) > 4096 or np.prod(grid_shape(base, levels)) > MAX_GRID_POINTS:
+        raise FacespaceError(f"wavelet grid of base {tuple(base)} refined {levels} times is "
+                             f"larger than the limit of {MAX_GRID_POINTS} points")
+
+
 def grid_shape(base: tuple[int, int], levels: int) -> tuple[int, int]:
     """``(rows, columns)`` of the finest grid for a base of ``(columns, rows)`` points."""
     w0, h0 = base
@@ -97,9 +112,7 @@ class WaveletTransform:
     def __init__(self, base: tuple[int, int] = (5, 7), levels: int = 5, basis: str = "linear"):
         if basis not in BASES:
             raise FacespaceError(f"unknown wavelet basis {basis!r} (known: {', '.join(BASES)})")
-        if min(base) < 2 or levels < 0:
-            raise FacespaceError(f"wavelet grid needs a base of at least 2 × 2 points and "
-                                 f"levels ≥ 0, got {base} and {levels}")
+        check_grid(base, levels)
         self.base, self.levels, self.basis = (int(base[0]), int(base[1])), int(levels), basis
         self.shape = grid_shape(self.base, self.levels)
         self.size = self.shape[0] * self.shape[1]
