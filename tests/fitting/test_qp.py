@@ -284,8 +284,6 @@ def test_box_qp3_agrees_with_the_general_solver(rng):
         assert ref.converged
         # box_qp3 adds a 1e-9 relative ridge to H
         np.testing.assert_allclose(x[i], ref.x, atol=1e-7)
-    with pytest.raises(ValueError, match="3 variables"):
-        box_qp3(h[:, :2, :2], g[:, :2], lo[:, :2], hi[:, :2])
 
 
 def test_a_cycle_of_the_primal_dual_iteration_is_left_by_projected_newton():
@@ -302,3 +300,25 @@ def test_a_cycle_of_the_primal_dual_iteration_is_left_by_projected_newton():
     np.testing.assert_allclose(res.x, brute_force(h, g, lo, hi), atol=1e-9)
     np.testing.assert_allclose(solve_box_qp(h, g, lo, hi, method="active-set").x, res.x,
                                atol=1e-9)
+
+
+@pytest.mark.parametrize("d", [1, 2, 4])
+def test_box_qp3_other_sizes_match_the_general_solver(d):
+    """Wavelet models with 1, 2 (or more than 3) components per mode: box_qp3 pads or falls
+    back, and agrees with the general box QP (a 2 × 2 model crashed the §5.3 comparison)."""
+    from facespace.fitting.qp import box_qp, box_qp3
+    rng = np.random.default_rng(d)
+    k = 40
+    a = rng.normal(size=(k, d + 2, d))
+    h = a.transpose(0, 2, 1) @ a
+    g = rng.normal(size=(k, d)) * 3
+    lo, hi = -np.ones((k, d)) * 0.5, np.ones((k, d)) * 0.5
+    for x0 in (None, np.zeros((k, d))):
+        x = box_qp3(h, g, lo, hi, x0)
+        assert x.shape == (k, d) and np.all((x >= lo - 1e-9) & (x <= hi + 1e-9))
+        ref = np.stack([box_qp(h[i], g[i], lo[i], hi[i]) for i in range(k)])
+        f = lambda z: 0.5 * np.einsum("ki,kij,kj->k", z, h, z) - (g * z).sum(1)  # noqa: E731
+        if x0 is None:
+            np.testing.assert_allclose(f(x), f(ref), atol=1e-8)
+        else:
+            assert np.all(f(x) <= f(np.zeros((k, d))) + 1e-12)

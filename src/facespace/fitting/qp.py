@@ -478,7 +478,8 @@ def _masked_solve(h, g, lo, hi, at_lo, at_hi):
 
 def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
             x0: np.ndarray | None = None, sweeps: int = 6) -> np.ndarray:
-    """Minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of 3-variable problems.
+    """Minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of 3-variable problems (fewer
+    variables are padded to three; more are solved one by one with :func:`box_qp`).
 
     Problems whose unconstrained minimiser lies in the box are done, then those settled by one
     active-set step (violated variables fixed at their bounds, KKT conditions checked; Nocedal
@@ -503,8 +504,19 @@ def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     ndarray, shape (k, 3)
     """
     d = g.shape[1]
-    if d != 3:
-        raise ValueError("box_qp3 solves problems of 3 variables")
+    if d < 3:
+        # fewer variables (a model with 1 or 2 components per mode): padded with variables
+        # fixed at 0 (their rows and columns of H are the identity, so they do not couple)
+        k, pad = len(g), 3 - d
+        hp = np.zeros((k, 3, 3))
+        hp[:, :d, :d] = h
+        hp[:, d:, d:] = np.eye(pad)
+        z = np.zeros((k, pad))
+        xp = box_qp3(hp, np.hstack([g, z]), np.hstack([lo, z]), np.hstack([hi, z]),
+                     None if x0 is None else np.hstack([x0, z]), sweeps)
+        return xp[:, :d]
+    if d > 3:
+        return np.stack([box_qp(h[i], g[i], lo[i], hi[i]) for i in range(len(g))])
     h = h + np.eye(d) * (1e-12 + 1e-9 * np.trace(h, axis1=1, axis2=2))[:, None, None]
     x = _solve_sym3(h, g)
     bad = np.flatnonzero(((x < lo - 1e-12) | (x > hi + 1e-12)).any(1))

@@ -140,6 +140,9 @@ def _read_tlmk(path, text) -> dict[str, np.ndarray]:
     except ValueError:
         raise MeshFormatError("malformed landmark count line", path) from None
     body = lines[1:]
+    if len(body) > 2 * n:
+        raise MeshFormatError(f"{n} landmarks promised, but the file holds "
+                              f"{len(body) // 2} (a wrong count line?)", path)
     if len(body) < 2 * n:
         raise MeshFormatError(f"truncated file: {n} landmarks promised, "
                               f"{len(body) // 2} found", path)

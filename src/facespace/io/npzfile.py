@@ -109,7 +109,8 @@ def load_value(path: str | os.PathLike, fmt: str, version: int,
         raise FacespaceError(f"lacks array {e}", path) from None
     except FacespaceError as e:
         raise type(e)(e.problem, path) from None
-    except (ValueError, TypeError, IndexError, AttributeError, np.linalg.LinAlgError) as e:
+    except (ValueError, TypeError, IndexError, AttributeError, OverflowError,
+            np.linalg.LinAlgError) as e:
         raise FacespaceError(f"inconsistent arrays ({type(e).__name__}: "
                              f"{' '.join(str(e).split())[:120]})", path) from None
 
