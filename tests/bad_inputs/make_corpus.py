@@ -927,14 +927,13 @@ def _bads() -> list[Bad]:
     add("mwm/nan-in-core.npz", "MWM", "nan-inf", _npz_edit("mwm.npz", _set("core", _nan_at())))
     add("mwm/a-multilinear-model.npz", "MWM", "format",
         lambda fx, p: shutil.copy(fx.valid / "mm.npz", p))
-    add("mwm/two-by-two-components.npz", "MWM", "shape-dtype",
-        lambda fx, p: _build_model(fx, p, "wavelet-multilinear", 2, 2, wavelet_levels=2))
     add("mwm/no-core.npz", "MWM", "missing-key", _npz_edit("mwm.npz", _drop("core")))
     # a damaged size: 40 refinements of the wavelet grid (an allocation of exabytes)
     add("model/wavelet-levels-40.npz", "MODEL", "shape-dtype",
         _npz_edit("mwm.npz", _put("wavelet_levels", np.array(40))), commands=("fit",))
-    for name, kind in (("nan-in-core", "nan-inf"), ("two-by-two-components", "shape-dtype"),
-                       ("cut-0.5", "truncated")):          # the same, given to fit
+    # (a 2 x 2 wavelet model is valid input: it once crashed the fit, fixed, and is tested in
+    # tests/fitting/test_qp.py)
+    for name, kind in (("nan-in-core", "nan-inf"), ("cut-0.5", "truncated")):          # the same, given to fit
         add(f"model/wavelet-{name}.npz", "MODEL", kind,
             lambda fx, p, name=name: _mwm_bad(fx, p, name), commands=("fit",))
     add("lmpca/nan-in-basis.npz", "LMPCA", "nan-inf",

@@ -191,6 +191,12 @@ def run_evaluate(a: argparse.Namespace) -> int:
         fit_opts = read_json(a.fit_json, "fit report").get("options")
         if fit_opts is not None and not isinstance(fit_opts, dict):
             raise FacespaceError("'options' of a fit report must be an object", a.fit_json)
+        for k in ("box_identity", "box_expression"):
+            v = (fit_opts or {}).get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                                  or not np.isfinite(v) or v < 0):
+                raise FacespaceError(f"options.{k} must be a number >= 0, got {v!r:.40}",
+                                     a.fit_json)
     report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
                                   return_errors=True, fit_options=fit_opts, preset=a.preset)
     tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else \

@@ -88,10 +88,10 @@ def _run_from_coefficients(a: argparse.Namespace) -> int:
                              "'blendshapes' object)", a.coefficients)
     with about(a.coefficients):
         face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
-    w_id = np.zeros(100)
-    w_id[: len(spec["identity"])] = spec["identity"]
-    scan = simulate_scan(face, w_id, w_ex, ScanOptions(preset=a.preset, seed=a.seed,
-                                                       **_scan_options(a)))
+        w_id = np.zeros(100)
+        w_id[: len(spec["identity"])] = spec["identity"]
+        scan = simulate_scan(face, w_id, w_ex, ScanOptions(preset=a.preset, seed=a.seed,
+                                                           **_scan_options(a)))
     _write(a, scan, load_kit().template, {"coefficients": str(a.coefficients)})
     return 0
 

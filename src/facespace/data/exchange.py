@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import FacespaceError
 from ..io.atomic import write_text
-from ..io.collections import MANIFEST_COLUMNS, collection_rows
+from ..io.collections import MANIFEST_COLUMNS, collection_rows, listing_file
 from ..io.meshes import MESH_SUFFIXES, check_millimetres, read_mesh, write_mesh
 from .database import FaceDatabase, expression_label
 from .kit import default_template
@@ -68,7 +68,7 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
         i, j = ids.index(ident), exps.index((name, inten))
         if present[i, j]:
             raise FacespaceError(f"{ident} / {expression_label(name, inten)} is listed twice",
-                                 source)
+                                 listing_file(source))
         if p.exists():
             m = read_mesh(p)
             if len(m.vertices) != n:

@@ -182,6 +182,13 @@ def evaluate_registration(reg_dir: str | Path, gt_dir: str | Path,
         if mdl.template.n_vertices != truths.shape[1]:
             raise FacespaceError(f"the oracle's model has {mdl.template.n_vertices} vertices, "
                                  f"the ground truth {truths.shape[1]}", source)
+        m2 = getattr(mdl, "n_identity_components", None)
+        m3 = getattr(mdl, "n_expression_components", None)
+        w2, w3 = np.shape(reg["identity"]), np.shape(reg["expression"])
+        if m2 is not None and w2[0] and (w2 != (m2,) or w3[1:] != (m3,)):
+            raise FacespaceError(f"registration has identity {w2} and expression {w3}, its "
+                                 f"model {m2} and {m3} components (registered with another "
+                                 "model?)", Path(reg_dir) / "registration.npz")
         start = np.asarray(reg["scan_to_model"], float)                # (F, 4, 4)
         proj, _, _ = oracle_projections(mdl, truths, poses=(start[:, :3, :3], start[:, :3, 3]))
         oracle_err = np.linalg.norm(proj - truths, axis=2)             # (F, n)

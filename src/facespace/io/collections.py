@@ -77,6 +77,17 @@ def read_file_collection(path: str | os.PathLike) -> tuple[int, int, list[Path]]
     return n_exp, n_id, files
 
 
+def listing_file(source: Path) -> Path:
+    """The file that lists a collection: ``manifest.csv`` or ``FileCollection.txt`` of a
+    folder (else the folder itself, whose file names are the listing), or ``source``."""
+    source = Path(source)
+    if source.is_dir():
+        for name in ("manifest.csv", "FileCollection.txt"):
+            if (source / name).exists():
+                return source / name
+    return source
+
+
 def collection_rows(source: Path) -> list[tuple[str, str, int, Path]]:
     """Rows ``(identity, expression, intensity, path)`` of a folder, manifest or collection."""
     if source.is_dir():

@@ -202,6 +202,8 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
             raise MeshFormatError(f"truncated or inconsistent file: header promises {nv} "
                                   f"vertices and {nf} faces, body holds {len(verts)} vertices "
                                   f"and {n_faces} faces", path)
+        if n_faces == nf:                       # triangles only: the body size is known
+            _check_ply_body(path, n_faces)
     return _check(path, verts, faces)
 
 
@@ -218,6 +220,70 @@ def _complete_obj_line(text: str) -> bool:
         return len(vals) >= (2 if tok[0] == "vt" else 3)
     except ValueError:
         return False
+
+
+_PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "i2", "ushort": "u2", "int": "i4",
+              "uint": "u4", "float": "f4", "double": "f8", "int8": "i1", "uint8": "u1",
+              "int16": "i2", "uint16": "u2", "int32": "i4", "uint32": "u4", "float32": "f4",
+              "float64": "f8"}
+
+
+def _check_ply_body(path: Path, n_faces_read: int) -> None:
+    """For a PLY whose faces were all read as triangles: the body holds exactly the header's
+    elements, every face's vertex count is 3 (binary), no line is left over (ASCII)."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    end = data.find(b"end_header")
+    body_at = data.index(b"\n", end) + 1
+    fmt, elements = "", []
+    for line in data[:end].decode("latin-1").splitlines():
+        tok = line.split()
+        if tok[:1] == ["format"] and len(tok) > 1:
+            fmt = tok[1]
+        elif tok[:1] == ["element"] and len(tok) == 3:
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[:1] == ["property"] and elements:
+            elements[-1][2].append(tok[1:])
+    if fmt == "ascii":
+        lines = sum(1 for ln in data[body_at:].splitlines() if ln.strip()
+                    and not ln.lstrip().startswith(b"comment"))
+        want = sum(n for _, n, _ in elements)
+        if lines != want:
+            raise MeshFormatError(f"inconsistent file: the header declares {want} element "
+                                  f"lines, the body holds {lines}", path)
+        return
+    order = "<" if fmt == "binary_little_endian" else ">" if fmt == "binary_big_endian" else ""
+    fields = []
+    for name, n, props in elements:
+        dt = []
+        for k, pr in enumerate(props):
+            if pr[0] == "list" and len(pr) == 4 and name == "face":
+                if pr[1] not in _PLY_TYPES or pr[2] not in _PLY_TYPES:
+                    return
+                dt += [(f"n{k}", order + _PLY_TYPES[pr[1]]),
+                       (f"i{k}", order + _PLY_TYPES[pr[2]], (3,))]
+            elif len(pr) == 2 and pr[0] in _PLY_TYPES:
+                dt.append((f"p{k}", order + _PLY_TYPES[pr[0]]))
+            else:
+                return                                  # lists elsewhere: sizes vary
+        fields.append((name, n, np.dtype(dt) if dt else None))
+    if not order or any(d is None for _, _, d in fields):
+        return
+    size = body_at + sum(n * d.itemsize for _, n, d in fields)
+    if len(data) != size:
+        raise MeshFormatError(f"inconsistent file: a binary body of {len(data) - body_at} "
+                              f"bytes, the header's triangles need {size - body_at}", path)
+    at = body_at
+    for name, n, d in fields:
+        if name == "face":
+            rec = np.frombuffer(data, d, n, at)
+            for k in (nm for nm in d.names if nm.startswith("n")):
+                bad = np.flatnonzero(rec[k] != 3)
+                if len(bad):
+                    raise MeshFormatError(f"inconsistent file: face {int(bad[0])} declares "
+                                          f"{int(rec[k][bad[0]])} vertices inside a body of "
+                                          "triangles", path)
+        at += n * d.itemsize
 
 
 def _ply_header(path: Path) -> tuple[int, int]:

@@ -505,6 +505,9 @@ def face_from_coefficients(identity: np.ndarray, blendshapes: dict[str, float] |
         if w_ex.shape != (len(names),) or not np.isfinite(w_ex).all():
             raise FacespaceError(f"blendshape weights must be {len(names)} finite numbers")
     neutral = kit.face(w_id)
+    if not np.isfinite(neutral).all():
+        raise FacespaceError("identity weights give a face with non-finite coordinates (far "
+                             "too large weights)")
     used = np.nonzero(w_ex)[0]
     if len(used) == 0:
         return neutral, w_ex
