@@ -17,6 +17,9 @@ def add_parser(sub) -> None:
                        "file collection .txt) into one database file.")
     imp.add_argument("source")
     imp.add_argument("--out", required=True, help="output database (.npz)")
+    imp.add_argument("--template", help="topology of the meshes: 'first' (built from the first "
+                     "listed mesh), a mesh, or a template / model / database file (default: "
+                     "the embedded kit's template)")
     imp.set_defaults(func=run_import)
     exp = s.add_parser("export", help="database -> meshes + manifest.csv",
                        description="Write every shape as Id_<i>_Exp<j>.<format> with a "
@@ -33,7 +36,7 @@ def add_parser(sub) -> None:
 
 def run_import(a: argparse.Namespace) -> int:
     with progress_bar() as update:
-        db = import_database(a.source, progress=simple(update, "reading meshes"))
+        db = import_database(a.source, a.template, progress=simple(update, "reading meshes"))
     db.save(a.out)
     miss = int((~db.present).sum())
     console.print(f"wrote {a.out}: {db.n_identities} identities × {db.n_expressions} "

@@ -10,7 +10,8 @@ import warnings
 from .. import __version__
 from ..errors import FacespaceError
 from ..io.atomic import output_group
-from . import batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence, synth
+from . import (batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence, synth,
+               template)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,7 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the full traceback of an unexpected error (also "
                    "FACESPACE_DEBUG=1)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for mod in (demo, synth, model, db, fit, batch, landmarks, sequence, motion, evaluate_models):
+    for mod in (demo, synth, model, template, db, fit, batch, landmarks, sequence, motion,
+                evaluate_models):
         mod.add_parser(sub)
     return p
 

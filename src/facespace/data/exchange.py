@@ -20,7 +20,8 @@ from .template import Template
 Progress = Callable[[int, int], None] | None
 
 
-def import_database(source: str | os.PathLike, template: Template | None = None,
+def import_database(source: str | os.PathLike,
+                    template: Template | str | os.PathLike | None = None,
                     progress: Progress = None) -> FaceDatabase:
     """Read registered meshes into a :class:`FaceDatabase`.
 
@@ -29,8 +30,10 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
     source : path
         A folder (with ``manifest.csv``, ``FileCollection.txt`` or ``Id_i_Expj`` meshes), a
         manifest ``.csv`` or a file collection ``.txt``.
-    template : Template, optional
-        Topology the meshes must have (default: the embedded kit's template).
+    template : Template, "first" or path, optional
+        Topology the meshes must have: a :class:`Template`; ``"first"`` (the template built
+        from the first listed mesh, :meth:`Template.from_mesh`); a template, model or database
+        file; or a mesh file (a template built from it). Default: the embedded kit's.
     progress : callable(done, total), optional
 
     Returns
@@ -52,9 +55,9 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
     source = Path(source)
     if not source.exists():
         raise FacespaceError("no such file or folder", source)
-    if template is None:
-        template = default_template()
     rows = collection_rows(source)
+    given = template is not None
+    template = resolve_template(template, rows)
     ids, exps = [], []
     for ident, name, inten, _ in rows:
         if ident not in ids:
@@ -73,7 +76,9 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
             m = read_mesh(p)
             if len(m.vertices) != n:
                 raise FacespaceError(f"has {len(m.vertices)} vertices, the template has {n} "
-                                     "(wrong vertex count for the template)", p)
+                                     "(wrong vertex count for the template" + (
+                                         ")" if given else "; for another topology pass "
+                                         "--template first, a mesh or a template file)"), p)
             check_millimetres(m.vertices, p)
             if m.triangles is not None and not np.array_equal(m.triangles, template.triangles):
                 raise FacespaceError("triangles differ from the template's (mismatched "
@@ -86,6 +91,24 @@ def import_database(source: str | os.PathLike, template: Template | None = None,
         raise FacespaceError("none of the listed mesh files exists", source)
     return FaceDatabase(shapes, present, ids, [e[0] for e in exps], [e[1] for e in exps],
                         template)
+
+
+def resolve_template(template: Template | str | os.PathLike | None,
+                     rows: list | None = None) -> Template:
+    """The :class:`Template` meant by ``template`` (see :func:`import_database`)."""
+    if template is None:
+        return default_template()
+    if isinstance(template, Template):
+        return template
+    if str(template) == "first":
+        first = next((r[3] for r in rows or [] if Path(r[3]).exists()), None)
+        if first is None:
+            raise FacespaceError("--template first: none of the listed meshes exists")
+        return Template.from_mesh(first)
+    p = Path(template)
+    if p.suffix.lower() in MESH_SUFFIXES:
+        return Template.from_mesh(p)
+    return Template.load(p)
 
 
 def export_database(db: FaceDatabase, out: str | os.PathLike, fmt: str = "off",

@@ -129,6 +129,64 @@ def read_landmarks(path: str | os.PathLike, known: Iterable[str] | None = None
     return _finish(path, out, known)
 
 
+def read_landmark_indices(path: str | os.PathLike, n_vertices: int,
+                          known: Iterable[str] | None = None) -> dict[str, int]:
+    """Read landmark *vertex indices*: one ``name index`` per line (``#`` comments allowed).
+
+    Parameters
+    ----------
+    path : path
+    n_vertices : int
+        Indices must lie in ``0 .. n_vertices - 1``.
+    known : iterable of str, optional
+        Allowed names.
+
+    Returns
+    -------
+    dict
+        Name -> vertex index.
+    """
+    path = Path(path)
+    text = read_text(path, "landmark index file", error=MeshFormatError)
+    out: dict[str, int] = {}
+    for i, ln in enumerate(text.splitlines(), 1):
+        r = ln.split("#", 1)[0].split()
+        if not r:
+            continue
+        if len(r) != 2:
+            raise MeshFormatError(f"line {i}: expected 'name index', got {len(r)} fields", path)
+        try:
+            k = int(r[1])
+        except ValueError:
+            raise MeshFormatError(f"line {i}: index {excerpt(r[1])} is not an integer",
+                                  path) from None
+        if not 0 <= k < n_vertices:
+            raise MeshFormatError(f"line {i}: index {k} out of range (0..{n_vertices - 1})",
+                                  path)
+        if r[0] in out:
+            raise MeshFormatError(f"landmark {excerpt(r[0])} appears twice", path)
+        out[r[0]] = k
+    if not out:
+        raise MeshFormatError("no landmarks in file", path)
+    if known is not None:
+        bad = [k for k in out if k not in set(known)]
+        if bad:
+            raise MeshFormatError("unknown landmark name(s): "
+                                  f"{', '.join(excerpt(b) for b in bad[:5])}", path)
+    return out
+
+
+def is_index_file(path: str | os.PathLike) -> bool:
+    """Whether a landmark file holds ``name index`` lines (else coordinates)."""
+    try:
+        text = read_text(path, "landmark file", strict=False, error=MeshFormatError)
+    except MeshFormatError:
+        return False
+    rows = [ln.split("#", 1)[0].split() for ln in text.splitlines()]
+    rows = [r for r in rows if r]
+    return bool(rows) and all(len(r) == 2 and r[1].lstrip("-").isdigit() for r in rows)
+
+
 def _read_tlmk(path, text) -> dict[str, np.ndarray]:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if lines and lines[0].startswith("#"):

@@ -1,0 +1,162 @@
+"""Templates of any registered topology (issue #13, part 1): boundary loops and charts from the
+topology, landmarks by index or snapped coordinates, template files, and databases imported in
+a second topology (the kit's face subdivided: a different vertex count, the shapes transferred
+exactly because midpoint subdivision is linear)."""
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from facespace.cli.main import main
+from facespace.data import FaceDatabase
+from facespace.data.template import Template
+from facespace.errors import FacespaceError, MeshFormatError
+from facespace.geometry.parameterization import boundary_loops, flipped_triangle_count, rectangle_uv
+from facespace.io import write_mesh
+from facespace.io.landmarks import read_landmark_indices
+
+
+def _subdivide(v, t):
+    return trimesh.remesh.subdivide(np.asarray(v, float), t)
+
+
+@pytest.fixture(scope="module")
+def remeshed(tmp_path_factory, tiny_db):
+    """The tiny database in a second topology: meshes + the author's FileCollection.txt."""
+    d = tmp_path_factory.mktemp("remeshed")
+    tpl = tiny_db.template
+    names = []
+    for j in range(tiny_db.n_expressions):
+        for i in range(tiny_db.n_identities):
+            v, f = _subdivide(tiny_db.shapes[i, j], tpl.triangles)
+            write_mesh(d / f"Id_{i + 1}_Exp{j + 1}.ply", v, f)
+            names.append(f"Id_{i + 1}_Exp{j + 1}.ply")
+    (d / "FileCollection.txt").write_text(f"{tiny_db.n_expressions}\n{tiny_db.n_identities}\n"
+                                          + "\n".join(names) + "\n")
+    return d
+
+
+def test_loops_and_chart_of_the_kit_template(kit):
+    tpl = kit.template
+    loops = boundary_loops(tpl.triangles)
+    got = sorted(sorted(lp.tolist()) for lp in loops)
+    want = sorted(sorted(lp.tolist()) for lp in tpl.boundary_loops.values())
+    assert got == want
+    uv = rectangle_uv(tpl.vertices, tpl.triangles, tpl.boundary_loops["outer"])
+    assert flipped_triangle_count(uv, tpl.triangles) == 0
+    assert np.allclose(uv.min(0), 0) and uv.max(0)[1] == pytest.approx(1.0)
+    # the outer loop lies on the rectangle's sides
+    b = uv[tpl.boundary_loops["outer"]]
+    w = uv.max(0)[0]
+    on_side = (np.isclose(b[:, 0], 0) | np.isclose(b[:, 0], w) | np.isclose(b[:, 1], 0)
+               | np.isclose(b[:, 1], 1))
+    assert on_side.all()
+
+
+def test_template_from_a_remeshed_face_finds_loops_landmarks_and_chart(kit):
+    tpl = kit.template
+    v, f = _subdivide(tpl.vertices, tpl.triangles)
+    assert len(v) != tpl.n_vertices
+    lm = {k: tpl.vertices[i] + 0.05 for k, i in tpl.landmarks.items()}
+    with pytest.warns(UserWarning, match="snapped 18 landmarks"):
+        t = Template.from_mesh((v, f), lm)
+    assert t.n_vertices == len(v) and t.multipie68.shape == (0,)
+    # subdivision keeps the original vertices first: the same landmark vertices
+    assert t.landmarks == tpl.landmarks
+    assert t.rigid_landmarks == tpl.rigid_landmarks
+    assert set(t.boundary_loops) == {"outer", "mouth", "left_eye", "right_eye"}
+    for k in t.boundary_loops:      # each loop holds the kit's loop (plus edge midpoints)
+        assert set(tpl.boundary_loops[k].tolist()) <= set(t.boundary_loops[k].tolist())
+        assert len(t.boundary_loops[k]) == 2 * len(tpl.boundary_loops[k])
+    assert flipped_triangle_count(t.uv, t.triangles) == 0
+    assert t.region_names == ("face",)
+    assert "mp68_00" not in t.landmark_names
+    with pytest.raises(FacespaceError, match="unknown landmark name"):
+        t.landmark_index("mp68_00")
+    # no landmarks: the mouth loop by its index among the inner loops (longest first)
+    u = Template.from_mesh((v, f), mouth_loop=0)
+    assert set(u.boundary_loops["mouth"].tolist()) == set(t.boundary_loops["mouth"].tolist())
+    assert set(u.boundary_loops) == {"outer", "mouth", "loop_1", "loop_2"}
+
+
+def test_template_landmark_and_boundary_files(kit, tmp_path):
+    tpl = kit.template
+    (tmp_path / "idx.txt").write_text("".join(f"{k} {i}\n" for k, i in tpl.landmarks.items()))
+    (tmp_path / "outer.txt").write_text(" ".join(map(str, tpl.boundary_loops["outer"])))
+    np.savetxt(tmp_path / "uv.txt", tpl.uv)
+    t = Template.from_mesh((tpl.vertices, tpl.triangles), tmp_path / "idx.txt",
+                           tmp_path / "uv.txt", outer_boundary=tmp_path / "outer.txt")
+    assert t.landmarks == tpl.landmarks
+    assert np.array_equal(t.boundary_loops["outer"], tpl.boundary_loops["outer"])
+    assert np.allclose(t.uv, tpl.uv)
+    t.save(tmp_path / "t.npz")
+    back = Template.load(tmp_path / "t.npz")
+    assert back.same_topology(t) and back.landmarks == t.landmarks
+    assert {k: v.tolist() for k, v in back.boundary_loops.items()} == \
+        {k: v.tolist() for k, v in t.boundary_loops.items()}
+    # bad inputs: one line naming the file
+    for text, match in [("nose_tip x\n", "not an integer"), ("nose_tip 99999999\n", "out of range"),
+                        ("nose_tip 1\nnose_tip 2\n", "twice"), ("nose_tip 1 2\n", "3 fields"),
+                        ("", "no landmarks")]:
+        (tmp_path / "bad.txt").write_text(text)
+        with pytest.raises(MeshFormatError, match=match) as e:
+            read_landmark_indices(tmp_path / "bad.txt", tpl.n_vertices)
+        assert "bad.txt" in str(e.value) and "\n" not in str(e.value)
+    (tmp_path / "far.lmk.txt").write_text("nose_tip 0 0 900\n")
+    with pytest.raises(FacespaceError, match="from the nearest vertex"):
+        Template.from_mesh((tpl.vertices, tpl.triangles), tmp_path / "far.lmk.txt")
+    (tmp_path / "odd.txt").write_text("eyebrow_tip 3\n")
+    with pytest.raises(FacespaceError, match="unknown landmark"):
+        Template.from_mesh((tpl.vertices, tpl.triangles), tmp_path / "odd.txt")
+    (tmp_path / "loop.txt").write_text("1 2 x")
+    with pytest.raises(FacespaceError, match="loop.txt"):
+        Template.from_mesh((tpl.vertices, tpl.triangles), outer_boundary=tmp_path / "loop.txt")
+    flipped = tpl.uv.copy()
+    flipped[tpl.triangles[0]] = flipped[tpl.triangles[0]][[1, 0, 2]]
+    with pytest.raises(FacespaceError, match="fold"):
+        Template.from_mesh((tpl.vertices, tpl.triangles), uv=flipped)
+    closed = trimesh.creation.icosphere(2, radius=80.0)
+    with pytest.raises(FacespaceError, match="no boundary"):
+        Template.from_mesh((closed.vertices, closed.faces))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=300))
+def test_landmark_index_reader_never_crashes(tmp_path, data):
+    p = tmp_path / "fuzz.txt"
+    p.write_bytes(data)
+    try:
+        out = read_landmark_indices(p, 500)
+    except MeshFormatError as e:
+        assert "fuzz.txt" in str(e) and "\n" not in str(e)
+    else:
+        assert out and all(0 <= i < 500 for i in out.values())
+
+
+def test_db_import_in_a_second_topology(remeshed, tiny_db, tmp_path, capsys):
+    fc = remeshed / "FileCollection.txt"
+    assert main(["db", "import", str(fc), "--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "Id_1_Exp1.ply" in err and "--template first" in err
+    assert main(["db", "import", str(fc), "--template", "first", "--out",
+                 str(tmp_path / "r.npz")]) == 0
+    db = FaceDatabase.load(tmp_path / "r.npz")
+    assert db.shapes.shape[:2] == tiny_db.shapes.shape[:2]
+    assert db.n_vertices == len(_subdivide(tiny_db.shapes[0, 0], tiny_db.template.triangles)[0])
+    v, _ = _subdivide(tiny_db.shapes[2, 1], tiny_db.template.triangles)
+    assert np.abs(db.shapes[2, 1] - v).max() < 1e-4
+    assert set(db.template.boundary_loops) >= {"outer"}
+    # the template as a file, and a model of the second topology
+    assert main(["template", "make", str(remeshed / "Id_1_Exp1.ply"), "--mouth-loop", "0",
+                 "--out", str(tmp_path / "t.npz")]) == 0
+    assert main(["db", "import", str(fc), "--template", str(tmp_path / "t.npz"), "--out",
+                 str(tmp_path / "r2.npz")]) == 0
+    assert "mouth" in FaceDatabase.load(tmp_path / "r2.npz").template.boundary_loops
+    assert main(["model", "build", str(tmp_path / "r.npz"), "--identity-components", "3",
+                 "--expression-components", "3", "--out", str(tmp_path / "m.npz")]) == 0
+    assert main(["model", "evaluate", str(tmp_path / "m.npz"), str(tmp_path / "r.npz"),
+                 "--json", str(tmp_path / "q.json"), "--specificity-samples", "50",
+                 "--curve-samples", "5"]) == 0
+    t = Template.load(tmp_path / "m.npz")
+    assert t.n_vertices == db.n_vertices
