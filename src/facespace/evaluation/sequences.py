@@ -185,7 +185,8 @@ def evaluate_registration(reg_dir: str | Path, gt_dir: str | Path,
         m2 = getattr(mdl, "n_identity_components", None)
         m3 = getattr(mdl, "n_expression_components", None)
         w2, w3 = np.shape(reg["identity"]), np.shape(reg["expression"])
-        if m2 is not None and w2[0] and (w2 != (m2,) or w3[1:] != (m3,)):
+        recorded = model is None and (reg.get("report") or {}).get("model")
+        if recorded and m2 is not None and w2[0] and (w2 != (m2,) or w3[1:] != (m3,)):
             raise FacespaceError(f"registration has identity {w2} and expression {w3}, its "
                                  f"model {m2} and {m3} components (registered with another "
                                  "model?)", Path(reg_dir) / "registration.npz")
