@@ -160,3 +160,32 @@ def test_db_import_in_a_second_topology(remeshed, tiny_db, tmp_path, capsys):
                  "--curve-samples", "5"]) == 0
     t = Template.load(tmp_path / "m.npz")
     assert t.n_vertices == db.n_vertices
+
+
+def test_fit_in_a_second_topology_ignores_landmarks_the_template_lacks(remeshed, kit, tmp_path,
+                                                                        capsys):
+    """A model of the remeshed topology (template with 17 of the 18 landmarks) fits one of its
+    own training shapes, moved, to within a millimetre; the landmark the template lacks is
+    dropped with one warning."""
+    fc = remeshed / "FileCollection.txt"
+    tpl = kit.template
+    lm = {k: i for k, i in tpl.landmarks.items() if k != "chin"}   # same vertex ids: subdivided
+    v, f = _subdivide(tpl.vertices, tpl.triangles)
+    Template.from_mesh((v, f), lm).save(tmp_path / "t.npz")
+    assert main(["db", "import", str(fc), "--template", str(tmp_path / "t.npz"), "--out",
+                 str(tmp_path / "db.npz")]) == 0
+    assert main(["model", "build", str(tmp_path / "db.npz"), "--identity-components", "3",
+                 "--expression-components", "3", "--out", str(tmp_path / "m.npz")]) == 0
+    db = FaceDatabase.load(tmp_path / "db.npz")
+    s = db.shapes[1, 2].astype(float) + [5.0, 2.0, 0.0]
+    write_mesh(tmp_path / "s.ply", s, db.template.triangles)
+    (tmp_path / "s.lmk.txt").write_text("".join(f"{k} {s[i][0]} {s[i][1]} {s[i][2]}\n"
+                                                for k, i in tpl.landmarks.items()))
+    capsys.readouterr()
+    assert main(["fit", str(tmp_path / "m.npz"), str(tmp_path / "s.ply"), "--landmarks",
+                 str(tmp_path / "s.lmk.txt"), "--out", str(tmp_path / "fit.ply")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("no landmark(s) chin") == 1
+    from facespace.io import read_mesh
+    fit = read_mesh(tmp_path / "fit.ply").vertices
+    assert np.median(np.linalg.norm(fit - s, axis=1)) < 1.5

@@ -19,7 +19,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ..data.template import Template
+from ..data.template import LANDMARK_NAMES, Template
 from ..errors import FacespaceError, about
 from ..io.landmarks import read_landmarks
 from ..io.validate import check_landmark_units
@@ -53,13 +53,16 @@ THESIS_WAVELET = {"init": "landmarks", "regularize_deviation": False, "coarse_st
 def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None = None) -> dict:
     """Landmarks as a dict name -> (3,) mm: from a dict, a landmark file, or the scan's own;
     with the scan given, checked to be millimetres in the scan's coordinates
-    (:func:`~facespace.io.validate.check_landmark_units`)."""
+    (:func:`~facespace.io.validate.check_landmark_units`). Names outside the vocabulary
+    (:data:`~facespace.data.template.LANDMARK_NAMES`, ``mp68_00`` .. ``mp68_67``) are an
+    error; known names this template lacks (a template of another topology) are dropped with
+    one warning."""
     source = None
     if landmarks is None:
         out = dict(scan.landmarks) if scan is not None else {}
     elif isinstance(landmarks, (str, os.PathLike)):
         source = landmarks
-        out = read_landmarks(landmarks, template.landmark_names)
+        out = read_landmarks(landmarks, VOCABULARY)
     elif isinstance(landmarks, Mapping):
         out = {}
         for k, v in landmarks.items():
@@ -73,10 +76,20 @@ def landmarks_for(template: Template, landmarks: Any, scan: PreparedScan | None 
     else:
         raise FacespaceError(f"landmarks must be a dict or a file, got "
                              f"{type(landmarks).__name__}")
+    lacking = [k for k in out if k not in set(template.landmark_names)]
+    if lacking:
+        warnings.warn(f"{source or 'landmarks'}: the template has no landmark(s) "
+                      f"{', '.join(lacking[:6])}{' …' if len(lacking) > 6 else ''}; ignored",
+                      stacklevel=2)
+        out = {k: v for k, v in out.items() if k not in set(lacking)}
     if scan is not None:
         check_landmark_units(out, scan.surface.vertices, source, tree=scan.surface.tree,
                              scan_name=scan.name or None)
     return out
+
+
+#: Every landmark name facespace knows.
+VOCABULARY = LANDMARK_NAMES + tuple(f"mp68_{i:02d}" for i in range(68))
 
 
 def build_options(cls, thesis: Mapping[str, Any], preset: str, base,
