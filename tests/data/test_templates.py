@@ -189,3 +189,11 @@ def test_fit_in_a_second_topology_ignores_landmarks_the_template_lacks(remeshed,
     from facespace.io import read_mesh
     fit = read_mesh(tmp_path / "fit.ply").vertices
     assert np.median(np.linalg.norm(fit - s, axis=1)) < 1.5
+    # a multilinear wavelet model on the computed chart of that topology fits it too
+    assert main(["model", "build", str(tmp_path / "db.npz"), "--kind", "wavelet-multilinear",
+                 "--identity-components", "2", "--expression-components", "2", "--out",
+                 str(tmp_path / "w.npz")]) == 0
+    assert main(["fit", str(tmp_path / "w.npz"), str(tmp_path / "s.ply"), "--landmarks",
+                 str(tmp_path / "s.lmk.txt"), "--out", str(tmp_path / "wfit.ply")]) == 0
+    wfit = read_mesh(tmp_path / "wfit.ply").vertices
+    assert np.median(np.linalg.norm(wfit - s, axis=1)) < 1.5
