@@ -7,7 +7,7 @@ from pathlib import Path
 from rich.table import Table
 
 from ..batch.jobs import fit_batch, register_scans
-from ..data.kit import default_template
+from ..data.exchange import resolve_template
 from ..errors import FacespaceError
 from ..fitting.engine import register_template
 from ..io import write_mesh
@@ -45,6 +45,8 @@ def add_parser(sub) -> None:
                        "are registered (dask, resumable) into one FaceDatabase.")
     r.add_argument("scan", help="scan mesh, or a manifest .csv for a batch")
     r.add_argument("--landmarks", help="landmarks of a single scan")
+    r.add_argument("--template", help="single scan: a template, model or database file (or a "
+                   "mesh) of the topology to register into (default: the kit's)")
     r.add_argument("--out", required=True, help="registered mesh, or database .npz (batch)")
     r.add_argument("--work", help="batch: folder for per-scan results (default: OUT.parts)")
     r.add_argument("--workers", type=int)
@@ -101,7 +103,7 @@ def run_register(a: argparse.Namespace) -> int:
     if not a.scan.lower().endswith(".csv"):
         if not a.landmarks:
             raise FacespaceError("register needs --landmarks for a single scan")
-        tpl = default_template()
+        tpl = resolve_template(a.template)
         r = register_template(tpl, a.scan, a.landmarks)
         write_mesh(a.out, r.vertices, tpl.triangles)
         console.print(f"wrote {a.out}: registered in {r.seconds:.1f} s, scan distance "
