@@ -197,3 +197,10 @@ def test_fit_in_a_second_topology_ignores_landmarks_the_template_lacks(remeshed,
                  str(tmp_path / "s.lmk.txt"), "--out", str(tmp_path / "wfit.ply")]) == 0
     wfit = read_mesh(tmp_path / "wfit.ply").vertices
     assert np.median(np.linalg.norm(wfit - s, axis=1)) < 1.5
+    # the landmark MRF trains on the template's 17 landmarks (the one it lacks is named)
+    capsys.readouterr()
+    assert main(["landmarks", "train", str(tmp_path / "db.npz"), "--out",
+                 str(tmp_path / "lmk.npz")]) == 0
+    assert "no landmark(s) chin" in capsys.readouterr().err
+    from facespace.landmarks.model import LandmarkModel
+    assert LandmarkModel.load(tmp_path / "lmk.npz").n_landmarks == 17

@@ -42,6 +42,7 @@ empty PDM (the tracker then runs the thesis method alone).
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -266,7 +267,8 @@ class LandmarkModel:
             skipped. At least 3 present shapes are needed.
         names : sequence of str
             Landmarks (the template's names); default the 18 of
-            :data:`~facespace.landmarks.graph.LANDMARK_GRAPH_NODES`.
+            :data:`~facespace.landmarks.graph.LANDMARK_GRAPH_NODES` that the template has (a
+            warning names those it lacks).
         edges : sequence of (str, str)
             Spatial edges; pairs naming a landmark not in ``names`` are dropped.
         smoothing_mm : float
@@ -311,6 +313,12 @@ class LandmarkModel:
         >>> model.save("landmarks.npz")                                        # doctest: +SKIP
         """
         tpl = db.template
+        if names is LANDMARK_GRAPH_NODES:     # the default graph, on the template's landmarks
+            lacking = [k for k in names if k not in tpl.landmarks]
+            if lacking:
+                warnings.warn(f"the template has no landmark(s) {', '.join(lacking)}: the "
+                              "landmark model leaves them out", stacklevel=2)
+            names = tuple(k for k in names if k in tpl.landmarks)
         names = tuple(names)
         for k in names:
             if k not in tpl.landmarks:
