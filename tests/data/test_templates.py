@@ -121,7 +121,8 @@ def test_template_landmark_and_boundary_files(kit, tmp_path):
         Template.from_mesh((closed.vertices, closed.faces))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.binary(max_size=300))
 def test_landmark_index_reader_never_crashes(tmp_path, data):
     p = tmp_path / "fuzz.txt"
