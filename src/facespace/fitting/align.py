@@ -86,11 +86,14 @@ def align(model, scan: Any, landmarks: Any = None, *, names: list[str] | None = 
     """
     prepared = prepare_scan(scan)
     lm = landmarks_for(model.template, landmarks, prepared)
-    with about(input_name(landmarks, prepared)):
-        return _align(model, prepared, lm, reference, names, scale, icp_iterations, trim)
+    source = input_name(landmarks, prepared)
+    with about(source):
+        return _align(model, prepared, lm, reference, names, scale, icp_iterations, trim,
+                      source)
 
 
-def _align(model, prepared, lm, reference, names, scale, icp_iterations, trim) -> AlignResult:
+def _align(model, prepared, lm, reference, names, scale, icp_iterations, trim,
+           source) -> AlignResult:
     surf = prepared.surface
     tpl = model.template
     if reference is not None:
@@ -120,9 +123,11 @@ def _align(model, prepared, lm, reference, names, scale, icp_iterations, trim) -
                                  surf.normals, max_iterations=icp_iterations, trim=trim,
                                  tree=surf.tree)
         pose = pose.compose(icp.transform.inverse())
-    notes = list(prepared.notes) + list(notes)
-    for n in notes:
+    for n in prepared.notes:                     # about the scan
         warnings.warn(f"{prepared.name}: {n}" if prepared.name else n, stacklevel=2)
+    for n in notes:                              # about the landmarks (dropped, contradictory)
+        warnings.warn(f"{source}: {n}" if source else n, stacklevel=2)
+    notes = list(prepared.notes) + list(notes)
     return AlignResult(pose, pose.apply(surf.vertices), surf.triangles, tuple(used), icp, notes)
 
 
