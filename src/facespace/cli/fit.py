@@ -7,14 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from ..data.kit import default_template
-from ..errors import FacespaceError
-from ..evaluation.fits import evaluate_fit
+from ..evaluation.fits import evaluate_fit, read_fit_report_options
 from ..fitting.align import align
 from ..fitting.engine import fit
 from ..fitting.static import FitOptions
 from ..geometry.rigid import similarity_from_points
 from ..io import read_mesh, write_mesh
-from ..io.validate import read_json
 from ..models import load_model
 from ..viz.plots import plot_cumulative_errors
 from ..viz.render import render_mesh
@@ -186,17 +184,7 @@ def run_fit(a: argparse.Namespace) -> int:
 def run_evaluate(a: argparse.Namespace) -> int:
     model = load_model(a.model) if a.model else None
     gt = read_mesh(a.ground_truth)
-    fit_opts = None
-    if a.fit_json:
-        fit_opts = read_json(a.fit_json, "fit report").get("options")
-        if fit_opts is not None and not isinstance(fit_opts, dict):
-            raise FacespaceError("'options' of a fit report must be an object", a.fit_json)
-        for k in ("box_identity", "box_expression"):
-            v = (fit_opts or {}).get(k)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                                  or not np.isfinite(v) or v < 0):
-                raise FacespaceError(f"options.{k} must be a number >= 0, got {v!r:.40}",
-                                     a.fit_json)
+    fit_opts = read_fit_report_options(a.fit_json) if a.fit_json else None
     report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
                                   return_errors=True, fit_options=fit_opts, preset=a.preset)
     tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else \

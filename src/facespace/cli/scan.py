@@ -4,15 +4,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from ..data.database import FaceDatabase
 from ..data.kit import load_kit
-from ..errors import FacespaceError, about
+from ..errors import FacespaceError
 from ..io import write_landmarks, write_mesh
-from ..io.validate import read_json
-from ..synth.population import face_from_coefficients
-from ..synth.scanner import ScanOptions, simulate_scan
+from ..synth.scanner import ScanOptions
+from ..synth.scans import scan_from_coefficients
 from ..synth.scans import simulate_scan as simulate_database_scan
 from ..viz.scans import render_scan
 from ._common import console, write_json
@@ -81,17 +78,8 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _run_from_coefficients(a: argparse.Namespace) -> int:
-    spec = read_json(a.coefficients, "coefficients file")
-    if not isinstance(spec.get("identity"), list) or not isinstance(spec.get("blendshapes", {}),
-                                                                    (dict, list)):
-        raise FacespaceError("coefficients JSON needs an 'identity' list (and optionally a "
-                             "'blendshapes' object)", a.coefficients)
-    with about(a.coefficients):
-        face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
-        w_id = np.zeros(100)
-        w_id[: len(spec["identity"])] = spec["identity"]
-        scan = simulate_scan(face, w_id, w_ex, ScanOptions(preset=a.preset, seed=a.seed,
-                                                           **_scan_options(a)))
+    scan = scan_from_coefficients(a.coefficients, ScanOptions(preset=a.preset, seed=a.seed,
+                                                              **_scan_options(a)))
     _write(a, scan, load_kit().template, {"coefficients": str(a.coefficients)})
     return 0
 

@@ -23,7 +23,7 @@ from ..fitting.evaluation import (
 from ..fitting.result import FitResult
 from ..fitting.scan import validate_scan
 from ..io.meshes import read_mesh
-from ..io.validate import check_full_face
+from ..io.validate import check_full_face, read_json
 from ..models.multilinear import MultilinearModel
 
 
@@ -43,6 +43,22 @@ def _points(x: Any, what: str) -> tuple[np.ndarray, np.ndarray | None, str | Non
     if v.ndim != 2 or v.shape[1] != 3:
         raise FacespaceError(f"{what} must be (n, 3) points, got shape {v.shape}", name)
     return v, None, name
+
+
+def read_fit_report_options(path: str | os.PathLike) -> dict | None:
+    """The ``options`` of a ``facespace fit --json`` report (None where it has none), checked:
+    an object whose ``box_identity`` / ``box_expression`` are numbers >= 0."""
+    opts = read_json(path, "fit report").get("options")
+    if opts is None:
+        return None
+    if not isinstance(opts, dict):
+        raise FacespaceError("'options' of a fit report must be an object", path)
+    for k in ("box_identity", "box_expression"):
+        v = opts.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not np.isfinite(v) or v < 0):
+            raise FacespaceError(f"options.{k} must be a number >= 0, got {v!r:.40}", path)
+    return opts
 
 
 def oracle_box(model: MultilinearModel, fit: Any = None, *, box: tuple[float, float] | None = None,

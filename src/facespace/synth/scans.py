@@ -1,12 +1,16 @@
 """Simulated scans and sequences of database subjects (the public synthesis entry points)."""
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from typing import Callable
 
 import numpy as np
 
 from ..data.database import FaceDatabase
-from ..errors import FacespaceError
+from ..errors import FacespaceError, about
+from ..io.validate import read_json
+from .population import face_from_coefficients
 from .scanner import Scan, ScanOptions
 from .scanner import simulate_scan as _scan_face
 from .sequence import Sequence, SimulatedSequenceOptions, synthesize_sequence
@@ -119,4 +123,25 @@ def simulate_sequence(database: FaceDatabase, identity: int | str, expression: s
     return synthesize_sequence(database, identity, expression, opts, progress=progress)
 
 
-__all__ = ["simulate_scan", "simulate_sequence"]
+def scan_from_coefficients(coefficients: Mapping | str | os.PathLike,
+                           options: ScanOptions | None = None) -> Scan:
+    """Scan a face given by kit coefficients: a dict (or a JSON file of one) with an
+    ``identity`` list (at most 100 kit identity weights) and optionally ``blendshapes`` (name ->
+    weight, or all 53 weights). Problems name the file."""
+    source = None
+    if isinstance(coefficients, (str, os.PathLike)):
+        source = coefficients
+        coefficients = read_json(coefficients, "coefficients file")
+    spec = dict(coefficients)
+    if not isinstance(spec.get("identity"), list) or not isinstance(spec.get("blendshapes", {}),
+                                                                    (dict, list)):
+        raise FacespaceError("coefficients JSON needs an 'identity' list (and optionally a "
+                             "'blendshapes' object)", source)
+    with about(source):
+        face, w_ex = face_from_coefficients(spec["identity"], spec.get("blendshapes", {}))
+        w_id = np.zeros(100)
+        w_id[: len(spec["identity"])] = spec["identity"]
+        return _scan_face(face, w_id, w_ex, options)
+
+
+__all__ = ["scan_from_coefficients", "simulate_scan", "simulate_sequence"]
