@@ -101,23 +101,6 @@ def read_json(path: str | os.PathLike, what: str = "JSON file", expect: type = d
     return doc
 
 
-def check_points(vertices: Any, path=None, what: str = "points", min_points: int = 1
-                 ) -> np.ndarray:
-    """``vertices`` as a finite (n, 3) float64 array with ``n >= min_points``."""
-    try:
-        v = np.asarray(vertices, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FacespaceError(f"{what} are not numbers", path) from None
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise FacespaceError(f"{what} must have 3 coordinates, got shape {v.shape}", path)
-    if len(v) < min_points:
-        raise FacespaceError(f"{what}: only {len(v)}, at least {min_points} needed", path)
-    if not np.isfinite(v).all():
-        bad = int((~np.isfinite(v).all(1)).sum())
-        raise FacespaceError(f"{bad} {what} have NaN or infinite coordinates", path)
-    return v
-
-
 def unit_problem(extent: float, min_extent_mm: float = MIN_FACE_EXTENT_MM,
                  max_extent_mm: float = MAX_FACE_EXTENT_MM) -> str | None:
     """What is wrong with the units of a face-sized set spanning ``extent`` units, or None."""
@@ -289,5 +272,5 @@ def contained(root: str | os.PathLike, path: str | os.PathLike, source=None) -> 
 
 __all__ = ["MAX_MESH_BYTES", "MAX_SCAN_POINTS", "MAX_TEXT_BYTES", "MIN_FULL_FACE_EXTENT_MM",
            "MIN_SCAN_POINTS", "check_full_face", "check_landmark_units", "check_millimetres",
-           "check_points", "contained", "existing_file", "read_json", "read_text", "safe_name",
+           "contained", "existing_file", "read_json", "read_text", "safe_name",
            "unit_problem", "validate_scan"]
