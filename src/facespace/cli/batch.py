@@ -12,8 +12,7 @@ from ..errors import FacespaceError
 from ..fitting.engine import register_template
 from ..io import write_mesh
 from ..models import load_model
-from ..viz.plots import plot_cumulative_errors
-from ..viz.render import render_mesh
+from ..viz.plots import plot_batch_errors
 from ._common import console, out, progress_bar, simple
 from .fit import STATIC_FLAGS, WAVELET_FLAGS, add_preset_option, fit_overrides
 
@@ -77,16 +76,9 @@ def run_fit_batch(a: argparse.Namespace) -> int:
                       **fit_overrides(a, model))
     print_records(s["records"], "fit-batch")
     if s["median_vertex_error"] is not None:
-        outdir = Path(a.out)
-        med = s["median_vertex_error"]
-        render_mesh(outdir / "median_error_heatmap.png", s["template_vertices"], s["triangles"],
-                    values=med, title=f"per-vertex median error over {s['ok']} fits",
-                    colorbar_label="vertex error [mm]", vmin=0.0,
-                    vmax=max(2.0, float(med.max())))
-        plot_cumulative_errors({"vertex error (all fits)": s["vertex_errors"]},
-                               outdir / "cumulative_errors.png")
-        console.print(f"wrote {outdir / 'median_error_heatmap.png'} and "
-                      f"{outdir / 'cumulative_errors.png'}")
+        pngs = plot_batch_errors(s["median_vertex_error"], s["vertex_errors"],
+                                 s["template_vertices"], s["triangles"], s["ok"], a.out)
+        console.print(f"wrote {pngs[0]} and {pngs[1]}")
     _fail_if_any(s["failed"], len(s["records"]), a.manifest, Path(a.out) / "summary.json")
     return 0
 

@@ -4,18 +4,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from ..data.kit import default_template
 from ..evaluation.fits import evaluate_fit, read_fit_report_options
 from ..fitting.align import align
 from ..fitting.engine import fit
 from ..fitting.static import FitOptions
-from ..geometry.rigid import similarity_from_points
 from ..io import read_mesh, write_mesh
 from ..models import load_model
-from ..viz.plots import plot_cumulative_errors
-from ..viz.render import render_mesh
+from ..viz.plots import plot_fit_evaluation
 from ._common import console, out, write_json
 
 #: ``fit`` flags -> option names; a flag left out keeps the preset's value.
@@ -187,20 +183,11 @@ def run_evaluate(a: argparse.Namespace) -> int:
     fit_opts = read_fit_report_options(a.fit_json) if a.fit_json else None
     report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
                                   return_errors=True, fit_options=fit_opts, preset=a.preset)
-    tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else \
-        default_template().triangles
-    plots = Path(a.plots) if a.plots else Path(a.json).parent
-    tpl_v = default_template().vertices
-    frontal = (similarity_from_points(gt.vertices, tpl_v, scale=False).apply(gt.vertices)
-               if len(gt.vertices) == len(tpl_v) else gt.vertices)      # render face-on
-    stem = Path(a.json).stem
-    ve = curves["vertex"]
-    report["plots"] = [
-        str(plot_cumulative_errors(curves, plots / f"{stem}_cumulative.png")),
-        str(render_mesh(plots / f"{stem}_heatmap.png", frontal, tri, values=ve,
-                        title="per-vertex error", colorbar_label="vertex error [mm]",
-                        vmin=0.0, vmax=max(3.0, float(np.quantile(ve, 0.95))))),
-    ]
+    tpl = model.template if model is not None else default_template()
+    tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else tpl.triangles
+    report["plots"] = [str(p) for p in plot_fit_evaluation(
+        curves, gt.vertices, tri, tpl.vertices, a.plots or Path(a.json).parent,
+        Path(a.json).stem)]
     write_json(a.json, report)
     v = report["vertex_error_mm"]
     line = (f"vertex error median {v['median']:.3f} mm, {100 * v['fraction_below_1mm']:.1f} % "

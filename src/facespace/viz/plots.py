@@ -11,6 +11,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..geometry.rigid import similarity_from_points
 from ..io.atomic import atomic_path
 from .render import Panel, _figure, render_mesh, render_panels
 
@@ -232,3 +233,38 @@ def plot_sequence_evaluation(arrays: dict, stem: str | Path, vertices: np.ndarra
                                  colorbar_label="vertex error [mm]", vmin=0.0,
                                  vmax=max(2.0, float(med.max()))))
     return [str(p) for p in paths]
+
+
+def plot_fit_evaluation(curves: dict, ground_truth: np.ndarray, triangles: np.ndarray,
+                        reference: np.ndarray, folder: str | os.PathLike, stem: str
+                        ) -> list[Path]:
+    """The pictures of ``facespace evaluate-fit``: cumulative error curves of every error
+    kind in ``curves`` and a per-vertex error heatmap on the ground truth, turned face-on by a
+    rigid fit to ``reference`` (n, 3) where it has the same vertex count (mm throughout).
+    Returns the PNG paths ``<folder>/<stem>_cumulative.png`` and ``<stem>_heatmap.png``."""
+    gt = np.asarray(ground_truth, float)
+    ref = np.asarray(reference, float)
+    frontal = (similarity_from_points(gt, ref, scale=False).apply(gt) if ref.shape == gt.shape
+               else gt)
+    folder = Path(folder)
+    ve = np.asarray(curves["vertex"], float)
+    return [plot_cumulative_errors(curves, folder / f"{stem}_cumulative.png"),
+            render_mesh(folder / f"{stem}_heatmap.png", frontal, triangles, values=ve,
+                        title="per-vertex error", colorbar_label="vertex error [mm]",
+                        vmin=0.0, vmax=max(3.0, float(np.quantile(ve, 0.95))))]
+
+
+def plot_batch_errors(median_error: np.ndarray, vertex_errors: np.ndarray,
+                      vertices: np.ndarray, triangles: np.ndarray, fits: int,
+                      folder: str | os.PathLike) -> list[Path]:
+    """The pictures of ``facespace fit-batch``: the per-vertex median error over ``fits`` fits
+    on the template (``median_error_heatmap.png``) and the cumulative curve of all vertex errors
+    (``cumulative_errors.png``), mm."""
+    folder = Path(folder)
+    med = np.asarray(median_error, float)
+    return [render_mesh(folder / "median_error_heatmap.png", vertices, triangles, values=med,
+                        title=f"per-vertex median error over {fits} fits",
+                        colorbar_label="vertex error [mm]", vmin=0.0,
+                        vmax=max(2.0, float(med.max()))),
+            plot_cumulative_errors({"vertex error (all fits)": vertex_errors},
+                                   folder / "cumulative_errors.png")]
