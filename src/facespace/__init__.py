@@ -43,6 +43,7 @@ from .models import (  # noqa: E402
     load_model,
 )
 from .models.build import build_model, evaluate_model  # noqa: E402
+from .models.exchange import export_model, import_model  # noqa: E402
 from .synth import synthesize_population  # noqa: E402
 from .synth.scans import simulate_scan, simulate_sequence  # noqa: E402
 
@@ -77,7 +78,7 @@ __all__ = ["AdditiveModel", "AlignResult", "FaceDatabase", "FacespaceError", "Fi
            "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
            "SequenceResult", "Template", "__version__", "align", "build_model", "default_model",
            "default_template", "evaluate_fit", "evaluate_model", "evaluate_sequences",
-           "export_database", "fit", "fit_batch", "fit_options", "import_database", "load_database", "load_kit",
+           "export_database", "export_model", "fit", "fit_batch", "fit_options", "import_database", "import_model", "load_database", "load_kit",
            "load_model", "population_stats", "prepare_scan", "read_landmarks", "read_mesh",
            "register", "register_batch", "register_scans", "register_sequence",
            "registered_population", "simulate_scan", "simulate_sequence",

@@ -19,7 +19,13 @@ def add_parser(sub) -> None:
     imp.add_argument("--out", required=True, help="output database (.npz)")
     imp.add_argument("--template", help="topology of the meshes: 'first' (built from the first "
                      "listed mesh), a mesh, or a template / model / database file (default: "
-                     "the embedded kit's template)")
+                     "the embedded kit's template). With 'first', the author's template files "
+                     "next to the listing (LmksAll_Indices.txt or landmarks.txt, "
+                     "TextureCoordinates.txt, OuterBoundaryIndices.txt, InnerBoundaryIndices.txt) "
+                     "give its landmarks, UVs and boundary loops")
+    imp.add_argument("--template-landmarks",
+                     help="landmarks of a template built from a mesh ('first' or a mesh): "
+                     "'name index' lines or a landmark file (snapped to the nearest vertex)")
     imp.set_defaults(func=run_import)
     exp = s.add_parser("export", help="database -> meshes + manifest.csv",
                        description="Write every shape as Id_<i>_Exp<j>.<format> with a "
@@ -36,11 +42,14 @@ def add_parser(sub) -> None:
 
 def run_import(a: argparse.Namespace) -> int:
     with progress_bar() as update:
-        db = import_database(a.source, a.template, progress=simple(update, "reading meshes"))
+        db = import_database(a.source, a.template, progress=simple(update, "reading meshes"),
+                             template_landmarks=a.template_landmarks)
     db.save(a.out)
     miss = int((~db.present).sum())
     console.print(f"wrote {a.out}: {db.n_identities} identities × {db.n_expressions} "
-                  f"expressions" + (f", {miss} missing" if miss else ""))
+                  f"expressions" + (f", {miss} missing" if miss else "")
+                  + f"; template {db.n_vertices} vertices, {len(db.template.landmarks)} "
+                  "landmarks")
     return 0
 
 

@@ -9,7 +9,9 @@ from rich.table import Table
 
 from ..data.database import FaceDatabase
 from ..models import load_model
+from ..io.tensor_files import AUTHOR_DIGITS
 from ..models.build import build_model, describe_model, evaluate_model
+from ..models.exchange import EXPORT_FORMATS, UNITS, export_model, import_model
 from ..models.variations import variations
 from ..viz.plots import plot_pca_quality, plot_quality
 from ..viz.variations import render_variations
@@ -81,6 +83,38 @@ def add_parser(sub) -> None:
     w.add_argument("--sigma", type=float, default=3.0)
     w.set_defaults(func=run_show)
 
+    i = s.add_parser("import", help="read a model in the thesis author's formats",
+                     description="Import a .rmm (restricted multilinear model, text), a full "
+                     "text multilinear model (MultilinearModel / UMatrix / SVector / Mean "
+                     "blocks) or a .lmm (multilinear wavelet model, binary) as a facespace "
+                     "model file.")
+    i.add_argument("file", help=".rmm, full text model or .lmm")
+    i.add_argument("--template", default="default",
+                   help="template, model or database file of the model's topology (and UVs, "
+                   "for .lmm; a database or model also gives a .lmm its mean face); default: "
+                   "the embedded kit's template")
+    i.add_argument("--global-model",
+                   help=".lmm: a multilinear model of the same data (.npz or .rmm) to start "
+                   "fits from (else they start from the landmarks alone, as the author's tools)")
+    i.add_argument("--units", choices=sorted(UNITS), default="mm",
+                   help="length unit of the file (the author's models are in metres: m)")
+    i.add_argument("--neutral-expression", type=int,
+                   help="full text models: index of the neutral training expression")
+    i.add_argument("--out", required=True, help="output model file (.npz)")
+    i.set_defaults(func=run_import)
+
+    x = s.add_parser("export", help="write a model in the thesis author's formats",
+                     description="Export a multilinear model as .rmm (or the full text model) "
+                     "or a multilinear wavelet model as .lmm, in millimetres.")
+    x.add_argument("model")
+    x.add_argument("--format", choices=list(EXPORT_FORMATS), default="rmm",
+                   help="rmm (default), full (text model with U matrices) or lmm")
+    x.add_argument("--digits", type=int, default=AUTHOR_DIGITS,
+                   help=f"significant digits of text formats (default {AUTHOR_DIGITS}, within "
+                   "the author's reader's token length; 17: bit-exact)")
+    x.add_argument("--out", required=True)
+    x.set_defaults(func=run_export)
+
 
 def run_build(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
@@ -95,6 +129,22 @@ def run_build(a: argparse.Namespace) -> int:
     what = describe_model(m)
     console.print(f"wrote {a.out}: {what} from {db.n_identities} × {db.n_expressions} shapes "
                   f"({secs:.2f} s)")
+    return 0
+
+
+def run_import(a: argparse.Namespace) -> int:
+    model = import_model(a.file, None if a.template == "default" else a.template,
+                         units=a.units, neutral_expression=a.neutral_expression,
+                         global_model=a.global_model)
+    model.save(a.out)
+    console.print(f"wrote {a.out}: {describe_model(model)} (imported from {a.file})")
+    return 0
+
+
+def run_export(a: argparse.Namespace) -> int:
+    model = load_model(a.model)
+    export_model(model, a.out, a.format, a.digits)
+    console.print(f"wrote {a.out}: {describe_model(model)} as {a.format}")
     return 0
 
 

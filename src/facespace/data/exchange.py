@@ -5,7 +5,7 @@ import csv
 import io
 import os
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -22,7 +22,8 @@ Progress = Callable[[int, int], None] | None
 
 def import_database(source: str | os.PathLike,
                     template: Template | str | os.PathLike | None = None,
-                    progress: Progress = None) -> FaceDatabase:
+                    progress: Progress = None, template_landmarks: Any = None
+                    ) -> FaceDatabase:
     """Read registered meshes into a :class:`FaceDatabase`.
 
     Parameters
@@ -34,7 +35,14 @@ def import_database(source: str | os.PathLike,
         Topology the meshes must have: a :class:`Template`; ``"first"`` (the template built
         from the first listed mesh, :meth:`Template.from_mesh`); a template, model or database
         file; or a mesh file (a template built from it). Default: the embedded kit's.
+        With ``"first"``, the author's template files next to the listing
+        (``LmksAll_Indices.txt`` or ``landmarks.txt``, ``TextureCoordinates.txt``,
+        ``OuterBoundaryIndices.txt``, ``InnerBoundaryIndices.txt``; :data:`TEMPLATE_FILES`)
+        give its landmarks, UVs and loops.
     progress : callable(done, total), optional
+    template_landmarks : dict or path, optional
+        Landmarks of a template built from a mesh (``"first"`` or a mesh file): ``name index``
+        lines or any landmark file (snapped to the nearest vertex).
 
     Returns
     -------
@@ -57,7 +65,8 @@ def import_database(source: str | os.PathLike,
         raise FacespaceError("no such file or folder", source)
     rows = collection_rows(source)
     given = template is not None
-    template = resolve_template(template, rows)
+    template = resolve_template(template, rows, source if source.is_dir() else source.parent,
+                                template_landmarks)
     ids, exps = [], []
     for ident, name, inten, _ in rows:
         if ident not in ids:
@@ -93,9 +102,33 @@ def import_database(source: str | os.PathLike,
                         template)
 
 
+#: files of the author's data folders that describe the template (thesis tools' names first),
+#: used by ``template="first"`` when they lie next to the file collection
+TEMPLATE_FILES = {"landmarks": ("LmksAll_Indices.txt", "landmarks.txt"),
+                  "uv": ("TextureCoordinates.txt",),
+                  "outer_boundary": ("OuterBoundaryIndices.txt",),
+                  "mouth_boundary": ("InnerBoundaryIndices.txt",)}
+
+
+def template_files(folder: str | os.PathLike) -> dict[str, Path]:
+    """The template description files in ``folder`` (see :data:`TEMPLATE_FILES`)."""
+    out = {}
+    for key, names in TEMPLATE_FILES.items():
+        hit = next((Path(folder) / n for n in names if (Path(folder) / n).is_file()), None)
+        if hit is not None:
+            out[key] = hit
+    return out
+
+
 def resolve_template(template: Template | str | os.PathLike | None,
-                     rows: list | None = None) -> Template:
-    """The :class:`Template` meant by ``template`` (see :func:`import_database`)."""
+                     rows: list | None = None, folder: str | os.PathLike | None = None,
+                     landmarks: Any = None) -> Template:
+    """The :class:`Template` meant by ``template`` (see :func:`import_database`).
+
+    ``"first"`` and mesh files build a template (:meth:`Template.from_mesh`) with
+    ``landmarks`` (a name → index/position dict or file); for ``"first"`` the files of
+    :func:`template_files` in ``folder`` supply whatever is not given (landmarks, UVs,
+    boundary loops)."""
     if template is None:
         return default_template()
     if isinstance(template, Template):
@@ -104,10 +137,16 @@ def resolve_template(template: Template | str | os.PathLike | None,
         first = next((r[3] for r in rows or [] if Path(r[3]).exists()), None)
         if first is None:
             raise FacespaceError("--template first: none of the listed meshes exists")
-        return Template.from_mesh(first)
+        extra = template_files(folder) if folder is not None else {}
+        if landmarks is not None:
+            extra["landmarks"] = landmarks
+        return Template.from_mesh(first, **extra)
     p = Path(template)
     if p.suffix.lower() in MESH_SUFFIXES:
-        return Template.from_mesh(p)
+        return Template.from_mesh(p, landmarks=landmarks)
+    if landmarks is not None:
+        raise FacespaceError("template landmarks go with --template first or a mesh; a "
+                             "template file has its own", p)
     return Template.load(p)
 
 

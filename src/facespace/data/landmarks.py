@@ -219,7 +219,9 @@ def annotation_frames(face: np.ndarray, template: Template, names: tuple[str, ..
     Parameters
     ----------
     face : ndarray, shape (n, 3)
-        Face in template topology, mm (any rigid pose: directions come from the face itself).
+        Face in template topology, mm (any rigid pose: directions come from the face itself;
+        without the template's Multi-PIE points the contour direction is the face's largest
+        principal axis).
     template : Template
     names : tuple of str
         Landmark names (named or ``mp68_XX``).
@@ -234,17 +236,24 @@ def annotation_frames(face: np.ndarray, template: Template, names: tuple[str, ..
     """
     face = np.asarray(face, float)
     normals = vertex_normals(face, template.triangles)
-    mp = face[template.multipie68]
-    # model-frame "up" of this face: from the chin (8) to the nasion (27)
-    up = mp[27] - mp[8]
-    up /= np.linalg.norm(up)
-    contour = np.zeros((68, 3))
-    for chain, closed in MP68_CHAINS:
-        idx = np.array(chain)
-        nxt = np.roll(idx, -1) if closed else np.append(idx[1:], idx[-1])
-        prv = np.roll(idx, 1) if closed else np.insert(idx[:-1], 0, idx[0])
-        contour[idx] = mp[nxt] - mp[prv]
-    contour[list(_VERTICAL)] = up
+    if len(template.multipie68) == 68:
+        mp = face[template.multipie68]
+        # model-frame "up" of this face: from the chin (8) to the nasion (27)
+        up = mp[27] - mp[8]
+        up /= np.linalg.norm(up)
+        contour = np.zeros((68, 3))
+        for chain, closed in MP68_CHAINS:
+            idx = np.array(chain)
+            nxt = np.roll(idx, -1) if closed else np.append(idx[1:], idx[-1])
+            prv = np.roll(idx, 1) if closed else np.insert(idx[:-1], 0, idx[0])
+            contour[idx] = mp[nxt] - mp[prv]
+        contour[list(_VERTICAL)] = up
+    else:
+        # a template without the Multi-PIE points (one's own topology): no contours; the
+        # "along" direction is the face's vertical (its largest principal axis)
+        c = face - face.mean(0)
+        up = np.linalg.svd(c, full_matrices=False)[2][0]
+        contour = np.tile(up, (68, 1))
     frames, sds = [], []
     for name in names:
         k = mp68_number(template, name)

@@ -64,12 +64,12 @@ def existing_file(path: str | os.PathLike, what: str = "file", max_bytes: int | 
 
 
 def read_text(path: str | os.PathLike, what: str = "text file", strict: bool = True,
-              error=FacespaceError) -> str:
-    """The text of a UTF-8 file, checked: exists, not a folder, at most
-    :data:`MAX_TEXT_BYTES`, and (``strict``) really text: no NUL bytes, valid UTF-8.
+              error=FacespaceError, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The text of a UTF-8 file, checked: exists, not a folder, at most ``max_bytes``
+    (default :data:`MAX_TEXT_BYTES`), and (``strict``) really text: no NUL bytes, valid UTF-8.
     ``strict=False`` replaces undecodable bytes (legacy formats that only need ASCII numbers
     still refuse NUL bytes, the mark of a binary file)."""
-    p = existing_file(path, what, MAX_TEXT_BYTES, error)
+    p = existing_file(path, what, max_bytes, error)
     try:
         data = p.read_bytes()
     except OSError as e:

@@ -83,6 +83,11 @@ class MultilinearModel:
     gram : ndarray, shape (m2·m3, m2·m3)
         ``M_(1) M_(1)ᵀ`` over all vertices, mm² (the point-to-point part of the fit's quadratic
         forms). Stored in the model file; computed when not given.
+    training_size : (d2, d3), optional
+        The training data's size when the coefficient rows are unknown (a model imported from
+        the author's ``.rmm``, which stores only their means): the coefficient arrays are then
+        empty, (0, m2) and (0, m3), and the spread of the coefficients follows from the
+        orthonormal columns of HOSVD factors (see :attr:`identity_std`).
     """
 
     mean: np.ndarray
@@ -100,6 +105,7 @@ class MultilinearModel:
     identity_ids: tuple[str, ...] = ()
     vertex_tensor: np.ndarray | None = field(default=None, repr=False)
     gram: np.ndarray | None = field(default=None, repr=False)
+    training_size: tuple[int, int] | None = None
 
     def __post_init__(self):
         s = object.__setattr__
@@ -136,6 +142,17 @@ class MultilinearModel:
             raise FacespaceError("inconsistent multilinear model arrays")
         if len(self.mean) != self.template.n_vertices:
             raise FacespaceError("model and template vertex counts differ")
+        rows = (len(self.identity_coefficients), len(self.expression_coefficients))
+        if self.training_size is None:
+            if min(rows) < 1:
+                raise FacespaceError("a multilinear model without training coefficients needs "
+                                     "its training size")
+        else:
+            size = tuple(int(x) for x in self.training_size)
+            if len(size) != 2 or min(size) < 1 or (max(rows) and rows != size) \
+                    or m2 > size[0] or m3 > size[1]:
+                raise FacespaceError("inconsistent multilinear model arrays (training size)")
+            s(self, "training_size", size)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -204,17 +221,34 @@ class MultilinearModel:
     @property
     def training_shape(self) -> tuple[int, int]:
         """(d2, d3): identities and expressions of the training data."""
+        if self.training_size is not None:
+            return self.training_size
         return (len(self.identity_coefficients), len(self.expression_coefficients))
 
     @property
+    def has_training_coefficients(self) -> bool:
+        """Whether the rows of ``U2`` and ``U3`` are known (not for ``.rmm`` imports)."""
+        return len(self.identity_coefficients) > 0
+
+    @staticmethod
+    def _std(rows: np.ndarray, mean: np.ndarray, d: int) -> np.ndarray:
+        if len(rows):
+            return rows.std(0)
+        # HOSVD/HOOI factors have orthonormal columns: mean of squares 1/d per column
+        return np.sqrt(np.maximum(1.0 / d - mean ** 2, 0.0))
+
+    @property
     def identity_std(self) -> np.ndarray:
-        """Standard deviation of the training identity coefficients per component, (m2,)."""
-        return self.identity_coefficients.std(0)
+        """Standard deviation of the training identity coefficients per component, (m2,)
+        (without the rows: ``sqrt(1/d2 − w̄2²)``, exact for orthonormal factor columns)."""
+        return self._std(self.identity_coefficients, self.identity_mean, self.training_shape[0])
 
     @property
     def expression_std(self) -> np.ndarray:
-        """Standard deviation of the training expression coefficients per component, (m3,)."""
-        return self.expression_coefficients.std(0)
+        """Standard deviation of the training expression coefficients per component, (m3,)
+        (without the rows: ``sqrt(1/d3 − w̄3²)``)."""
+        return self._std(self.expression_coefficients, self.expression_mean,
+                         self.training_shape[1])
 
     @property
     def _flat(self) -> np.ndarray:
@@ -258,7 +292,9 @@ class MultilinearModel:
         q, r = self.projection_basis
         target = q.T @ (np.asarray(shape, float).reshape(-1) - self.mean.reshape(-1))
         return bilinear_least_squares(r, target, self.identity_mean, self.expression_mean,
-                                      iterations, tol, starts=self.expression_coefficients)
+                                      iterations, tol,
+                                      starts=self.expression_coefficients
+                                      if self.has_training_coefficients else None)
 
     @cached_property
     def projection_basis(self) -> tuple[np.ndarray, np.ndarray]:
@@ -319,6 +355,8 @@ class MultilinearModel:
             expression_eigenvalues=self.expression_eigenvalues,
             expression_labels=np.array(self.expression_labels),
             identity_ids=np.array(self.identity_ids))
+        if self.training_size is not None:
+            arrays["training_size"] = np.array(self.training_size)
         out = {prefix + k: v for k, v in arrays.items()}
         if not prefix:
             out.update(self.template.to_arrays())
@@ -351,7 +389,9 @@ class MultilinearModel:
                    a[p + "identity_eigenvalues"], a[p + "expression_eigenvalues"],
                    str(a[p + "method"]), template or Template.from_arrays(a),
                    tuple(a[p + "expression_labels"]), tuple(a[p + "identity_ids"]),
-                   vertex_tensor=vertex, gram=gram)
+                   vertex_tensor=vertex, gram=gram,
+                   training_size=tuple(int(x) for x in a[p + "training_size"])
+                   if p + "training_size" in a else None)
 
     def save(self, path: str | os.PathLike, quantize: bool = False) -> Path:
         """Write one versioned ``.npz`` (no pickle), atomically (``quantize``: see

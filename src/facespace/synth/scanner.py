@@ -42,6 +42,7 @@ from scipy.special import ndtr
 
 from ..data.kit import FaceKit, load_kit
 from ..data.landmarks import annotation_frames, landmark_set_names
+from ..data.template import Template
 from ..errors import FacespaceError
 from ..geometry.mesh import vertex_normals
 from ..geometry.proximity import MeshProximity
@@ -608,7 +609,7 @@ def _noisy_landmarks(face: np.ndarray, template, names: tuple[str, ...], scale: 
 def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
                   expression: np.ndarray | None = None, options: ScanOptions | None = None,
                   kit: FaceKit | None = None, head_motion: RigidTransform | None = None,
-                  **overrides) -> Scan:
+                  template: Template | None = None, **overrides) -> Scan:
     """Scan a face with a virtual range scanner.
 
     Parameters
@@ -624,6 +625,12 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
         A rigid motion of the head in front of the (fixed) cameras, applied before scanning,
         so that what the views see changes with it (4D sequences). It is part of the returned
         ``pose``.
+    template : Template, optional
+        The topology of ``face`` (default: the kit's). A face in another topology (a database
+        of one's own) is scanned alone: there is no head, teeth or eyes around it and no
+        anatomical region losses (they need the kit's anatomy); ``info["scene"]`` says
+        ``"face"`` instead of ``"head"``. The crop is centred on its ``nose_tip`` landmark
+        (else its most forward vertex).
 
     Returns
     -------
@@ -642,7 +649,8 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     opt = replace(options or ScanOptions(), **overrides)
     opt.validate()
     kit = kit or load_kit()
-    tpl = kit.template
+    tpl = template if template is not None else kit.template
+    on_head = tpl.same_topology(kit.template)
     preset = PRESETS[opt.preset]
     rng = np.random.default_rng(opt.seed)
     face = np.asarray(face, float)
@@ -651,7 +659,12 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     if opt.detail_mm > 0:
         detail_rng = np.random.default_rng([opt.seed, _DETAIL_STREAM])
         face = add_skin_detail(face, tpl.triangles, opt.detail_mm, detail_rng)
-    head_model = head_geometry(kit, face, identity, expression)
+    if on_head:
+        head_model = head_geometry(kit, face, identity, expression)
+        head_triangles, head_region = kit.head_triangles, kit.head_triangle_region
+    else:                    # the face alone: region 0 (face) everywhere
+        head_model, head_triangles = face, tpl.triangles
+        head_region = np.zeros(len(tpl.triangles), np.int8)
     moved = head_motion or RigidTransform()
     center = face.mean(0)                # the fixed cameras look at the un-moved face centre
     pose = _random_pose(rng, opt, center) if opt.pose else RigidTransform()
@@ -659,20 +672,21 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     head, face_model = total.apply(head_model), face
     face = head[:tpl.n_vertices]
     n_head = len(head)
-    parts = [(head, kit.head_triangles)]
+    parts = [(head, head_triangles)]
     if opt.occlusion:
         occ_v, occ_t = occluder_geometry(opt.occlusion, face_model, tpl, rng)
         parts.append((total.apply(occ_v), occ_t))
     scene_v, scene_t = _merge(parts)
-    n_head_tris = len(kit.head_triangles)
+    n_head_tris = len(head_triangles)
     # visible head regions: face, head and neck, mouth socket, gums/tongue, teeth, eyeballs
-    tri_region = np.concatenate([kit.head_triangle_region,
+    tri_region = np.concatenate([head_region,
                                  np.full(len(scene_t) - n_head_tris, -1, np.int8)])
     # region losses: per-vertex probabilities (model-frame anatomy) and one smooth field on
     # the surface shared by all views (the cause is the surface, not the view)
-    if opt.region_losses:
+    region_losses = opt.region_losses and on_head
+    if region_losses:
         p_static, p_jaw = region_loss_probability(kit, head_model, preset.loss)
-        u_loss = _uniform_field(kit.head_triangles, n_head, rng, LOSS_SMOOTHING_ITERATIONS)
+        u_loss = _uniform_field(head_triangles, n_head, rng, LOSS_SMOOTHING_ITERATIONS)
     per_view = []
     best_cos = np.full(len(scene_t), -np.inf)
     owner_view = -np.ones(len(scene_t), np.int64)
@@ -697,7 +711,8 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
         per_view.append((vi, cam, rows, cols, tri, depth, rays, cos))
     # crop of the outer boundary: an ellipse in the face's frontal plane (model frame), random
     # radii, so it stays centred on the posed face
-    nose = face_model[tpl.landmarks["nose_tip"]]
+    nose = face_model[tpl.landmarks["nose_tip"]] if "nose_tip" in tpl.landmarks \
+        else face_model[np.argmax(face_model[:, 2])]
     rx, ry = (rng.uniform(72, 92), rng.uniform(95, 125)) if opt.crop else (1e9, 1e9)
     cy = nose[1] + rng.uniform(0, 15) if opt.crop else 0.0
     to_model = total.inverse()
@@ -715,16 +730,16 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
             drop = ~(u < p_keep)
             lost["grazing"] += int((drop & keep).sum())
             keep &= ~drop
-        if opt.region_losses:
-            on_head = tri < n_head_tris
-            t = scene_t[tri[on_head]]
-            w = _barycentric(true_world[on_head], scene_v[t[:, 0]], scene_v[t[:, 1]],
+        if region_losses:
+            head_hit = tri < n_head_tris
+            t = scene_t[tri[head_hit]]
+            w = _barycentric(true_world[head_hit], scene_v[t[:, 0]], scene_v[t[:, 1]],
                              scene_v[t[:, 2]])
             p = (w * p_static[t]).sum(1)
-            pj = (w * p_jaw[t]).sum(1) * np.clip(1.5 * (1 - cos[on_head]), 0, 1)
+            pj = (w * p_jaw[t]).sum(1) * np.clip(1.5 * (1 - cos[head_hit]), 0, 1)
             p = 1 - (1 - p) * (1 - pj)
             drop = np.zeros(k, bool)
-            drop[on_head] = (w * u_loss[t]).sum(1) < p
+            drop[head_hit] = (w * u_loss[t]).sum(1) < p
             lost["region"] += int((drop & keep).sum())
             keep &= ~drop
         if opt.shadows and preset.projector_baseline_mm > 0:
@@ -802,4 +817,5 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
                       "views": len(preset.views), "vertices": int(len(verts)),
                       "triangles": int(len(tris)), "head_vertices": int(n_head),
                       "detail_mm": float(opt.detail_mm), "landmark_set": opt.landmark_set,
+                      "scene": "head" if on_head else "face",
                       "lost_points": lost})

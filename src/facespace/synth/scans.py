@@ -30,7 +30,9 @@ def simulate_scan(database: FaceDatabase, identity: int | str, expression: str =
     Parameters
     ----------
     database : FaceDatabase
-        A database with ground truth (:func:`synthesize_population`).
+        A database with ground truth (:func:`synthesize_population`), or any registered
+        database (its faces are then the truth); one in another topology than the kit's is
+        scanned face-only (see :func:`facespace.synth.scanner.simulate_scan`).
     identity : int or str
         Row or id of the subject.
     expression : str
@@ -78,7 +80,8 @@ def simulate_scan(database: FaceDatabase, identity: int | str, expression: str =
     w_ex = gt["expression_weights"][i, j] if "expression_weights" in gt else None
     opts = ScanOptions(preset=preset, seed=seed, **options)
     surface = database.true_shapes[i, j]
-    scan = _scan_face(np.asarray(surface, float), w_id, w_ex, opts)
+    scan = _scan_face(np.asarray(surface, float), w_id, w_ex, opts,
+                      template=database.template)
     scan.info.update({"identity": database.identity_ids[i], "expression": label})
     return scan
 
