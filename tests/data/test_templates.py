@@ -34,6 +34,9 @@ def remeshed(tmp_path_factory, tiny_db):
             names.append(f"Id_{i + 1}_Exp{j + 1}.ply")
     (d / "FileCollection.txt").write_text(f"{tiny_db.n_expressions}\n{tiny_db.n_identities}\n"
                                           + "\n".join(names) + "\n")
+    # the template's landmarks as the author's index file (subdivision keeps vertex ids)
+    (d / "LmksAll_Indices.txt").write_text("".join(f"{k} {i}\n"
+                                                   for k, i in tpl.landmarks.items()))
     return d
 
 
@@ -205,3 +208,38 @@ def test_fit_in_a_second_topology_ignores_landmarks_the_template_lacks(remeshed,
     assert "no landmark(s) chin" in capsys.readouterr().err
     from facespace.landmarks.model import LandmarkModel
     assert LandmarkModel.load(tmp_path / "lmk.npz").n_landmarks == 17
+
+
+def test_scans_sequences_and_registrations_in_a_second_topology(remeshed, tiny_db):
+    """Every step of the pipeline on the remeshed topology, measured against the database shapes
+    it scanned: ``--template first`` picks up the author's landmark index file next to the
+    listing; the scanner sees the foreign face alone; a model fits the scan and NICP registers
+    it; a sequence blends the subject's first and apex shapes and registers."""
+    import facespace as fs
+    db = fs.import_database(remeshed / "FileCollection.txt", template="first")
+    assert db.template.landmarks == tiny_db.template.landmarks      # same vertex ids
+    i, j = 1, 2
+    s = fs.simulate_scan(db, identity=i, expression=db.expression_labels[j], seed=2)
+    assert s.info["scene"] == "face" and len(s.mesh.vertices) > 10000
+    truth = db.shapes[i, j].astype(float)
+    assert np.abs(s.pose.inverse().apply(s.ground_truth) - truth).max() < 1e-3
+    assert len(s.landmarks) >= 15
+    m = fs.build_model(db, identity_components=6, expression_components=4)   # full rank
+    fit = fs.fit(m, s.mesh, s.landmarks)
+    err = np.linalg.norm(fit.vertices - s.ground_truth, axis=1)
+    assert np.median(err) < 1.0
+    reg = fs.register(db.template, s.mesh, s.landmarks, stiffness=(50.0, 10.0, 3.0))
+    dist = np.linalg.norm(reg.vertices - s.ground_truth, axis=1)
+    assert np.median(dist) < 3.5 and reg.distance_mm["median"] < 1.0
+    seq = fs.simulate_sequence(db, identity=0, expression=db.expression_names[3], frames=5,
+                               seed=1)
+    assert seq.timing["blend"] == "neutral-apex" and seq.expression_weights.shape == (5, 1)
+    assert seq.intensity[0] < 0.05 and seq.intensity.max() > 0.5
+    first, apex = db.shapes[0, 0].astype(float), db.shapes[0, 3].astype(float)
+    f = seq.frames[seq.apex_frame]
+    want = first + seq.intensity[seq.apex_frame] * (apex - first)
+    assert np.abs(f.pose.inverse().apply(f.ground_truth) - want).max() < 1e-3
+    r = fs.register_sequence(m, seq)
+    errs = [np.median(np.linalg.norm(v - f.ground_truth, axis=1))
+            for v, f in zip(r.registration.vertices, seq.frames)]
+    assert np.median(errs) < 1.5

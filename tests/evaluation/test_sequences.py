@@ -113,3 +113,24 @@ def test_evaluate_sequences_pools_the_registrations(world, tmp_path):
         evaluate_sequences([a, b], [d / "seq"])
     with pytest.raises(fs.FacespaceError, match="landmarks folder"):
         evaluate_sequences([a], [d / "seq"], landmarks=[d, d])
+
+
+def test_model_comparison_tables_without_template_regions(kit):
+    """Region-based reports of a template without region labels say so instead of failing."""
+    import dataclasses
+
+    from facespace.evaluation.models import NO_REGIONS, region_union
+    from facespace.evaluation.models import summarise as summarise_models
+    tpl = kit.template
+    bare = dataclasses.replace(tpl, vertex_region=np.zeros(tpl.n_vertices, np.int64),
+                               region_names=("face",))
+    assert region_union(bare, ("nose", "mouth")) is None
+    assert region_union(tpl, ("nose", "no-such")).sum() == tpl.region_mask("nose").sum()
+    rng = np.random.default_rng(0)
+    errs = [{"m": {"surface": rng.random(tpl.n_vertices), "vertex": rng.random(tpl.n_vertices),
+                   "seconds": 1.0}} for _ in range(2)]
+    with_regions = summarise_models(errs, tpl)["m"]
+    without = summarise_models(errs, bare)["m"]
+    assert isinstance(with_regions["characteristic_regions_surface_error_mm"], dict)
+    assert without["characteristic_regions_surface_error_mm"] == NO_REGIONS
+    assert without["surface_error_mm"] == with_regions["surface_error_mm"]

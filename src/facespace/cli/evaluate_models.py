@@ -11,6 +11,7 @@ from ..data.database import FaceDatabase
 from ..evaluation.comparison import compare_models
 from ..evaluation.models import (
     CHARACTERISTIC,
+    region_union,
     _nanmedian,
 )
 from ..models import load_model
@@ -66,9 +67,9 @@ def run_evaluate_models(a: argparse.Namespace) -> int:
         checkpoints=out, settings=_settings(a), log=console.print)
     report = {"database": str(a.database), **report, "plots": []}
     tpl = db.template
-    char = np.zeros(tpl.n_vertices, bool)
-    for r in CHARACTERISTIC:
-        char |= tpl.region_mask(r)
+    char = region_union(tpl, CHARACTERISTIC)
+    if char is None:
+        char = np.ones(tpl.n_vertices, bool)
     for cond, errs in errors.items():
         # per-vertex median maps (Fig. 5.5) and cumulative errors (Figs. 5.6, 5.8)
         panels = [Panel(tpl.vertices, tpl.triangles, np.nan_to_num(

@@ -107,8 +107,9 @@ def add_parser(sub) -> None:
                      description="Export a multilinear model as .rmm (or the full text model) "
                      "or a multilinear wavelet model as .lmm, in millimetres.")
     x.add_argument("model")
-    x.add_argument("--format", choices=list(EXPORT_FORMATS), default="rmm",
-                   help="rmm (default), full (text model with U matrices) or lmm")
+    x.add_argument("--format", choices=list(EXPORT_FORMATS),
+                   help="rmm (default for multilinear models), full (text model with U "
+                   "matrices) or lmm (default for multilinear wavelet models)")
     x.add_argument("--digits", type=int, default=AUTHOR_DIGITS,
                    help=f"significant digits of text formats (default {AUTHOR_DIGITS}, within "
                    "the author's reader's token length; 17: bit-exact)")
@@ -143,8 +144,8 @@ def run_import(a: argparse.Namespace) -> int:
 
 def run_export(a: argparse.Namespace) -> int:
     model = load_model(a.model)
-    export_model(model, a.out, a.format, a.digits)
-    console.print(f"wrote {a.out}: {describe_model(model)} as {a.format}")
+    path = export_model(model, a.out, a.format, a.digits)
+    console.print(f"wrote {path}: {describe_model(model)}")
     return 0
 
 

@@ -159,7 +159,9 @@ def compare_models(database: FaceDatabase, *, mwm: MultilinearWaveletModel | Non
                                  t["median_map_fraction_below_1mm"],
                                  "characteristic_fraction_below_1mm":
                                  t["characteristic_regions_surface_error_mm"]
-                                 ["fraction_below_1mm"]} for m, t in noisy.items()}
+                                 ["fraction_below_1mm"]
+                                 if isinstance(t["characteristic_regions_surface_error_mm"], dict)
+                                 else None} for m, t in noisy.items()}
     report["seconds"] = time.perf_counter() - t0
     return report, all_errors
 

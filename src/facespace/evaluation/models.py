@@ -59,6 +59,19 @@ class TestScan:
     mask: np.ndarray           # (n,) bool: vertices evaluated
 
 
+def region_union(template, names) -> np.ndarray | None:
+    """Vertex mask (n,) of the named regions the template has; None if it has none of them
+    (a template of one's own without region labels: region-based reports say so)."""
+    have = [r for r in names if r in template.region_names]
+    if not have:
+        return None
+    return np.any([template.region_mask(r) for r in have], axis=0)
+
+
+#: what region-based reports say for a template without the regions
+NO_REGIONS = "the template has no region labels for the characteristic regions"
+
+
 def make_test_scans(test_db, condition: str, count: int, seed: int, preset: str = "3dmd",
                     detail_mm: float = 0.3) -> list[TestScan]:
     """``count`` scans of a condition from a database of unseen people (its expressions are
@@ -81,15 +94,17 @@ def make_test_scans(test_db, condition: str, count: int, seed: int, preset: str 
                            detail_mm=detail_mm)
         w_id = gt["identity_coefficients"][i] if "identity_coefficients" in gt else None
         w_ex = gt["expression_weights"][i, e] if "expression_weights" in gt else None
-        s = simulate_scan(test_db.true_shapes[i, e], w_id, w_ex, opts)
+        s = simulate_scan(test_db.true_shapes[i, e], w_id, w_ex, opts, template=tpl)
         seen = cKDTree(s.vertices).query(s.ground_truth)[0] < 2.0
         mask = seen.copy()
         regions = list(OCCLUDED_REGIONS.get(condition, ()))
         if condition == "hand-eye":
-            vis = {r: seen[tpl.region_mask(r)].mean() for r in ("left_eye", "right_eye")}
-            regions = [min(vis, key=vis.get)]
-        for r in regions:
-            mask &= ~tpl.region_mask(r)
+            vis = {r: seen[tpl.region_mask(r)].mean() for r in ("left_eye", "right_eye")
+                   if r in tpl.region_names}
+            regions = [min(vis, key=vis.get)] if vis else []
+        occluded = region_union(tpl, regions)
+        if occluded is not None:
+            mask &= ~occluded
         out.append(TestScan(condition, s.vertices, s.triangles, dict(s.landmarks), s.ground_truth,
                             names[e].split("-")[0], mask))
     return out
@@ -134,9 +149,7 @@ def _nanmedian(a: np.ndarray) -> np.ndarray:
 def summarise(errors: list[dict], template) -> dict:
     """The table of one condition: per model, error summaries over all evaluated vertices,
     in the characteristic regions, and of the per-vertex median map (thesis Fig. 5.5)."""
-    char = np.zeros(template.n_vertices, bool)
-    for r in CHARACTERISTIC:
-        char |= template.region_mask(r)
+    char = region_union(template, CHARACTERISTIC)
     out = {}
     for name in errors[0]:
         s = np.stack([e[name]["surface"] for e in errors])       # (scans, n)
@@ -146,7 +159,8 @@ def summarise(errors: list[dict], template) -> dict:
         out[name] = {
             "surface_error_mm": error_summary(s.ravel()),
             "vertex_error_mm": error_summary(v.ravel()),
-            "characteristic_regions_surface_error_mm": error_summary(s[:, char].ravel()),
+            "characteristic_regions_surface_error_mm": error_summary(s[:, char].ravel())
+            if char is not None else NO_REGIONS,
             "median_map_fraction_below_1mm": float((med[seen] < 1.0).mean()),
             "seconds_median": float(np.median([e[name]["seconds"] for e in errors])),
         }

@@ -48,6 +48,9 @@ from .scan import prepare_surface
 from .static import align_to_reference
 
 SOLVERS = ("symmetric", "lu")
+#: mean edge length of the embedded kit's template, mm (the resolution the stiffness schedule
+#: was tuned at)
+KIT_MEAN_EDGE_MM = 2.79
 
 # fill-reducing vertex orderings, keyed by the template's triangle content (see vertex_ordering)
 _ORDER_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
@@ -64,6 +67,13 @@ class TemplateFitOptions:
     :func:`factorize_spd`) or ``"lu"`` (SuperLU's general LU with its COLAMD ordering and
     partial pivoting on every solve, as before issue #10; about 3 × slower per factorisation,
     same result to rounding).
+
+    ``reference_edge_mm`` makes the stiffness independent of the template's resolution: the
+    data term sums over vertices (∝ 1/h² for a mean edge length h) while the stiffness term of a
+    smooth deformation sums differences over edges (independent of h), so a template twice as
+    fine would be four times less stiff at the same ``α``. Each ``α²`` is multiplied by
+    ``(reference_edge_mm / h)²``; the default, the embedded kit's mean edge length, leaves the
+    kit's schedule as it is. ``None``: the raw ``α`` of Amberg et al.
     """
 
     stiffness: tuple[float, ...] = (50.0, 20.0, 5.0, 2.0, 1.0)
@@ -75,8 +85,11 @@ class TemplateFitOptions:
     max_angle_deg: float = 45.0
     reject_boundary: bool = True
     solver: str = "symmetric"
+    reference_edge_mm: float | None = KIT_MEAN_EDGE_MM
 
     def __post_init__(self) -> None:
+        if self.reference_edge_mm is not None and not self.reference_edge_mm > 0:
+            raise FacespaceError("reference_edge_mm must be positive (or None)")
         if self.solver not in SOLVERS:
             raise FacespaceError(f"unknown template-fit solver {self.solver!r} "
                                  f"(known: {', '.join(SOLVERS)})")
@@ -351,8 +364,14 @@ def fit_template_to_scan(template: Template, vertices: np.ndarray,
     use_landmarks = len(lm_idx) > 0 and opt.landmark_weight > 0
     cur = src.copy()
     solves, valid = 0, np.zeros(n, bool)
+    scale = 1.0
+    if opt.reference_edge_mm is not None:
+        e = edges(template.triangles)
+        scale = opt.reference_edge_mm / max(float(np.linalg.norm(
+            src[e[:, 0]] - src[e[:, 1]], axis=1).mean()), 1e-9)
     for alpha in opt.stiffness:
         beta2 = (opt.landmark_weight * alpha) ** 2 if use_landmarks else 0.0
+        alpha = alpha * scale
         for _ in range(opt.max_inner):
             nrm = vertex_normals(cur, template.triangles)
             c = surface.correspond(cur, nrm, opt.max_distance_mm, opt.max_angle_deg,

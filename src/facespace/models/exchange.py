@@ -274,7 +274,7 @@ def import_model(path: str | os.PathLike, template: Template | str | os.PathLike
     return model
 
 
-def export_model(model, path: str | os.PathLike, fmt: str = "rmm",
+def export_model(model, path: str | os.PathLike, fmt: str | None = None,
                  digits: int = AUTHOR_DIGITS) -> Path:
     """Write ``model`` in one of the author's formats, atomically (units: mm).
 
@@ -282,11 +282,14 @@ def export_model(model, path: str | os.PathLike, fmt: str = "rmm",
     ----------
     model : MultilinearModel (``fmt`` ``"rmm"`` or ``"full"``) or MultilinearWaveletModel
         (``"lmm"``).
-    fmt : {'rmm', 'full', 'lmm'}
+    fmt : {'rmm', 'full', 'lmm'}, optional
+        Default: ``"lmm"`` for wavelet models, else ``"rmm"``.
     digits : int
         Significant digits of the text formats (default 13: within the author's reader's
         20-character tokens; 17: bit-exact round trip).
     """
+    if fmt is None:
+        fmt = "lmm" if isinstance(model, MultilinearWaveletModel) else "rmm"
     if fmt not in EXPORT_FORMATS:
         raise FacespaceError(f"unknown model format {fmt!r} (known: {', '.join(EXPORT_FORMATS)})")
     if not isinstance(model, EXPORT_FORMATS[fmt]):

@@ -604,6 +604,7 @@ class Sequence:
     expression: str
     options: SimulatedSequenceOptions
     timing: dict = field(default_factory=dict)   # per-AU timing, blinks, speech, head motion
+    triangles: np.ndarray | None = None          # of the ground truth (default: the kit's)
 
     @property
     def frames(self) -> list[Scan]:
@@ -626,7 +627,8 @@ class Sequence:
             name = f"frame_{f:04d}"
             write_mesh(out / f"{name}.ply", s.vertices, s.triangles)
             write_mesh(out / "ground_truth" / f"{name}.ply", s.ground_truth,
-                       load_kit().template.triangles)
+                       load_kit().template.triangles if self.triangles is None
+                       else self.triangles)
             write_landmarks(out / "ground_truth" / f"{name}.lmk.txt", s.true_landmarks)
             write_landmarks(out / "simulated_landmarks" / f"{name}.lmk.txt", s.landmarks)
             frames.append({"scan": f"{name}.ply", "ground_truth": f"ground_truth/{name}.ply",
@@ -654,7 +656,10 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
     ----------
     db : FaceDatabase
         A synthetic database with ground truth (``identity_coefficients``,
-        ``expression_weights``), e.g. from :func:`~facespace.synth.synthesize_population`.
+        ``expression_weights``), e.g. from :func:`~facespace.synth.synthesize_population`;
+        any other registered database (any topology) gives a blended sequence
+        (:func:`_blended_sequence`: neutral → apex shapes under the same intensity curve, head
+        motion and scanner).
     identity : int or str
         Index or id of the subject.
     expression : str
@@ -674,15 +679,15 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
     opt.validate()
     kit = kit or load_kit()
     gt = db.ground_truth
-    if "identity_coefficients" not in gt or "expression_weights" not in gt:
-        raise FacespaceError("the database has no generating coefficients (ground truth): "
-                             "sequences are synthesised from a `facespace synth population`")
     i = db.identity_index(identity)
     rows = [e for e, n in enumerate(db.expression_names) if n == expression]
     if not rows:
         known = sorted(set(db.expression_names) - {"neutral"})
         raise FacespaceError(f"unknown expression {expression!r} (known: {', '.join(known)})")
     apex_row = max(rows, key=lambda e: db.expression_intensities[e])
+    if "identity_coefficients" not in gt or "expression_weights" not in gt \
+            or not db.template.same_topology(kit.template):
+        return _blended_sequence(db, i, apex_row, expression, opt, kit, progress)
     w_apex = np.asarray(gt["expression_weights"][i, apex_row], float)
     names = list(kit.expression_names)
     sw = sequence_weights(w_apex, names, opt, (opt.seed, i, 4))
@@ -715,6 +720,53 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
             progress(f + 1, opt.frames)
     return Sequence(scans, sw.intensity, sw.apex_frame, weights, i, db.identity_ids[i],
                     expression, opt, timing)
+
+
+def _blended_sequence(db: FaceDatabase, i: int, apex_row: int, expression: str,
+                      opt: SimulatedSequenceOptions, kit: FaceKit,
+                      progress: Callable[[int, int], None] | None) -> Sequence:
+    """A sequence of a database without generating coefficients (a registered database of
+    one's own, any topology): every frame blends the subject's neutral (else first) and apex
+    shapes,
+    ``neutral + s(t) · (apex − neutral)`` with the intensity curve ``s`` of
+    :func:`intensity_profile` (one curve for the whole face: no per-AU timing, blinks or speech,
+    which need the kit's blendshapes), under the same head motion, pose and scanner as
+    :func:`synthesize_sequence`. The blended face is the ground truth;
+    ``expression_weights`` is the (F, 1) intensity."""
+    start = db.neutral_index if db.neutral_index is not None else 0
+    if start == apex_row:
+        raise FacespaceError(f"{db.expression_labels[apex_row]!r} is the sequence's start "
+                             "(the neutral, else the first expression): pick another")
+    for row in (start, apex_row):
+        if not db.present[i, row]:
+            raise FacespaceError(f"shape {db.identity_ids[i]} / {db.expression_labels[row]} is "
+                                 "missing")
+    neutral = np.asarray(db.true_shapes[i, start], float)
+    apex = np.asarray(db.true_shapes[i, apex_row], float)
+    rng = np.random.default_rng([opt.seed, i, 4])
+    s, apex_frame = intensity_profile(opt.frames, rng, opt.fast, opt.return_to_neutral,
+                                      opt.start_neutral)
+    motion, head_info = head_trajectory(
+        opt.frames, np.random.default_rng([opt.seed, i, 4, _STREAM_HEAD]), opt.head_rotation_deg,
+        opt.head_translation_mm, neutral.mean(0), opt.fps, opt.head_nods_per_min)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rot = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 15))).as_matrix()
+    c = neutral.mean(0)
+    world = RigidTransform(rot, c - rot @ c, 1.0)
+    shift = RigidTransform(np.eye(3), rng.uniform(-1, 1, 3) * 40, 1.0)
+    noisy = rng.random(opt.frames) < opt.noisy_frames
+    scans = []
+    for f in range(opt.frames):
+        sc = simulate_scan(neutral + s[f] * (apex - neutral), None, None, ScanOptions(
+            preset=opt.preset, seed=int(rng.integers(2**31)), pose=False,
+            noise_scale=4.0 if noisy[f] else 1.0, landmark_noise_mm=opt.landmark_noise_mm),
+            kit=kit, head_motion=world.compose(motion[f]), template=db.template)
+        scans.append(_moved(sc, shift))
+        if progress:
+            progress(f + 1, opt.frames)
+    return Sequence(scans, s, apex_frame, s[:, None].copy(), i, db.identity_ids[i], expression,
+                    opt, {"blend": "neutral-apex", "head": head_info}, db.template.triangles)
 
 
 def _moved(scan: Scan, t: RigidTransform) -> Scan:
