@@ -210,27 +210,78 @@ def test_fit_in_a_second_topology_ignores_landmarks_the_template_lacks(remeshed,
     assert LandmarkModel.load(tmp_path / "lmk.npz").n_landmarks == 17
 
 
-def test_scans_sequences_and_registrations_in_a_second_topology(remeshed, tiny_db):
+def _write_collection(db, d):
+    names = []
+    for j in range(db.n_expressions):
+        for i in range(db.n_identities):
+            names.append(f"Id_{i + 1}_Exp{j + 1}.ply")
+            write_mesh(d / names[-1], db.shapes[i, j], db.template.triangles)
+    (d / "FileCollection.txt").write_text(f"{db.n_expressions}\n{db.n_identities}\n"
+                                          + "\n".join(names) + "\n")
+    (d / "LmksAll_Indices.txt").write_text("".join(f"{k} {i}\n"
+                                                   for k, i in db.template.landmarks.items()))
+    return d
+
+
+@pytest.fixture(scope="module")
+def decimated(tmp_path_factory, tiny_db):
+    """The tiny database on a decimated copy of the kit's face (libigl edge collapses: new
+    vertex positions, not a superset of the old ones), carried over barycentrically."""
+    from facespace.data.remesh import remesh_database
+    return _write_collection(remesh_database(tiny_db, "decimate"),
+                             tmp_path_factory.mktemp("decimated"))
+
+
+def test_remeshed_databases_keep_the_surface_and_the_correspondence(tiny_db):
+    from facespace.data.remesh import remesh_database
+    from facespace.geometry.proximity import MeshProximity
+    sub = remesh_database(tiny_db, "subdivide")
+    v, _ = _subdivide(tiny_db.shapes[3, 1], tiny_db.template.triangles)
+    assert np.abs(sub.shapes[3, 1] - v).max() < 1e-4
+    dec = remesh_database(tiny_db, "decimate", faces=6000)
+    assert len(dec.template.triangles) == 6000 and dec.n_vertices < tiny_db.n_vertices
+    # every carried shape lies on its original surface, at the same surface point as the
+    # template's new vertex does on the template: correspondence preserved
+    for i, j in ((0, 0), (4, 3)):
+        d = MeshProximity(tiny_db.shapes[i, j].astype(float), tiny_db.template.triangles
+                          ).query(dec.shapes[i, j].astype(float))[0]
+        assert np.percentile(d, 99) < 0.05
+    lm = dec.template.landmarks
+    assert set(lm) == set(tiny_db.template.landmarks)
+    far = np.linalg.norm(dec.template.vertices[list(lm.values())]
+                         - tiny_db.template.vertices[list(tiny_db.template.landmarks.values())],
+                         axis=1)
+    assert far.max() < 4.0
+    with pytest.raises(FacespaceError, match="faces"):
+        remesh_database(tiny_db, "decimate", faces=10 ** 7)
+
+
+@pytest.mark.parametrize("topology", ["remeshed", "decimated"])
+def test_scans_sequences_and_registrations_in_a_second_topology(topology, request, tiny_db):
     """Every step of the pipeline on the remeshed topology, measured against the database shapes
     it scanned: ``--template first`` picks up the author's landmark index file next to the
     listing; the scanner sees the foreign face alone; a model fits the scan and NICP registers
     it; a sequence blends the subject's first and apex shapes and registers."""
     import facespace as fs
-    db = fs.import_database(remeshed / "FileCollection.txt", template="first")
-    assert db.template.landmarks == tiny_db.template.landmarks      # same vertex ids
+    folder = request.getfixturevalue(topology)
+    db = fs.import_database(folder / "FileCollection.txt", template="first")
+    assert db.n_vertices != tiny_db.n_vertices
+    assert set(db.template.landmarks) == set(tiny_db.template.landmarks)
     i, j = 1, 2
     s = fs.simulate_scan(db, identity=i, expression=db.expression_labels[j], seed=2)
     assert s.info["scene"] == "face" and len(s.mesh.vertices) > 10000
     truth = db.shapes[i, j].astype(float)
     assert np.abs(s.pose.inverse().apply(s.ground_truth) - truth).max() < 1e-3
+    assert set(db.template.boundary_loops) >= {"outer", "mouth"}
     assert len(s.landmarks) >= 15
     m = fs.build_model(db, identity_components=6, expression_components=4)   # full rank
     fit = fs.fit(m, s.mesh, s.landmarks)
     err = np.linalg.norm(fit.vertices - s.ground_truth, axis=1)
     assert np.median(err) < 1.0
-    reg = fs.register(db.template, s.mesh, s.landmarks, stiffness=(50.0, 10.0, 3.0))
+    # NICP from the database's mean face (the template itself is one person's face)
+    reg = fs.register(db, s.mesh, s.landmarks, stiffness=(50.0, 10.0, 3.0))
     dist = np.linalg.norm(reg.vertices - s.ground_truth, axis=1)
-    assert np.median(dist) < 3.5 and reg.distance_mm["median"] < 1.0
+    assert np.median(dist) < 3.0 and reg.distance_mm["median"] < 1.0
     seq = fs.simulate_sequence(db, identity=0, expression=db.expression_names[3], frames=5,
                                seed=1)
     assert seq.timing["blend"] == "neutral-apex" and seq.expression_weights.shape == (5, 1)

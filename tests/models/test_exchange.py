@@ -231,3 +231,46 @@ def test_model_import_and_export_commands(mm, tiny_db, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nope.rmm" in err and "Traceback" not in err
     assert not (tmp_path / "x.lmm").exists() and not (tmp_path / "y.npz").exists()
+
+
+def _tiny_lmm(tmp_path):
+    """A 3 × 3 grid (base 2 × 2, one refinement) with 2 × 1 components per coefficient."""
+    import scipy.sparse as sp
+
+    from facespace.io.wavelet_files import WaveletModelFile
+    rng = np.random.default_rng(0)
+    k = 9
+    syn = sp.random(k, k, density=0.4, random_state=1, format="csc") + sp.identity(k)
+    f = WaveletModelFile((2, 2), 2, (3, 3), sp.csc_matrix(syn), (4, 3), rng.normal(size=(k, 3, 2, 1)),
+                         rng.random((k, 3)), rng.normal(size=(k, 3)), rng.random((k, 3)))
+    return f, write_wavelet_model(tmp_path / "tiny.lmm", f)
+
+
+def test_tiny_lmm_round_trip(tmp_path):
+    f, p = _tiny_lmm(tmp_path)
+    g = read_wavelet_model(p)
+    assert (g.base, g.levels, g.full, g.training_shape) == ((2, 2), 2, (3, 3), (4, 3))
+    assert abs(g.synthesis - f.synthesis).max() == 0
+    for name in ("core", "singular_values", "mean", "mean_weights"):
+        assert np.array_equal(getattr(g, name), getattr(f, name))
+
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_lmm_reader_never_crashes(tmp_path, data):
+    _, p = _tiny_lmm(tmp_path)
+    b = bytearray(p.read_bytes())
+    for _ in range(data.draw(st.integers(1, 4))):
+        i = data.draw(st.integers(0, len(b) - 1))
+        b[i] = data.draw(st.integers(0, 255))
+    if data.draw(st.booleans()):
+        b = b[: data.draw(st.integers(0, len(b)))]
+    bad = tmp_path / "bad.lmm"
+    bad.write_bytes(bytes(b))
+    try:
+        f = read_wavelet_model(bad)
+    except FacespaceError as e:
+        assert str(bad) in str(e)
+    else:
+        assert np.isfinite(f.core).all() and f.core.shape[0] == f.size

@@ -7,9 +7,9 @@ from pathlib import Path
 from rich.table import Table
 
 from ..batch.jobs import fit_batch, register_scans
-from ..data.exchange import resolve_template
+from ..data.template import Template
 from ..errors import FacespaceError
-from ..fitting.engine import register_template
+from ..fitting.engine import register_template, registration_start
 from ..io import write_mesh
 from ..models import load_model
 from ..viz.plots import plot_batch_errors
@@ -45,7 +45,8 @@ def add_parser(sub) -> None:
     r.add_argument("scan", help="scan mesh, or a manifest .csv for a batch")
     r.add_argument("--landmarks", help="landmarks of a single scan")
     r.add_argument("--template", help="single scan: a template, model or database file (or a "
-                   "mesh) of the topology to register into (default: the kit's)")
+                   "mesh) of the topology to register into (default: the kit's); a model or "
+                   "database starts from its mean face")
     r.add_argument("--out", required=True, help="registered mesh, or database .npz (batch)")
     r.add_argument("--work", help="batch: folder for per-scan results (default: OUT.parts)")
     r.add_argument("--workers", type=int)
@@ -95,8 +96,9 @@ def run_register(a: argparse.Namespace) -> int:
     if not a.scan.lower().endswith(".csv"):
         if not a.landmarks:
             raise FacespaceError("register needs --landmarks for a single scan")
-        tpl = resolve_template(a.template)
-        r = register_template(tpl, a.scan, a.landmarks)
+        start = registration_start(a.template)
+        r = register_template(start, a.scan, a.landmarks)
+        tpl = start if isinstance(start, Template) else start.template
         write_mesh(a.out, r.vertices, tpl.triangles)
         console.print(f"wrote {a.out}: registered in {r.seconds:.1f} s, scan distance "
                       f"median {r.distance_mm['median']:.2f} mm")

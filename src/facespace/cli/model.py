@@ -8,8 +8,8 @@ from pathlib import Path
 from rich.table import Table
 
 from ..data.database import FaceDatabase
-from ..models import load_model
 from ..io.tensor_files import AUTHOR_DIGITS
+from ..models import load_model
 from ..models.build import build_model, describe_model, evaluate_model
 from ..models.exchange import EXPORT_FORMATS, UNITS, export_model, import_model
 from ..models.variations import variations

@@ -19,11 +19,15 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from ..data.database import FORMAT as DATABASE_FORMAT
+from ..data.database import FaceDatabase
+from ..data.exchange import resolve_template
 from ..data.template import LANDMARK_NAMES, Template
 from ..errors import FacespaceError, about
 from ..io.landmarks import read_landmarks
+from ..io.npzfile import file_format
 from ..io.validate import check_landmark_units
-from ..models import model_kind
+from ..models import KINDS, load_model, model_kind
 from ..models.additive import AdditiveModel
 from ..models.multilinear import MultilinearModel
 from ..models.wavelet import LinearWaveletModel, MultilinearWaveletModel
@@ -242,8 +246,8 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
 
     Parameters
     ----------
-    template_or_model : Template or a model
-        With a model, its template starts from the model's mean face.
+    template_or_model : Template, FaceDatabase or a model
+        With a model or a database, its template starts from the mean face.
     scan : path, Mesh, simulated scan, (vertices, triangles) or ndarray
         Millimetres, any pose.
     landmarks : dict or path, optional
@@ -268,10 +272,14 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
     """
     if isinstance(template_or_model, Template):
         template, reference = template_or_model, None
+    elif isinstance(template_or_model, FaceDatabase):
+        db = template_or_model
+        template = db.template
+        reference = np.asarray(db.shapes[db.present], float).mean(0)
     elif hasattr(template_or_model, "template") and hasattr(template_or_model, "reconstruct"):
         template, reference = template_or_model.template, template_or_model.reconstruct()
     else:
-        raise FacespaceError(f"register needs a Template or a model, not a "
+        raise FacespaceError(f"register needs a Template, a database or a model, not a "
                              f"{type(template_or_model).__name__}")
     opt = build_options(TemplateFitOptions, {}, "default", options, overrides)
     prepared = prepare_scan(scan)
@@ -279,6 +287,21 @@ def register_template(template_or_model, scan: Any, landmarks: Any = None, *,
     with about(input_name(landmarks, prepared)):
         return fit_template_to_scan(template, None, None, lms, opt, reference,
                                     surface=prepared.surface)
+
+
+def registration_start(source: Any = None):
+    """What ``register --template SOURCE`` starts from: a database file (its template, from its
+    mean face), a model file (its template, from its mean face), else the template meant by
+    ``source`` (a template file, a mesh, ``None``: the kit's; from the template's own shape).
+    Starting from the mean face of the data registers closer to the truth than starting from
+    one person's face (the template of ``db import --template first``)."""
+    if isinstance(source, (str, os.PathLike)) and str(source).lower().endswith(".npz"):
+        fmt = file_format(source)
+        if fmt == DATABASE_FORMAT:
+            return FaceDatabase.load(source)
+        if fmt in {f for _, f in KINDS.values()}:
+            return load_model(source)
+    return resolve_template(source)
 
 
 def input_name(landmarks: Any, prepared: PreparedScan) -> str | None:
@@ -294,6 +317,18 @@ def scan_name(scan: Any) -> str | None:
     return str(scan) if isinstance(scan, (str, os.PathLike)) else None
 
 
-__all__ = ["PRESETS", "PreparedScan", "THESIS_FIT", "THESIS_WAVELET", "build_options", "fit",
-           "fit_options", "input_name", "landmarks_for", "prepare_scan", "register_template",
-           "scan_name"]
+__all__ = [
+    "PRESETS",
+    "THESIS_FIT",
+    "THESIS_WAVELET",
+    "PreparedScan",
+    "build_options",
+    "fit",
+    "fit_options",
+    "input_name",
+    "landmarks_for",
+    "prepare_scan",
+    "register_template",
+    "registration_start",
+    "scan_name",
+]

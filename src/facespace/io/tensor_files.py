@@ -158,7 +158,8 @@ def read_tensor_model(path: str | os.PathLike) -> TensorModelFile:
     blocks: dict[str, list[np.ndarray]] = {}
     for name, body in _BLOCK.findall(text):
         blocks.setdefault(name, []).append(_numbers(body, f"block {excerpt(name)}", path))
-    if text.count("{") != len(sum(blocks.values(), [])) or text.count("}") != text.count("{"):
+    found = sum(len(v) for v in blocks.values())
+    if text.count("{") != found or text.count("}") != text.count("{"):
         raise FacespaceError("unbalanced or unnamed '{ }' blocks (truncated file?)", path)
 
     def one(name: str, size: int) -> np.ndarray:
@@ -222,9 +223,9 @@ def write_tensor_model(path: str | os.PathLike, model: TensorModelFile,
     def block(name: str, values: np.ndarray) -> str:
         return f"{name}\n{{\n{_format(np.asarray(values).ravel(order='F'), digits)}\n}}\n"
 
-    parts = [f"3 #number of modes\n{d[0]} {d[1]} {d[2]} #mode dimensions\n"
-             f"{t[0]} {t[1]} {t[2]} #truncated mode dimensions\n",
-             block("MultilinearModel", model.tensor)]
+    header = (f"3 #number of modes\n{d[0]} {d[1]} {d[2]} #mode dimensions\n"
+              f"{t[0]} {t[1]} {t[2]} #truncated mode dimensions\n")
+    parts = [header, block("MultilinearModel", model.tensor)]
     if model.kind == "full":
         parts += [block("UMatrix", u) for u in model.u_matrices]
         parts += [block("SVector", s) for s in model.singular_values]

@@ -29,9 +29,8 @@ from ..data.database import FaceDatabase
 from ..data.exchange import resolve_template
 from ..data.template import Template
 from ..errors import FacespaceError
-from ..io.tensor_files import (AUTHOR_DIGITS, TensorModelFile, read_tensor_model,
-                               write_tensor_model)
 from ..io.npzfile import file_format
+from ..io.tensor_files import AUTHOR_DIGITS, TensorModelFile, read_tensor_model, write_tensor_model
 from ..io.validate import MIN_FULL_FACE_EXTENT_MM, existing_file, unit_problem
 from ..io.wavelet_files import WaveletModelFile, read_wavelet_model, write_wavelet_model
 from . import KINDS, load_model
@@ -178,7 +177,7 @@ def wavelet_from_file(values: WaveletModelFile, template: Template, *, units: st
     if basis is None:
         raise FacespaceError("the file's synthesis operator is neither facespace's linear nor "
                              "its cubic lifting basis on the same grid")
-    m2, m3 = values.core.shape[2:]
+    m2 = values.core.shape[2]
     w = values.mean_weights
     mean = values.mean * k
     if reference is None:
