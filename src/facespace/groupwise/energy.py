@@ -1,0 +1,232 @@
+"""Energies of groupwise correspondence optimisation (thesis chapter 6, appendix A.1).
+
+``E = E_C + w_R E_R`` (eq. 6.1) over a registered database of ``d2`` identities × ``d3``
+expressions, each shape ``x_ie`` of ``n`` vertices (mm):
+
+:class:`CompactnessEnergy` (eq. 6.2)
+    ``E_C = (1/d2) Σ_a ln(λ⁽²⁾_a + δ2) + (1/d3) Σ_a ln(λ⁽³⁾_a + δ3)`` with ``λ⁽ⁿ⁾`` the
+    eigenvalues of the mode covariances ``(1/d3) X_(2)X_(2)ᵀ`` and ``(1/d2) X_(3)X_(3)ᵀ`` of the
+    shapes centred on their global mean (recomputed with every change). Its gradient with
+    respect to one shape is the eigen-perturbation result of appendix A.1.2 (eqs. A.10, A.13,
+    A.19–A.20) with the centring differentiated. Both covariances are contractions of the
+    shapes' Gram matrix ``G = X Xᵀ`` (N × N, N = d2·d3), kept uncentred (about a fixed reference,
+    the initial mean) with the shapes' sum: a
+    change of one shape updates one row and column of ``G`` in ``O(N·n)``, and an evaluation of
+    ``E_C`` and its gradient for a candidate shape costs ``O(N·n + (d2 + d3)·n)`` plus two small
+    eigen-decompositions — never a recomputation over the whole database.
+
+    :meth:`CompactnessEnergy.pca` is the PCA-MDL baseline (Kotcheff & Taylor 1998, Davies et al.
+    2002; the thesis's "PCA opt."): the same log-eigenvalue sum on the covariance of all shapes as
+    one mode (the author's tool: all shapes as identities of one expression, ``w_exp = 0``).
+
+:class:`BiLaplacianEnergy` (eq. 6.3, appendix A.1.1)
+    ``E_R = (1/n) Σ_k ‖U²(v_k)‖²`` with the uniform umbrella operator applied twice; mesh
+    boundary vertices and their 1-ring get no term (as the author's tool).
+
+Each energy is a small object whose ``value_and_gradient`` returns ``(float, (n, 3) array)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import FacespaceError
+from ..geometry.mesh import edges
+from ..geometry.parameterization import boundary_loops
+
+#: the thesis's δ2 = δ3 (and the author's MODE_2/3_REGULARIZER)
+THESIS_DELTA = 0.01
+
+
+class CompactnessEnergy:
+    """``E_C`` (eq. 6.2) of a complete database, with incremental Gram updates.
+
+    Parameters
+    ----------
+    shapes : ndarray, shape (d2, d3, n, 3)
+        Registered shapes, mm (rigidly aligned: the energy sees coordinates).
+    delta : (δ2, δ3)
+        Regularisers of the logarithms (thesis: 0.01 each).
+    weights : (w2, w3)
+        Weights of the two modes (1, 1; PCA-MDL: (1, 0) on a ``(d2·d3, 1)`` layout).
+    """
+
+    def __init__(self, shapes: np.ndarray, delta: tuple[float, float] = (THESIS_DELTA,
+                                                                         THESIS_DELTA),
+                 weights: tuple[float, float] = (1.0, 1.0)):
+        x = np.asarray(shapes, np.float64)
+        if x.ndim != 4 or x.shape[3] != 3 or min(x.shape[:2]) < 1 or not np.isfinite(x).all():
+            raise FacespaceError(f"compactness energy needs finite shapes (d2, d3, n, 3), got "
+                                 f"{x.shape}")
+        if min(delta) <= 0:
+            raise FacespaceError("the regularisers δ must be positive")
+        self.d2, self.d3, self.n = x.shape[0], x.shape[1], x.shape[2]
+        self.delta = (float(delta[0]), float(delta[1]))
+        self.weights = (float(weights[0]), float(weights[1]))
+        self.x = np.ascontiguousarray(x.reshape(self.d2 * self.d3, -1))      # (N, p), row i·d3+e
+        # the Gram matrix of the shapes about a fixed reference (their initial mean): centring
+        # does not depend on it, and small entries keep the centred Gram (a difference of
+        # uncentred entries) accurate to rounding of the shapes' spread, not of their size
+        self.reference = self.x.mean(0)
+        y = self.x - self.reference
+        self.gram = y @ y.T
+        self.total = self.x.sum(0)                                           # Σ_q x_q
+
+    @classmethod
+    def pca(cls, shapes: np.ndarray, delta: float = THESIS_DELTA) -> "CompactnessEnergy":
+        """The PCA-MDL energy: all ``d2·d3`` shapes as one mode, ``(1/N) Σ ln(λ + δ)`` of the
+        covariance ``X̃ X̃ᵀ`` of all shapes (the author's PCA cost with ``d3 = 1``)."""
+        x = np.asarray(shapes, np.float64)
+        return cls(x.reshape(-1, 1, *x.shape[2:]), (delta, delta), (1.0, 0.0))
+
+    # -- indexing ---------------------------------------------------------------------------
+    def index(self, i: int, e: int = 0) -> int:
+        """Row of shape ``(i, e)`` (identity, expression); for a PCA energy ``i`` is the flat
+        shape index ``i·d3 + e`` of the original layout."""
+        return int(i) * self.d3 + int(e)
+
+    @property
+    def n_shapes(self) -> int:
+        return self.d2 * self.d3
+
+    def shape(self, q: int) -> np.ndarray:
+        """Shape ``q`` (n, 3), mm (a copy)."""
+        return self.x[q].reshape(-1, 3).copy()
+
+    # -- the energy -------------------------------------------------------------------------
+    def _centred_gram(self, gram: np.ndarray) -> np.ndarray:
+        nn = self.n_shapes
+        r = gram.sum(1) / nn
+        return gram - r[:, None] - r[None, :] + r.sum() / nn
+
+    def _modes(self, k: np.ndarray):
+        k4 = k.reshape(self.d2, self.d3, self.d2, self.d3)
+        c2 = np.einsum("ijkj->ik", k4) / self.d3
+        c3 = np.einsum("ijil->jl", k4) / self.d2
+        return c2, c3
+
+    def _terms(self, gram: np.ndarray):
+        c2, c3 = self._modes(self._centred_gram(gram))
+        out = []
+        for c, d, delta, w in ((c2, self.d2, self.delta[0], self.weights[0]),
+                               (c3, self.d3, self.delta[1], self.weights[1])):
+            lam, vec = np.linalg.eigh((c + c.T) / 2)
+            lam = np.maximum(lam, 0.0)
+            out.append((w / d * float(np.log(lam + delta).sum()), lam, vec, w / d / (lam + delta)))
+        return out
+
+    def value(self) -> float:
+        """``E_C`` of the current shapes."""
+        t2, t3 = self._terms(self.gram)
+        return t2[0] + t3[0]
+
+    def eigenvalues(self) -> tuple[np.ndarray, np.ndarray]:
+        """Eigenvalues of the mode-2 and mode-3 covariances (ascending), mm²."""
+        t2, t3 = self._terms(self.gram)
+        return t2[1], t3[1]
+
+    def _candidate(self, q: int, xq: np.ndarray):
+        """Gram matrix, centred rows and total with shape ``q`` replaced by ``xq`` (p,)."""
+        yq = xq - self.reference
+        row = (self.x - self.reference) @ yq
+        row[q] = yq @ yq
+        gram = self.gram.copy()
+        gram[q, :] = row
+        gram[:, q] = row
+        total = self.total - self.x[q] + xq
+        return gram, total
+
+    def value_and_gradient(self, q: int, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``E_C`` and ``∂E_C/∂x_q`` (n, 3) with shape ``q`` replaced by ``x`` (n, 3), mm.
+
+        The gradient (appendix A.1.2): ``Σ_a w_a ∂λ_a/∂x_q`` with
+        ``∂λ⁽²⁾_a/∂x_ie = (2/d3)[e_a[i] Σ_s e_a[s] x̃_se − (1/N)(Σ_r e_a[r]) Σ_s e_a[s] Σ_l x̃_sl]``
+        (eq. A.19) and the mode-3 analogue (eq. A.20), ``w_a = w/(d (λ_a + δ))``.
+        """
+        xq = np.asarray(x, np.float64).reshape(-1)
+        gram, total = self._candidate(q, xq)
+        (v2, _, e2, w2), (v3, _, e3, w3) = self._terms(gram)
+        nn = self.n_shapes
+        mean = total / nn
+        i, e = divmod(q, self.d3)
+        grad = np.zeros_like(xq)
+        # rows of the candidate data, centred: x̃_s,e (identity s, expression e) etc.
+        xs = self.x.reshape(self.d2, self.d3, -1)
+
+        def centred(rows: np.ndarray, which: np.ndarray) -> np.ndarray:
+            out = rows - mean
+            hit = which == q
+            if hit.any():
+                out[hit] = xq - mean
+            return out
+
+        if self.weights[0]:
+            m2 = 2.0 / self.d3 * (e2 * w2) @ e2.T                          # (d2, d2)
+            idx = np.arange(self.d2) * self.d3 + e
+            col = centred(xs[:, e], idx)                                   # x̃_se (d2, p)
+            grad += m2[i] @ col
+            # centring: −(1/N) Σ_s (Σ_r m2[r, s]) Σ_l x̃_sl
+            sums = xs.sum(1) - self.d3 * mean                              # Σ_l x̃_sl (d2, p)
+            sums[i] += xq - self.x[q]
+            grad -= (m2.sum(0) @ sums) / nn
+        if self.weights[1]:
+            m3 = 2.0 / self.d2 * (e3 * w3) @ e3.T                          # (d3, d3)
+            idx = i * self.d3 + np.arange(self.d3)
+            row = centred(xs[i], idx)                                      # x̃_ij (d3, p)
+            grad += m3[e] @ row
+            sums = xs.sum(0) - self.d2 * mean                              # Σ_m x̃_mj (d3, p)
+            sums[e] += xq - self.x[q]
+            grad -= (m3.sum(0) @ sums) / nn
+        return v2 + v3, grad.reshape(-1, 3)
+
+    def update(self, q: int, x: np.ndarray) -> None:
+        """Replace shape ``q`` by ``x`` (n, 3), mm: one row and column of the Gram matrix."""
+        xq = np.asarray(x, np.float64).reshape(-1)
+        if xq.shape != self.x[q].shape or not np.isfinite(xq).all():
+            raise FacespaceError(f"shape {q}: expected finite ({self.n}, 3) vertices")
+        self.gram, self.total = self._candidate(q, xq)
+        self.x[q] = xq
+
+
+def umbrella_matrix(triangles: np.ndarray, n: int) -> sp.csr_matrix:
+    """The uniform umbrella operator ``S`` (n × n): ``(S x)_j = −x_j + (1/|N(j)|) Σ_{k∈N(j)}
+    x_k`` (appendix A.1.1, eq. A.2)."""
+    e = edges(np.asarray(triangles))
+    a = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    a = ((a + a.T) > 0).astype(np.float64).tocsr()
+    deg = np.asarray(a.sum(1)).ravel()
+    return (sp.diags(1.0 / np.maximum(deg, 1)) @ a - sp.identity(n)).tocsr()
+
+
+class BiLaplacianEnergy:
+    """``E_R = (1/n) ‖R S S x‖²`` (eq. 6.3 / A.3) of one shape, mm².
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (t, 3)
+    n_vertices : int
+    exclude : array of int, optional
+        Vertices without a term; default the mesh boundary and its 1-ring (the author's tool).
+    """
+
+    def __init__(self, triangles: np.ndarray, n_vertices: int, exclude: np.ndarray | None = None):
+        s = umbrella_matrix(triangles, n_vertices)
+        if exclude is None:
+            bnd = np.concatenate([lp for lp in boundary_loops(triangles)] or [np.zeros(0, int)])
+            near = (abs(s)[bnd].sum(0) > 0).A1 if len(bnd) else np.zeros(n_vertices, bool)
+            exclude = np.flatnonzero(near)
+        keep = np.ones(n_vertices, bool)
+        keep[np.asarray(exclude, int)] = False
+        self.n = n_vertices
+        self.operator = (s @ s)[keep].tocsr()                   # rows with a term
+        self.normal = (self.operator.T @ self.operator).tocsr()
+        self.active = int(keep.sum())
+
+    def value_and_gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``E_R`` and ``∂E_R/∂x = (2/n) (SS)ᵀRᵀR(SS) x`` (eq. A.4), (n, 3)."""
+        x = np.asarray(x, np.float64).reshape(self.n, 3)
+        u = self.operator @ x
+        return float((u * u).sum()) / self.n, 2.0 / self.n * (self.normal @ x)
+
+
+__all__ = ["THESIS_DELTA", "BiLaplacianEnergy", "CompactnessEnergy", "umbrella_matrix"]
