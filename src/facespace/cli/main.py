@@ -10,8 +10,8 @@ import warnings
 from .. import __version__
 from ..errors import FacespaceError
 from ..io.atomic import output_group
-from . import (batch, db, demo, evaluate_models, fit, landmarks, model, motion, sequence, synth,
-               template)
+from . import (batch, db, demo, evaluate_models, fit, groupwise, landmarks, model, motion,
+               sequence, synth, template)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "FACESPACE_DEBUG=1)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for mod in (demo, synth, model, template, db, fit, batch, landmarks, sequence, motion,
-                evaluate_models):
+                evaluate_models, groupwise):
         mod.add_parser(sub)
     return p
 

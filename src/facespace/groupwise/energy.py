@@ -68,8 +68,8 @@ class CompactnessEnergy:
         # does not depend on it, and small entries keep the centred Gram (a difference of
         # uncentred entries) accurate to rounding of the shapes' spread, not of their size
         self.reference = self.x.mean(0)
-        y = self.x - self.reference
-        self.gram = y @ y.T
+        self.y = self.x - self.reference                                     # (N, p)
+        self.gram = self.y @ self.y.T
         self.total = self.x.sum(0)                                           # Σ_q x_q
 
     @classmethod
@@ -128,7 +128,7 @@ class CompactnessEnergy:
     def _candidate(self, q: int, xq: np.ndarray):
         """Gram matrix, centred rows and total with shape ``q`` replaced by ``xq`` (p,)."""
         yq = xq - self.reference
-        row = (self.x - self.reference) @ yq
+        row = self.y @ yq
         row[q] = yq @ yq
         gram = self.gram.copy()
         gram[q, :] = row
@@ -186,6 +186,7 @@ class CompactnessEnergy:
             raise FacespaceError(f"shape {q}: expected finite ({self.n}, 3) vertices")
         self.gram, self.total = self._candidate(q, xq)
         self.x[q] = xq
+        self.y[q] = xq - self.reference
 
 
 def umbrella_matrix(triangles: np.ndarray, n: int) -> sp.csr_matrix:

@@ -1,0 +1,99 @@
+"""``facespace optimize-correspondence``: groupwise correspondence optimisation (chapter 6)."""
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from ..data.database import FaceDatabase
+from ..groupwise.optimize import CorrespondenceOptions, optimize_correspondence
+from ..groupwise.parametrization import MAPPINGS
+from ..groupwise.report import correspondence_errors, correspondence_report
+from ..viz.groupwise import (plot_correspondence_error, plot_energy, plot_parameter_lines,
+                             plot_quality_comparison)
+from ._common import console, write_json
+
+_D = CorrespondenceOptions()
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "optimize-correspondence", help="groupwise correspondence optimisation (MM-MDL, §6)",
+        description="Re-parametrise every shape of a complete registered database within its "
+        "own surface so that the multilinear model becomes compact (E = E_C + w_R E_R, thesis "
+        "eqs. 6.1-6.3; --method pca: PCA-MDL), shape by shape in a random order, with rigid "
+        "re-alignments, the mouth boundary's 1-ring fixed and the outer boundary's 1-ring moving "
+        "at most 20 mm. Writes the optimised database (same template; true correspondence kept).")
+    p.add_argument("database")
+    p.add_argument("--out", required=True, help="optimised database (.npz)")
+    p.add_argument("--iterations", type=int, default=_D.iterations)
+    p.add_argument("--method", choices=["multilinear", "pca"], default=_D.method)
+    p.add_argument("--regularization-weight", type=float, default=_D.regularization_weight,
+                   help=f"w_R (default {_D.regularization_weight}, the thesis's)")
+    p.add_argument("--mapping", choices=list(MAPPINGS), default=_D.mapping,
+                   help="surface map of the parameters: mesh (default: the registered mesh, "
+                   "piecewise linear), tps (the thesis's exact thin-plate spline), grid (the TPS "
+                   "sampled on a grid, bicubic)")
+    p.add_argument("--runs-per-shape", type=int, default=_D.runs_per_shape)
+    p.add_argument("--evaluations-per-run", type=int, default=_D.evaluations_per_run)
+    p.add_argument("--checkpoint", help="folder: the state after every shape (state.npz)")
+    p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
+    p.add_argument("--json", help="report (iterations, quality before/after, mesh "
+                   "regularity, true correspondence error)")
+    p.add_argument("--plots", help="folder for PNGs")
+    p.add_argument("--identity-components", type=int,
+                   help="model size of the quality report (default 30 or the data's rank)")
+    p.add_argument("--expression-components", type=int,
+                   help="model size of the quality report (default 7 or the data's rank)")
+    p.add_argument("--specificity-samples", type=int, default=10000)
+    p.add_argument("--seed", type=int, default=_D.seed)
+    p.set_defaults(func=run, incremental=True)
+
+
+def run(a: argparse.Namespace) -> int:
+    db = FaceDatabase.load(a.database)
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("shape {task.completed}/{task.total}"), TimeElapsedColumn(),
+                  console=console, disable=os.environ.get("FACESPACE_QUIET") == "1") as bar:
+        task = bar.add_task("optimising", total=db.n_identities * db.n_expressions)
+
+        def progress(it, its, shape, shapes, energy):
+            bar.update(task, description=f"iteration {it}/{its}  E = {energy:.4f}",
+                       completed=shape, total=shapes)
+
+        res = optimize_correspondence(
+            db, iterations=a.iterations, method=a.method,
+            regularization_weight=a.regularization_weight, mapping=a.mapping,
+            runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
+            seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress)
+    res.database.save(a.out)
+    e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]
+    console.print(f"wrote {a.out}: {len(res.iterations) - 1} iterations, E {e0:.4f} → {e1:.4f}")
+    if a.json or a.plots:
+        rep = correspondence_report(db, res, a.identity_components, a.expression_components,
+                                    quality=True, specificity_samples=a.specificity_samples)
+        rep.update(database=str(a.database), out=str(a.out), plots=[])
+        if a.plots:
+            out = Path(a.plots)
+            q = rep["quality"]
+            rep["plots"] = [str(plot_quality_comparison(q["before"], q["after"],
+                                                        out / "quality.png")),
+                            str(plot_energy(rep["iterations"], out / "energy.png")),
+                            str(plot_parameter_lines(db.template.uv, res.parameters[0, 0],
+                                                     db.template.triangles,
+                                                     out / "parameters.png"))]
+            eb, ea = correspondence_errors(db), correspondence_errors(res.database)
+            if eb is not None:
+                rep["plots"].append(str(plot_correspondence_error(
+                    db.template.vertices, db.template.triangles, eb.mean((0, 1)),
+                    ea.mean((0, 1)), out / "correspondence_error.png")))
+        if "correspondence_error_mm" in rep:
+            c = rep["correspondence_error_mm"]
+            console.print(f"true correspondence error median {c['before']['median']:.3f} → "
+                          f"{c['after']['median']:.3f} mm")
+        if a.json:
+            write_json(a.json, rep)
+            console.print(f"wrote {a.json}")
+    return 0

@@ -1,0 +1,347 @@
+"""Groupwise multilinear correspondence optimisation, MM-MDL and PCA-MDL (thesis chapter 6).
+
+Every shape of a complete registered database is re-parametrised within its own surface so that
+``E = E_C + w_R Σ_s E_R(s)`` (eqs. 6.1–6.3; :mod:`facespace.groupwise.energy`) falls:
+
+1. generalised Procrustes (rigid, no scale; 10 sweeps) of all shapes;
+2. ``iterations`` times, every shape in a fresh random order (seeded): ``runs_per_shape``
+   L-BFGS-B runs of at most ``evaluations_per_run`` evaluations over the shape's vertex
+   parameters (the author's tool: 5 × 10), each followed by a rigid re-alignment (no scale) of
+   the shape to the mean of the others; a run is kept if the solver converged, or stopped at
+   its evaluation limit with a lower energy (the author's acceptance rule), else undone;
+3. constraints: the mouth boundary's 1-ring keeps its parameters; the outer boundary's 1-ring
+   moves at most ``outer_boundary_mm`` (20 mm; the author's ±0.1 of the unit square) per
+   parameter coordinate; every parameter stays in the chart's box widened by ``domain_margin``
+   of its size on each side (the author's [−0.2, 1.2]).
+
+The compactness energy's Gram matrix is updated incrementally (one row per shape change). Each
+finished shape is checkpointed (``checkpoint``); ``resume=True`` continues a killed run from the
+last finished shape and ends with the same result as an uninterrupted run (same seed): the
+checkpoint holds the parameters, the rigid motions and the energy's exact state.
+
+Beyond the thesis: the mapping (``"mesh"`` by default, see
+:mod:`facespace.groupwise.parametrization`), the PCA-MDL baseline (``method="pca"``, Davies et
+al. 2002: the log-eigenvalue sum of all shapes as one mode), and the true correspondence error
+where the database knows it (issue #14).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import Bounds, minimize
+
+from .._threads import single_threaded
+from ..data.database import FaceDatabase
+from ..errors import FacespaceError
+from ..geometry.mesh import edges
+from ..geometry.rigid import kabsch
+from ..io.atomic import save_npz
+from ..io.npzfile import load_value
+from .energy import THESIS_DELTA, BiLaplacianEnergy, CompactnessEnergy, umbrella_matrix
+from .parametrization import MAPPINGS, make_mapping
+
+METHODS = ("multilinear", "pca")
+CHECKPOINT_FORMAT = "facespace-correspondence-checkpoint"
+CHECKPOINT_VERSION = 1
+Progress = Callable[[int, int, int, int, float], None] | None   # iteration, of, shape, of, E
+
+
+@dataclass(frozen=True)
+class CorrespondenceOptions:
+    """Parameters of :func:`optimize_correspondence` (thesis values unless noted)."""
+
+    iterations: int = 15
+    method: str = "multilinear"
+    regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
+    mapping: str = "mesh"                    # facespace default (the thesis: "tps")
+    delta: float = THESIS_DELTA              # δ2 = δ3
+    runs_per_shape: int = 5                  # the author's schedule: 5 runs …
+    evaluations_per_run: int = 10            # … of at most 10 evaluations
+    outer_boundary_mm: float = 20.0
+    domain_margin: float = 0.2
+    procrustes_iterations: int = 10
+    grid_resolution: int = 256               # mapping "grid"
+    seed: int = 0
+    factr: float = 1e7                       # the author's L-BFGS-B settings
+    pgtol: float = 1e-5
+    maxcor: int = 5
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise FacespaceError(f"unknown method {self.method!r} (known: {', '.join(METHODS)})")
+        if self.mapping not in MAPPINGS:
+            raise FacespaceError(f"unknown mapping {self.mapping!r} (known: "
+                                 f"{', '.join(MAPPINGS)})")
+        if self.iterations < 0 or self.runs_per_shape < 1 or self.evaluations_per_run < 1:
+            raise FacespaceError("iterations ≥ 0, runs per shape and evaluations per run ≥ 1")
+        if self.regularization_weight < 0 or self.delta <= 0 or self.outer_boundary_mm < 0:
+            raise FacespaceError("regularization weight and outer-boundary slack must be ≥ 0, "
+                                 "δ > 0")
+
+
+@dataclass
+class CorrespondenceResult:
+    """The optimised database and the run's record.
+
+    Attributes
+    ----------
+    database : FaceDatabase
+        Same template, names and ground truth; each shape re-sampled within its own surface,
+        in its original frame (mm).
+    parameters : ndarray, shape (I, E, n, 2)
+        Every vertex's parameter in the template's UV domain.
+    iterations : list of dict
+        ``{iteration, energy, compactness_energy, regularization_energy, seconds}``; iteration 0
+        is the start (after Procrustes).
+    options : CorrespondenceOptions
+    """
+
+    database: FaceDatabase
+    parameters: np.ndarray
+    iterations: list = field(default_factory=list)
+    options: CorrespondenceOptions | None = None
+
+
+def ring(triangles: np.ndarray, n: int, vertices: np.ndarray) -> np.ndarray:
+    """``vertices`` and their mesh neighbours (the 1-ring), sorted."""
+    s = umbrella_matrix(triangles, n)
+    hit = np.zeros(n, bool)
+    hit[np.asarray(vertices, int)] = True
+    hit |= (abs(s)[np.asarray(vertices, int)].sum(0) > 0).A1
+    return np.flatnonzero(hit)
+
+
+def mm_per_uv(template) -> float:
+    """Millimetres per unit of the template's parameter domain (median edge ratio)."""
+    e = edges(template.triangles)
+    d3 = np.linalg.norm(template.vertices[e[:, 0]] - template.vertices[e[:, 1]], axis=1)
+    d2 = np.linalg.norm(template.uv[e[:, 0]] - template.uv[e[:, 1]], axis=1)
+    ok = d2 > 0
+    return float(np.median(d3[ok] / d2[ok]))
+
+
+def procrustes(shapes: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid (no scale) generalised Procrustes: rotations (N, 3, 3) and translations (N, 3)
+    with ``aligned = shape @ R.T + t``."""
+    x = np.asarray(shapes, np.float64)
+    rot = np.tile(np.eye(3), (len(x), 1, 1))
+    trans = np.zeros((len(x), 3))
+    for _ in range(iterations):
+        aligned = x @ rot.transpose(0, 2, 1) + trans[:, None]
+        rot, trans, _ = kabsch(x, aligned.mean(0))
+    return rot, trans
+
+
+class _Run:
+    """The state of one optimisation (what a checkpoint holds)."""
+
+    def __init__(self, db: FaceDatabase, opt: CorrespondenceOptions):
+        if not db.is_complete:
+            raise FacespaceError("correspondence optimisation needs a complete database "
+                                 "(every identity in every expression)")
+        tpl = db.template
+        if tpl.uv is None or len(tpl.uv) != tpl.n_vertices:
+            raise FacespaceError("the template has no UV parameters")
+        if "outer" not in tpl.boundary_loops:
+            raise FacespaceError("the template has no outer boundary loop")
+        self.db, self.opt = db, opt
+        self.n = tpl.n_vertices
+        self.shapes = np.asarray(db.shapes, np.float64).reshape(-1, self.n, 3)
+        self.count = len(self.shapes)
+        uv = np.asarray(tpl.uv, np.float64)
+        lo, hi = uv.min(0), uv.max(0)
+        margin = opt.domain_margin * (hi - lo)
+        self.box = (lo - margin, hi + margin)
+        self.mapping = make_mapping(opt.mapping, uv, tpl.triangles, self.shapes, self.box,
+                                    opt.grid_resolution)
+        fixed = ring(tpl.triangles, self.n, tpl.boundary_loops["mouth"]) \
+            if "mouth" in tpl.boundary_loops else np.zeros(0, int)
+        self.free = np.setdiff1d(np.arange(self.n), fixed)
+        outer = np.zeros(self.n, bool)
+        outer[ring(tpl.triangles, self.n, tpl.boundary_loops["outer"])] = True
+        slack = opt.outer_boundary_mm / mm_per_uv(tpl)
+        lo_b = np.tile(self.box[0], (self.n, 1))
+        hi_b = np.tile(self.box[1], (self.n, 1))
+        lo_b[outer] = np.maximum(lo_b[outer], uv[outer] - slack)
+        hi_b[outer] = np.minimum(hi_b[outer], uv[outer] + slack)
+        self.bounds = Bounds(lo_b[self.free].ravel(), hi_b[self.free].ravel())
+        self.regulariser = BiLaplacianEnergy(tpl.triangles, self.n)
+        self.alpha = np.tile(uv, (self.count, 1, 1))
+        self.rot, self.trans = procrustes(self.shapes, opt.procrustes_iterations)
+        aligned = self.shapes @ self.rot.transpose(0, 2, 1) + self.trans[:, None]
+        d2, d3 = db.n_identities, db.n_expressions
+        cube = aligned.reshape(d2, d3, self.n, 3)
+        self.energy = CompactnessEnergy(cube, (opt.delta, opt.delta)) if opt.method == \
+            "multilinear" else CompactnessEnergy.pca(cube, opt.delta)
+        self.reg = np.array([self.regulariser.value_and_gradient(a)[0] for a in aligned])
+        self.iteration, self.position, self.log = 1, 0, []
+        self.order = self.permutation(1)
+
+    def permutation(self, iteration: int) -> np.ndarray:
+        return np.random.default_rng([self.opt.seed, iteration]).permutation(self.count)
+
+    def total(self) -> tuple[float, float, float]:
+        ec = self.energy.value()
+        er = float(self.reg.sum())
+        return ec + self.opt.regularization_weight * er, ec, er
+
+    def aligned(self, q: int, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, jac = self.mapping.points_and_jacobian(q, alpha)
+        r = self.rot[q]
+        return x @ r.T + self.trans[q], np.einsum("ij,njk->nik", r, jac)
+
+    def objective(self, q: int):
+        w_r = self.opt.regularization_weight
+        base = self.alpha[q].copy()
+        free = self.free
+
+        def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+            a = base.copy()
+            a[free] = z.reshape(-1, 2)
+            x, jac = self.aligned(q, a)
+            vc, gc = self.energy.value_and_gradient(q, x)
+            vr, gr = self.regulariser.value_and_gradient(x)
+            g = gc + w_r * gr                                          # ∂E/∂x (n, 3)
+            ga = np.einsum("nij,ni->nj", jac, g)                       # J_vᵀ ∂E/∂x_v (eq. A.1)
+            return vc + w_r * (vr + self.reg.sum() - self.reg[q]), ga[free].ravel()
+
+        return fun
+
+    def optimise_shape(self, q: int) -> None:
+        opt = self.opt
+        eps = np.finfo(float).eps
+        for _ in range(opt.runs_per_shape):
+            fun = self.objective(q)
+            z0 = self.alpha[q][self.free].ravel()
+            f0 = fun(z0)[0]
+            res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.bounds,
+                           options={"maxfun": opt.evaluations_per_run, "maxcor": opt.maxcor,
+                                    "ftol": opt.factr * eps, "gtol": opt.pgtol})
+            if res.success or res.fun < f0:
+                self.alpha[q][self.free] = res.x.reshape(-1, 2)
+            # rigid re-alignment (no scale) of the shape to the mean of the others
+            x, _ = self.aligned(q, self.alpha[q])
+            others = (self.energy.total - self.energy.x[q]).reshape(-1, 3) / (self.count - 1)
+            r, t, _ = kabsch(x, others)
+            self.rot[q] = r @ self.rot[q]
+            self.trans[q] = r @ self.trans[q] + t
+            x, _ = self.aligned(q, self.alpha[q])
+            self.energy.update(q, x)
+            self.reg[q] = self.regulariser.value_and_gradient(x)[0]
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def fingerprint(self) -> str:
+        h = hashlib.sha256(np.ascontiguousarray(self.shapes, np.float64).tobytes())
+        h.update(json.dumps(asdict(self.opt), sort_keys=True).encode())
+        return h.hexdigest()
+
+    def save(self, path: Path) -> None:
+        save_npz(path, format=np.array(CHECKPOINT_FORMAT), version=np.array(CHECKPOINT_VERSION),
+                 fingerprint=np.array(self.fingerprint()), alpha=self.alpha, rot=self.rot,
+                 trans=self.trans, reg=self.reg, gram=self.energy.gram,
+                 total=self.energy.total, x=self.energy.x, reference=self.energy.reference,
+                 iteration=np.array(self.iteration), position=np.array(self.position),
+                 order=self.order, log=np.array(json.dumps(self.log)),
+                 **({"cache": self.mapping.cache} if hasattr(self.mapping, "cache") else {}))
+
+    def restore(self, path: Path) -> None:
+        def build(a):
+            if str(a["fingerprint"]) != self.fingerprint():
+                raise FacespaceError("the checkpoint belongs to another database or other "
+                                     "options", path)
+            return {k: a[k] for k in a}
+
+        a = load_value(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build)
+        self.alpha, self.rot, self.trans = (np.array(a[k]) for k in ("alpha", "rot", "trans"))
+        self.reg = np.array(a["reg"])
+        self.energy.gram, self.energy.total = np.array(a["gram"]), np.array(a["total"])
+        self.energy.x, self.energy.reference = np.array(a["x"]), np.array(a["reference"])
+        self.energy.y = self.energy.x - self.energy.reference
+        self.iteration, self.position = int(a["iteration"]), int(a["position"])
+        self.order = np.array(a["order"])
+        self.log = json.loads(str(a["log"]))
+        if "cache" in a and hasattr(self.mapping, "cache"):
+            self.mapping.cache = np.array(a["cache"])
+
+
+@single_threaded
+def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | None = None, *,
+                            checkpoint: str | Path | None = None, resume: bool = False,
+                            progress: Progress = None, **overrides) -> CorrespondenceResult:
+    """Optimise the correspondence of a complete registered database (thesis chapter 6).
+
+    Parameters
+    ----------
+    db : FaceDatabase
+        ``d2 × d3`` shapes (mm), a template with UVs and an outer (and mouth) boundary loop.
+    options : CorrespondenceOptions, optional
+        ``overrides`` replace single fields (``iterations=3``, ``method="pca"`` …).
+    checkpoint : path, optional
+        A folder: ``state.npz`` is written after every shape.
+    resume : bool
+        Continue from ``checkpoint``'s state (same database and options).
+    progress : callable(iteration, iterations, shape, shapes, energy), optional
+
+    Returns
+    -------
+    CorrespondenceResult
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> from facespace.groupwise import optimize_correspondence
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=2, drift_mm=1.0)
+    >>> r = optimize_correspondence(db.subset(range(4), [0, 3, 6]), iterations=1,
+    ...                             runs_per_shape=1, evaluations_per_run=3)
+    >>> r.iterations[-1]["energy"] < r.iterations[0]["energy"]
+    True
+    """
+    base = options or CorrespondenceOptions()
+    opt = CorrespondenceOptions(**{**asdict(base), **overrides})
+    run = _Run(db, opt)
+    state = Path(checkpoint) / "state.npz" if checkpoint else None
+    if resume:
+        if state is None or not state.exists():
+            raise FacespaceError("--resume needs a checkpoint folder with a state.npz",
+                                 checkpoint)
+        run.restore(state)
+    if not run.log:
+        e, ec, er = run.total()
+        run.log.append({"iteration": 0, "energy": e, "compactness_energy": ec,
+                        "regularization_energy": er, "seconds": 0.0})
+    t0 = time.perf_counter()
+    while run.iteration <= opt.iterations:
+        while run.position < run.count:
+            q = int(run.order[run.position])
+            run.optimise_shape(q)
+            run.position += 1
+            if progress:
+                progress(run.iteration, opt.iterations, run.position, run.count, run.total()[0])
+            if run.position == run.count:
+                e, ec, er = run.total()
+                run.log.append({"iteration": run.iteration, "energy": e,
+                                "compactness_energy": ec, "regularization_energy": er,
+                                "seconds": time.perf_counter() - t0})
+                run.iteration += 1
+                run.position = 0
+                run.order = run.permutation(run.iteration)
+            if state is not None:
+                run.save(state)
+            if run.position == 0:
+                break
+    d2, d3 = db.n_identities, db.n_expressions
+    out = np.stack([run.mapping.points(q, run.alpha[q]) for q in range(run.count)])
+    result_db = FaceDatabase(out.reshape(d2, d3, run.n, 3).astype(np.float32), db.present,
+                             db.identity_ids, db.expression_names, db.expression_intensities,
+                             db.template, db.ground_truth)
+    return CorrespondenceResult(result_db, run.alpha.reshape(d2, d3, run.n, 2), run.log, opt)
+
+
+__all__ = ["METHODS", "CorrespondenceOptions", "CorrespondenceResult",
+           "optimize_correspondence", "procrustes"]

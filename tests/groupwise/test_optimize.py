@@ -1,0 +1,147 @@
+"""Groupwise correspondence optimisation (thesis ch. 6): the schedule lowers the energy within
+the constraints, a killed run resumes to the same result, PCA-MDL, the command's report; and
+the surface maps (mesh, exact TPS, grid) with their Jacobians."""
+import json
+
+import numpy as np
+import pytest
+
+from facespace.cli.main import main
+from facespace.errors import FacespaceError
+from facespace.geometry.proximity import MeshProximity
+from facespace.groupwise import CorrespondenceOptions, optimize_correspondence
+from facespace.groupwise.optimize import mm_per_uv, ring
+from facespace.groupwise.parametrization import GridMapping, MeshMapping, TpsMapping
+from facespace.synth import synthesize_population
+
+FAST = dict(runs_per_shape=2, evaluations_per_run=5)
+
+
+@pytest.fixture(scope="module")
+def drifted():
+    """4 identities × 3 expressions registered with 1 mm of tangential drift (true
+    correspondence stored)."""
+    return synthesize_population(4, 1, seed=2, drift_mm=1.0).subset(range(4), [0, 3, 6])
+
+
+def test_the_schedule_lowers_the_energy_within_the_constraints(drifted):
+    r = optimize_correspondence(drifted, iterations=2, **FAST)
+    e = [it["energy"] for it in r.iterations]
+    assert len(e) == 3 and e[2] < e[1] < e[0]
+    tpl = drifted.template
+    uv = np.asarray(tpl.uv, float)
+    p = r.parameters.reshape(-1, tpl.n_vertices, 2)
+    mouth = ring(tpl.triangles, tpl.n_vertices, tpl.boundary_loops["mouth"])
+    assert np.array_equal(p[:, mouth], np.broadcast_to(uv[mouth], p[:, mouth].shape))
+    outer = ring(tpl.triangles, tpl.n_vertices, tpl.boundary_loops["outer"])
+    slack = 20.0 / mm_per_uv(tpl)
+    assert np.abs(p[:, outer] - uv[outer]).max() <= slack + 1e-12
+    moved = np.linalg.norm(p - uv, axis=2)
+    assert moved.max() > 0
+    # every optimised shape lies on its registered surface (the mesh mapping), in its frame
+    for q in (0, 7):
+        i, j = divmod(q, drifted.n_expressions)
+        d = MeshProximity(drifted.shapes[i, j].astype(float), tpl.triangles).query(
+            r.database.shapes[i, j].astype(float))[0]
+        assert np.percentile(d, 99) < 1e-3
+    assert r.database.ground_truth["gt_shapes"] is drifted.ground_truth["gt_shapes"]
+
+
+def test_a_killed_run_resumes_to_the_same_result(drifted, tmp_path):
+    whole = optimize_correspondence(drifted, iterations=2, **FAST)
+
+    class Killed(Exception):
+        pass
+
+    def kill_after(it, its, shape, shapes, e, calls=[0]):
+        calls[0] += 1
+        if calls[0] == 17:                  # mid second iteration
+            raise Killed
+
+    with pytest.raises(Killed):
+        optimize_correspondence(drifted, iterations=2, checkpoint=tmp_path, progress=kill_after,
+                                **FAST)
+    resumed = optimize_correspondence(drifted, iterations=2, checkpoint=tmp_path, resume=True,
+                                      **FAST)
+    assert np.array_equal(resumed.parameters, whole.parameters)
+    assert np.array_equal(resumed.database.shapes, whole.database.shapes)
+    assert [it["energy"] for it in resumed.iterations] == [it["energy"] for it in
+                                                            whole.iterations]
+    with pytest.raises(FacespaceError, match="other options"):
+        optimize_correspondence(drifted, iterations=3, checkpoint=tmp_path, resume=True, **FAST)
+
+
+def test_pca_mdl_and_bad_input(drifted):
+    r = optimize_correspondence(drifted, iterations=1, method="pca", **FAST)
+    assert r.iterations[1]["compactness_energy"] < r.iterations[0]["compactness_energy"]
+    with pytest.raises(FacespaceError, match="method"):
+        CorrespondenceOptions(method="svd")
+    holes = drifted.subset(range(4), range(3))
+    present = holes.present.copy()
+    present[1, 2] = False
+    from facespace.data import FaceDatabase
+    bad = FaceDatabase(holes.shapes, present, holes.identity_ids, holes.expression_names,
+                       holes.expression_intensities, holes.template)
+    with pytest.raises(FacespaceError, match="complete"):
+        optimize_correspondence(bad, iterations=1)
+
+
+def test_command_report_and_pictures(drifted, tmp_path):
+    drifted.save(tmp_path / "db.npz")
+    assert main(["optimize-correspondence", str(tmp_path / "db.npz"), "--iterations", "1",
+                 "--runs-per-shape", "1", "--evaluations-per-run", "4",
+                 "--out", str(tmp_path / "opt.npz"), "--json", str(tmp_path / "r.json"),
+                 "--plots", str(tmp_path / "p"), "--specificity-samples", "50",
+                 "--identity-components", "3", "--expression-components", "2"]) == 0
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert [it["iteration"] for it in rep["iterations"]] == [0, 1]
+    for key in ("energy", "compactness_energy", "regularization_energy", "seconds"):
+        assert key in rep["iterations"][1]
+    assert set(rep["quality"]) == {"before", "after"}
+    assert "compactness" in rep["quality"]["after"]["identity"]
+    assert rep["mesh_regularity"]["before"]["flipped_triangles"] == 0
+    c = rep["correspondence_error_mm"]
+    assert 0.3 < c["before"]["median"] < 2.0 and set(c["after"]) == {"median", "mean", "p90"}
+    assert len(rep["plots"]) == 4 and all((tmp_path / "p").joinpath(p.split("/")[-1]).exists()
+                                          for p in rep["plots"])
+
+
+def _plane(n=9):
+    """A small curved patch: uv grid, triangles, heights."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    uv = np.c_[u.ravel(), v.ravel()]
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), \
+        idx[1:, 1:].ravel()
+    tri = np.r_[np.c_[a, b, d], np.c_[a, d, c]]
+    xyz = np.c_[uv * 50, 10 * np.sin(3 * uv[:, 0]) * np.cos(2 * uv[:, 1])]
+    return uv, tri, xyz[None]
+
+
+def _fd_jacobian(mapping, alpha, h=1e-6):
+    jac = np.zeros((len(alpha), 3, 2))
+    for d in range(2):
+        e = np.zeros(2)
+        e[d] = h
+        jac[:, :, d] = (mapping.points(0, alpha + e) - mapping.points(0, alpha - e)) / (2 * h)
+    return jac
+
+
+def test_surface_maps_and_their_jacobians(rng):
+    uv, tri, xyz = _plane()
+    alpha = uv + rng.uniform(-0.03, 0.03, uv.shape)
+    alpha = np.clip(alpha, 0.01, 0.99)
+    tps = TpsMapping(uv, xyz)
+    assert np.abs(tps.points(0, uv) - xyz[0]).max() < 1e-8       # interpolates every vertex
+    x, j = tps.points_and_jacobian(0, alpha)
+    assert np.abs(j - _fd_jacobian(tps, alpha)).max() < 1e-5
+    mesh = MeshMapping(uv, tri, xyz)
+    assert np.abs(mesh.points(0, uv) - xyz[0]).max() < 1e-12
+    # inside triangles (away from edges) the finite differences see the same affine map
+    t, lam = mesh.locate(alpha)
+    inside = (lam.min(1) > 1e-3) & (lam.sum(1) < 1 - 1e-3)
+    jm = mesh.jacobian(0, alpha)
+    assert np.abs(jm[inside] - _fd_jacobian(mesh, alpha)[inside]).max() < 1e-5
+    grid = GridMapping(uv, xyz, (np.zeros(2), np.ones(2)), resolution=200, tps=tps)
+    gx, gj = grid.points_and_jacobian(0, alpha)
+    assert np.abs(gx - x).max() < 1e-3 and np.abs(gj - j).max() < 0.5
