@@ -32,6 +32,10 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=["multilinear", "pca"], default=_D.method)
     p.add_argument("--regularization-weight", type=float, default=_D.regularization_weight,
                    help=f"w_R (default {_D.regularization_weight}, the thesis's)")
+    p.add_argument("--regularizer", choices=["bilaplacian", "displacement"],
+                   default=_D.regularizer,
+                   help="E_R: bi-Laplacian of the shape (thesis: regular sampling) or of its "
+                   "move from the registration (smooth re-parametrisations)")
     p.add_argument("--mapping", choices=list(MAPPINGS), default=_D.mapping,
                    help="surface map of the parameters: mesh (default: the registered mesh, "
                    "piecewise linear), tps (the thesis's exact thin-plate spline), grid (the TPS "
@@ -65,7 +69,8 @@ def run(a: argparse.Namespace) -> int:
 
         res = optimize_correspondence(
             db, iterations=a.iterations, method=a.method,
-            regularization_weight=a.regularization_weight, mapping=a.mapping,
+            regularization_weight=a.regularization_weight, regularizer=a.regularizer,
+            mapping=a.mapping,
             runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
             seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress)
     res.database.save(a.out)

@@ -47,6 +47,9 @@ from .energy import THESIS_DELTA, BiLaplacianEnergy, CompactnessEnergy, umbrella
 from .parametrization import MAPPINGS, make_mapping
 
 METHODS = ("multilinear", "pca")
+#: ``bilaplacian``: E_R of the shape itself (eq. 6.3: regular sampling); ``displacement``: E_R of
+#: the shape's move from its registration (smooth re-parametrisations, any sampling)
+REGULARIZERS = ("bilaplacian", "displacement")
 CHECKPOINT_FORMAT = "facespace-correspondence-checkpoint"
 CHECKPOINT_VERSION = 1
 Progress = Callable[[int, int, int, int, float], None] | None   # iteration, of, shape, of, E
@@ -59,6 +62,7 @@ class CorrespondenceOptions:
     iterations: int = 15
     method: str = "multilinear"
     regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
+    regularizer: str = "bilaplacian"         # E_R of the shape (thesis) or "displacement"
     mapping: str = "mesh"                    # facespace default (the thesis: "tps")
     delta: float = THESIS_DELTA              # δ2 = δ3
     runs_per_shape: int = 5                  # the author's schedule: 5 runs …
@@ -73,6 +77,9 @@ class CorrespondenceOptions:
     maxcor: int = 5
 
     def __post_init__(self) -> None:
+        if self.regularizer not in REGULARIZERS:
+            raise FacespaceError(f"unknown regularizer {self.regularizer!r} (known: "
+                                 f"{', '.join(REGULARIZERS)})")
         if self.method not in METHODS:
             raise FacespaceError(f"unknown method {self.method!r} (known: {', '.join(METHODS)})")
         if self.mapping not in MAPPINGS:
@@ -179,7 +186,7 @@ class _Run:
         cube = aligned.reshape(d2, d3, self.n, 3)
         self.energy = CompactnessEnergy(cube, (opt.delta, opt.delta)) if opt.method == \
             "multilinear" else CompactnessEnergy.pca(cube, opt.delta)
-        self.reg = np.array([self.regulariser.value_and_gradient(a)[0] for a in aligned])
+        self.reg = np.array([self._reg(q, self.shapes[q])[0] for q in range(self.count)])
         self.iteration, self.position, self.log = 1, 0, []
         self.order = self.permutation(1)
 
@@ -191,6 +198,13 @@ class _Run:
         er = float(self.reg.sum())
         return ec + self.opt.regularization_weight * er, ec, er
 
+    def _reg(self, q: int, local: np.ndarray) -> tuple[float, np.ndarray]:
+        """E_R of shape ``q`` at its vertices ``local`` (own frame; rotation invariant) and its
+        gradient there."""
+        if self.opt.regularizer == "displacement":
+            return self.regulariser.value_and_gradient(local - self.shapes[q])
+        return self.regulariser.value_and_gradient(local)
+
     def aligned(self, q: int, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, jac = self.mapping.points_and_jacobian(q, alpha)
         r = self.rot[q]
@@ -201,14 +215,16 @@ class _Run:
         base = self.alpha[q].copy()
         free = self.free
 
+        r, t = self.rot[q], self.trans[q]
+
         def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
             a = base.copy()
             a[free] = z.reshape(-1, 2)
-            x, jac = self.aligned(q, a)
-            vc, gc = self.energy.value_and_gradient(q, x)
-            vr, gr = self.regulariser.value_and_gradient(x)
-            g = gc + w_r * gr                                          # ∂E/∂x (n, 3)
-            ga = np.einsum("nij,ni->nj", jac, g)                       # J_vᵀ ∂E/∂x_v (eq. A.1)
+            local, jac = self.mapping.points_and_jacobian(q, a)
+            vc, gc = self.energy.value_and_gradient(q, local @ r.T + t)
+            vr, gr = self._reg(q, local)
+            g = gc @ r + w_r * gr                        # ∂E/∂x in the shape's own frame
+            ga = np.einsum("nij,ni->nj", jac, g)         # J_vᵀ ∂E/∂x_v (eq. A.1)
             return vc + w_r * (vr + self.reg.sum() - self.reg[q]), ga[free].ravel()
 
         return fun
@@ -231,9 +247,9 @@ class _Run:
             r, t, _ = kabsch(x, others)
             self.rot[q] = r @ self.rot[q]
             self.trans[q] = r @ self.trans[q] + t
-            x, _ = self.aligned(q, self.alpha[q])
-            self.energy.update(q, x)
-            self.reg[q] = self.regulariser.value_and_gradient(x)[0]
+            local = self.mapping.points(q, self.alpha[q])
+            self.energy.update(q, local @ self.rot[q].T + self.trans[q])
+            self.reg[q] = self._reg(q, local)[0]
 
     # -- checkpoints ------------------------------------------------------------------------
     def fingerprint(self) -> str:

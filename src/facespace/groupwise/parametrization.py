@@ -19,12 +19,13 @@ changing its parameter ``α_k``. Three are offered, each with ``points(q, α)`` 
     The TPS sampled once per shape on a regular UV grid and interpolated bicubically
     (scipy's ``RectBivariateSpline``, derivatives included).
 
-Measured on the embedded kit's template (6 706 vertices; ``benchmarks/bench_groupwise.py``): the
-exact TPS through every vertex has weights up to |W| ≈ 5·10⁶ (the eyelids' and lips' tiny
-triangles are nearly coincident centres), and half an edge away from the vertices its surface
-leaves the mesh by up to 6 mm (p99 1.3 mm); the bicubic grid reaches the exact TPS to 0.01 mm
-(p99) only at 1024 × 1024 samples (7 minutes per shape). Neither is a faithful surface map of
-this topology, hence the mesh default; the thesis's TPS stays one flag away.
+Measured on the embedded kit's template (6 706 vertices; ``benchmarks/bench_groupwise.py
+--only mapping``, BENCHMARKS.md): the exact TPS through every vertex has weights up to
+|W| ≈ 5·10⁶ (the eyelids' and lips' tiny triangles are nearly coincident centres), and half an
+edge away from the vertices its surface leaves the mesh by up to 5.5 mm (p99 1.3 mm); the
+bicubic grid misses the exact TPS there by p99 1.1 mm at 256 samples per side (32 s per shape).
+Neither is a faithful surface map of this topology and the grid fails issue #14's 0.01 mm rule,
+hence the mesh default; the thesis's TPS stays one flag away.
 """
 from __future__ import annotations
 

@@ -1,0 +1,134 @@
+#!/usr/bin/env python
+"""Benchmark: groupwise correspondence optimisation (thesis chapter 6, issue #14).
+
+Prints tables. Sections (``--only``):
+
+``mapping``
+    How faithful the surface maps are on the embedded kit's template (6 706 vertices): the exact
+    TPS through every vertex (its largest weight, how far its surface leaves the mesh half an
+    edge length away from the vertices) and the bicubic grid against the exact TPS at the same
+    points (issue #14's rule for the grid default: within 0.01 mm).
+``speed``
+    One evaluation of E and ∇E for one shape and one iteration over ``--identities`` × 7 shapes
+    (neutral + six apexes), mesh mapping, one process (targets: ≤ 20 ms, ≤ 5 min at 50 × 7).
+``drift``
+    The true correspondence error before / after ``--iterations`` iterations on a drift world
+    (``--drift-mm``, test seed 21), MM-MDL with w_R = 0.5 (thesis) and 0, and PCA-MDL.
+
+Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|drift] [--identities 50]``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from facespace.data.kit import default_template
+from facespace.geometry.proximity import MeshProximity
+from facespace.geometry.tps import ThinPlateSpline
+from facespace.groupwise import optimize_correspondence
+from facespace.groupwise.optimize import CorrespondenceOptions, _Run
+from facespace.groupwise.report import correspondence_errors
+from facespace.groupwise.parametrization import GridMapping, TpsMapping
+from facespace.synth import synthesize_population
+
+
+def mapping_rows(rows, points: int = 2000):
+    tpl = default_template()
+    uv, v = np.asarray(tpl.uv, float), np.asarray(tpl.vertices, float)
+    t0 = time.perf_counter()
+    tps = ThinPlateSpline.fit(uv, v)
+    fit_s = time.perf_counter() - t0
+    e = tpl.triangles
+    edge = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1).mean()
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(uv), points, replace=False)
+    q = uv[idx] + rng.normal(size=(points, 2)) * edge * 0.5
+    exact = tps(q)
+    off = MeshProximity(v, tpl.triangles).query(exact)[0]
+    rows.append(("exact TPS through all 6706 vertices (fit)", fit_s,
+                 f"max |W| {np.abs(tps.W).max():.3g}; its surface ½ edge from the vertices "
+                 f"leaves the mesh by median {np.median(off):.3f} / p99 "
+                 f"{np.percentile(off, 99):.3f} / max {off.max():.3f} mm"))
+    mapping = TpsMapping(uv, v[None])
+    lo, hi = uv.min(0) - 0.02, uv.max(0) + 0.02
+    for res in (128, 256):
+        t0 = time.perf_counter()
+        grid = GridMapping(uv, v[None], (lo, hi), res, tps=mapping)
+        dt = time.perf_counter() - t0
+        err = np.linalg.norm(grid.points(0, q) - exact, axis=1)
+        rows.append((f"grid mapping {res} samples per side vs exact TPS (per shape)", dt,
+                     f"median {np.median(err):.4f} / p99 {np.percentile(err, 99):.4f} / max "
+                     f"{err.max():.4f} mm (rule: ≤ 0.01 mm)"))
+
+
+def world(identities: int, drift: float, seed: int = 21):
+    db = synthesize_population(identities, 1, seed=seed, drift_mm=drift)
+    return db.subset(range(identities), range(db.n_expressions))
+
+
+def speed_rows(rows, identities: int):
+    db = world(identities, 1.5)
+    run = _Run(db, CorrespondenceOptions())
+    fun = run.objective(0)
+    z = run.alpha[0][run.free].ravel()
+    fun(z)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        fun(z)
+    rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions} (mesh mapping)",
+                 (time.perf_counter() - t0) / 20, "target ≤ 0.020 s"))
+    t0 = time.perf_counter()
+    r = optimize_correspondence(db, iterations=1)
+    rows.append((f"one iteration over {db.n_identities} × {db.n_expressions} shapes, 1 process",
+                 time.perf_counter() - t0,
+                 f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
+                 "target ≤ 300 s at 50 × 7"))
+
+
+def drift_rows(rows, identities: int, drift: float, iterations: int):
+    db = world(identities, drift)
+    before = correspondence_errors(db)
+    rows.append((f"drift world {db.n_identities} × {db.n_expressions}, drift {drift} mm (seed 21)",
+                 0.0, f"true correspondence error median {np.median(before):.3f} mm, mean "
+                 f"{before.mean():.3f} mm"))
+    for label, kw in (("MM-MDL w_R = 0.5 (thesis)", {}),
+                      ("MM-MDL w_R = 0", {"regularization_weight": 0.0}),
+                      ("PCA-MDL w_R = 0.5", {"method": "pca"})):
+        t0 = time.perf_counter()
+        r = optimize_correspondence(db, iterations=iterations, **kw)
+        after = correspondence_errors(r.database)
+        it = r.iterations
+        rows.append((f"{label}, {iterations} iterations", time.perf_counter() - t0,
+                     f"E_C {it[0]['compactness_energy']:.3f} → {it[-1]['compactness_energy']:.3f};"
+                     f" correspondence error median {np.median(before):.3f} → "
+                     f"{np.median(after):.3f} mm, mean {before.mean():.3f} → {after.mean():.3f}"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=["mapping", "speed", "drift"])
+    ap.add_argument("--identities", type=int, default=50)
+    ap.add_argument("--drift-identities", type=int, default=20)
+    ap.add_argument("--drift-mm", type=float, default=1.5)
+    ap.add_argument("--iterations", type=int, default=3)
+    a = ap.parse_args()
+    rows = []
+    if a.only in (None, "mapping"):
+        mapping_rows(rows)
+    if a.only in (None, "speed"):
+        speed_rows(rows, a.identities)
+    if a.only in (None, "drift"):
+        drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
+    print(f"\nfacespace groupwise benchmark ({platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__})")
+    print("\n| step | seconds | notes |\n|---|---:|---|")
+    for name, t, note in rows:
+        print(f"| {name} | {t:.3f} | {note} |")
+
+
+if __name__ == "__main__":
+    main()
