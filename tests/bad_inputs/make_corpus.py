@@ -60,6 +60,10 @@ COMMANDS: dict[str, tuple[str, ...]] = {
                        "--specificity-samples", "20", "--curve-samples", "5", "--curve-points",
                        "2"),
     "model show": ("model", "show", "@MODEL", "--out", "{out}/show", "--components", "1"),
+    "model export": ("model", "export", "@MODEL", "--out", "{out}/m.rmm"),
+    "optimize-correspondence": ("optimize-correspondence", "@DB", "--iterations", "1",
+                                "--runs-per-shape", "1", "--evaluations-per-run", "2",
+                                "--out", "{out}/opt.npz"),
     "db import": ("db", "import", "@SOURCE", "--out", "{out}/db.npz"),
     "db export": ("db", "export", "@DB", "--out", "{out}/exp"),
     "db info": ("db", "info", "@DB"),
@@ -123,6 +127,8 @@ SLOW: dict[str, frozenset[str]] = {
     "register manifest": frozenset({"garbage", "missing-key", "empty", "shape-dtype",
                                     "hostile"}),
     "synth sequence": frozenset({"empty", "truncated", "nan-inf", "object-array"}),
+    "optimize-correspondence": frozenset({"empty", "truncated", "nan-inf", "object-array",
+                                          "missing-key", "format"}),
 }
 
 
