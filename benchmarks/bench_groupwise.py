@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from facespace._threads import single_threaded
 from facespace.data.kit import default_template
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
@@ -75,12 +76,17 @@ def speed_rows(rows, identities: int):
     run = _Run(db, CorrespondenceOptions())
     fun = run.objective(0)
     z = run.alpha[0][run.free].ravel()
-    fun(z)
-    t0 = time.perf_counter()
-    for _ in range(20):
+
+    @single_threaded                       # as optimize_correspondence runs it
+    def evaluations(k):
         fun(z)
-    rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions} (mesh mapping)",
-                 (time.perf_counter() - t0) / 20, "target ≤ 0.020 s"))
+        t0 = time.perf_counter()
+        for _ in range(k):
+            fun(z)
+        return (time.perf_counter() - t0) / k
+
+    rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions} (mesh mapping, "
+                 "one BLAS thread)", evaluations(20), "target ≤ 0.020 s"))
     t0 = time.perf_counter()
     r = optimize_correspondence(db, iterations=1)
     rows.append((f"one iteration over {db.n_identities} × {db.n_expressions} shapes, 1 process",

@@ -61,6 +61,11 @@ def test_incremental_updates_equal_recomputation(shapes, rng):
         assert v_candidate == pytest.approx(fresh.value(), rel=1e-11)
         assert np.allclose(e._centred_gram(e.gram), fresh._centred_gram(fresh.gram),
                            rtol=1e-10, atol=1e-8)
+        assert np.allclose(e.identity_sums, fresh.identity_sums, atol=1e-9)
+        assert np.allclose(e.expression_sums, fresh.expression_sums, atol=1e-9)
+        q = e.index(1, 1)
+        assert np.allclose(e.value_and_gradient(q, moved[1, 1])[1],
+                           fresh.value_and_gradient(q, moved[1, 1])[1], rtol=1e-8, atol=1e-12)
 
 
 def test_pca_energy_is_the_log_spectrum_of_all_shapes(shapes):

@@ -71,6 +71,9 @@ class CompactnessEnergy:
         self.y = self.x - self.reference                                     # (N, p)
         self.gram = self.y @ self.y.T
         self.total = self.x.sum(0)                                           # Σ_q x_q
+        cube = self.x.reshape(self.d2, self.d3, -1)
+        self.identity_sums = cube.sum(1)                                     # Σ_l x_il (d2, p)
+        self.expression_sums = cube.sum(0)                                   # Σ_m x_mj (d3, p)
 
     @classmethod
     def pca(cls, shapes: np.ndarray, delta: float = THESIS_DELTA) -> "CompactnessEnergy":
@@ -166,7 +169,7 @@ class CompactnessEnergy:
             col = centred(xs[:, e], idx)                                   # x̃_se (d2, p)
             grad += m2[i] @ col
             # centring: −(1/N) Σ_s (Σ_r m2[r, s]) Σ_l x̃_sl
-            sums = xs.sum(1) - self.d3 * mean                              # Σ_l x̃_sl (d2, p)
+            sums = self.identity_sums - self.d3 * mean                     # Σ_l x̃_sl (d2, p)
             sums[i] += xq - self.x[q]
             grad -= (m2.sum(0) @ sums) / nn
         if self.weights[1]:
@@ -174,7 +177,7 @@ class CompactnessEnergy:
             idx = i * self.d3 + np.arange(self.d3)
             row = centred(xs[i], idx)                                      # x̃_ij (d3, p)
             grad += m3[e] @ row
-            sums = xs.sum(0) - self.d2 * mean                              # Σ_m x̃_mj (d3, p)
+            sums = self.expression_sums - self.d2 * mean                   # Σ_m x̃_mj (d3, p)
             sums[e] += xq - self.x[q]
             grad -= (m3.sum(0) @ sums) / nn
         return v2 + v3, grad.reshape(-1, 3)
@@ -185,6 +188,9 @@ class CompactnessEnergy:
         if xq.shape != self.x[q].shape or not np.isfinite(xq).all():
             raise FacespaceError(f"shape {q}: expected finite ({self.n}, 3) vertices")
         self.gram, self.total = self._candidate(q, xq)
+        i, e = divmod(q, self.d3)
+        self.identity_sums[i] += xq - self.x[q]
+        self.expression_sums[e] += xq - self.x[q]
         self.x[q] = xq
         self.y[q] = xq - self.reference
 

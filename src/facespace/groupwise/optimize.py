@@ -262,6 +262,8 @@ class _Run:
                  fingerprint=np.array(self.fingerprint()), alpha=self.alpha, rot=self.rot,
                  trans=self.trans, reg=self.reg, gram=self.energy.gram,
                  total=self.energy.total, x=self.energy.x, reference=self.energy.reference,
+                 identity_sums=self.energy.identity_sums,
+                 expression_sums=self.energy.expression_sums,
                  iteration=np.array(self.iteration), position=np.array(self.position),
                  order=self.order, log=np.array(json.dumps(self.log)),
                  **({"cache": self.mapping.cache} if hasattr(self.mapping, "cache") else {}))
@@ -279,6 +281,8 @@ class _Run:
         self.energy.gram, self.energy.total = np.array(a["gram"]), np.array(a["total"])
         self.energy.x, self.energy.reference = np.array(a["x"]), np.array(a["reference"])
         self.energy.y = self.energy.x - self.energy.reference
+        self.energy.identity_sums = np.array(a["identity_sums"])
+        self.energy.expression_sums = np.array(a["expression_sums"])
         self.iteration, self.position = int(a["iteration"]), int(a["position"])
         self.order = np.array(a["order"])
         self.log = json.loads(str(a["log"]))
