@@ -44,6 +44,7 @@ from .models import (  # noqa: E402
 )
 from .models.build import build_model, evaluate_model  # noqa: E402
 from .models.exchange import export_model, import_model  # noqa: E402
+from .groupwise import optimize_correspondence  # noqa: E402
 from .synth import synthesize_population  # noqa: E402
 from .synth.scans import simulate_scan, simulate_sequence  # noqa: E402
 
@@ -79,7 +80,7 @@ __all__ = ["AdditiveModel", "AlignResult", "FaceDatabase", "FacespaceError", "Fi
            "SequenceResult", "Template", "__version__", "align", "build_model", "default_model",
            "default_template", "evaluate_fit", "evaluate_model", "evaluate_sequences",
            "export_database", "export_model", "fit", "fit_batch", "fit_options", "import_database", "import_model", "load_database", "load_kit",
-           "load_model", "population_stats", "prepare_scan", "read_landmarks", "read_mesh",
+           "load_model", "optimize_correspondence", "population_stats", "prepare_scan", "read_landmarks", "read_mesh",
            "register", "register_batch", "register_scans", "register_sequence",
            "registered_population", "simulate_scan", "simulate_sequence",
            "synthesize_population", "track_landmarks", "train_landmark_model",

@@ -32,7 +32,8 @@ def test_required_names_are_public_and_documented():
         assert len(doc.strip()) > 40, f"{name} has no docstring"
 
 
-WITH_EXAMPLES = [n for n in REQUIRED if n not in ("FitResult", "SequenceResult")]
+WITH_EXAMPLES = [n for n in REQUIRED if n not in ("FitResult", "SequenceResult")] + [
+    "import_model", "export_model", "optimize_correspondence"]
 
 
 @pytest.mark.parametrize("name", WITH_EXAMPLES)

@@ -286,6 +286,15 @@ def export_model(model, path: str | os.PathLike, fmt: str | None = None,
     digits : int
         Significant digits of the text formats (default 13: within the author's reader's
         20-character tokens; 17: bit-exact round trip).
+
+    Examples
+    --------
+    >>> import facespace as fs, tempfile, os
+    >>> db = fs.synthesize_population(identities=3, intensities=1, seed=0)
+    >>> m = fs.build_model(db, identity_components=2, expression_components=2)
+    >>> p = fs.export_model(m, os.path.join(tempfile.mkdtemp(), "m.rmm"))
+    >>> open(p).readline().split()[0]
+    '3'
     """
     if fmt is None:
         fmt = "lmm" if isinstance(model, MultilinearWaveletModel) else "rmm"
