@@ -246,7 +246,8 @@ def import_model(path: str | os.PathLike, template: Template | str | os.PathLike
     """
     path = Path(path)
     if not isinstance(template, Template):
-        if template is not None and reference is None and Path(template).suffix == ".npz":
+        if template is not None and reference is None and Path(template).suffix == ".npz" \
+                and path.suffix.lower() == ".lmm":
             reference = mean_face(template)
         template = resolve_template(template)
     if global_model is not None and not isinstance(global_model, MultilinearModel):
