@@ -699,14 +699,7 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
         opt.frames, np.random.default_rng([opt.seed, i, 4, _STREAM_HEAD]), opt.head_rotation_deg,
         opt.head_translation_mm, neutral.mean(0), opt.fps, opt.head_nods_per_min)
     timing = {**sw.timing, "head": head_info}
-    # one random pose of the whole sequence in scanner coordinates: the rotation (about the
-    # face centre) before scanning, the translation after (the crop stays on the face)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    rot = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 15))).as_matrix()
-    c = neutral.mean(0)
-    world = RigidTransform(rot, c - rot @ c, 1.0)
-    shift = RigidTransform(np.eye(3), rng.uniform(-1, 1, 3) * 40, 1.0)
+    world, shift = _sequence_pose(rng, neutral)
     noisy = rng.random(opt.frames) < opt.noisy_frames
     w_id = np.asarray(gt["identity_coefficients"][i], float)
     scans = []
@@ -720,6 +713,19 @@ def synthesize_sequence(db: FaceDatabase, identity: int | str, expression: str,
             progress(f + 1, opt.frames)
     return Sequence(scans, sw.intensity, sw.apex_frame, weights, i, db.identity_ids[i],
                     expression, opt, timing)
+
+
+def _sequence_pose(rng: np.random.Generator, neutral: np.ndarray
+                   ) -> tuple[RigidTransform, RigidTransform]:
+    """One random pose of a whole sequence in scanner coordinates: a rotation about the face
+    centre (≤ 15°, applied before scanning) and a translation (±40 mm, after: the crop stays on
+    the face)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rot = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 15))).as_matrix()
+    c = neutral.mean(0)
+    return (RigidTransform(rot, c - rot @ c, 1.0),
+            RigidTransform(np.eye(3), rng.uniform(-1, 1, 3) * 40, 1.0))
 
 
 def _blended_sequence(db: FaceDatabase, i: int, apex_row: int, expression: str,
@@ -749,12 +755,7 @@ def _blended_sequence(db: FaceDatabase, i: int, apex_row: int, expression: str,
     motion, head_info = head_trajectory(
         opt.frames, np.random.default_rng([opt.seed, i, 4, _STREAM_HEAD]), opt.head_rotation_deg,
         opt.head_translation_mm, neutral.mean(0), opt.fps, opt.head_nods_per_min)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    rot = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 15))).as_matrix()
-    c = neutral.mean(0)
-    world = RigidTransform(rot, c - rot @ c, 1.0)
-    shift = RigidTransform(np.eye(3), rng.uniform(-1, 1, 3) * 40, 1.0)
+    world, shift = _sequence_pose(rng, neutral)
     noisy = rng.random(opt.frames) < opt.noisy_frames
     scans = []
     for f in range(opt.frames):
