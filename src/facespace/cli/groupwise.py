@@ -3,16 +3,13 @@ from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..data.database import FaceDatabase
 from ..groupwise.optimize import CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
-from ..groupwise.report import correspondence_errors, correspondence_report
-from ..viz.groupwise import (plot_correspondence_error, plot_energy, plot_parameter_lines,
-                             plot_quality_comparison)
+from ..groupwise.report import correspondence_pictures, correspondence_report
 from ._common import console, write_json
 
 _D = CorrespondenceOptions()
@@ -81,19 +78,7 @@ def run(a: argparse.Namespace) -> int:
                                     quality=True, specificity_samples=a.specificity_samples)
         rep.update(database=str(a.database), out=str(a.out), plots=[])
         if a.plots:
-            out = Path(a.plots)
-            q = rep["quality"]
-            rep["plots"] = [str(plot_quality_comparison(q["before"], q["after"],
-                                                        out / "quality.png")),
-                            str(plot_energy(rep["iterations"], out / "energy.png")),
-                            str(plot_parameter_lines(db.template.uv, res.parameters[0, 0],
-                                                     db.template.triangles,
-                                                     out / "parameters.png"))]
-            eb, ea = correspondence_errors(db), correspondence_errors(res.database)
-            if eb is not None:
-                rep["plots"].append(str(plot_correspondence_error(
-                    db.template.vertices, db.template.triangles, eb.mean((0, 1)),
-                    ea.mean((0, 1)), out / "correspondence_error.png")))
+            rep["plots"] = correspondence_pictures(db, res, rep, a.plots)
         if "correspondence_error_mm" in rep:
             c = rep["correspondence_error_mm"]
             console.print(f"true correspondence error median {c['before']['median']:.3f} → "
