@@ -17,7 +17,7 @@ time:
    decrease);
 3. the ``refine`` best starts per target get one more sweep (as many as
    ``bilinear_least_squares`` gives them: its refinement loop ends after its first sweep);
-4. the best of them is polished by joint Levenberg-Marquardt steps.
+4. the best of them is polished by joint damped Newton (Levenberg-Marquardt) steps.
 
 Everything is computed from the Gram form ``G = RᵀR``, ``h = Rᵀt``, ``‖t‖²``: for fixed ``w3``
 the normal matrix of ``w2`` is ``M2(w3) = Σ_bb' w3_b w3_b' G[·b, ·b']`` and for fixed ``w2``
@@ -33,7 +33,7 @@ evaluation) runs as one batch (:func:`polish_gram`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 from itertools import pairwise
 
 import numpy as np
@@ -119,15 +119,25 @@ class BilinearGram:
         return BilinearGram(self.gram[:n, :n], k, self.m3, self.a2[:p], self.a3[:p])
 
     # -- normal matrices ----------------------------------------------------------------------
+    @cached_property
+    def _a2_full(self) -> np.ndarray:
+        """``a2`` laid out as whole matrices: (m3(m3+1)/2, m2·m2)."""
+        return np.ascontiguousarray(self.a2.T[:, _pair_index(self.m2).ravel()])
+
+    @cached_property
+    def _a3_full(self) -> np.ndarray:
+        """``a3`` laid out as whole matrices: (m2(m2+1)/2, m3·m3)."""
+        return np.ascontiguousarray(self.a3[:, _pair_index(self.m3).ravel()])
+
     def m2_matrix(self, w3: np.ndarray) -> np.ndarray:
         """``M2(w3)`` for w3 (B, m3): (B, m2, m2)."""
         ib, jb = _pairs(self.m3)
-        return (((w3[:, ib] * w3[:, jb]) @ self.a2.T)[:, _pair_index(self.m2)])
+        return ((w3[:, ib] * w3[:, jb]) @ self._a2_full).reshape(-1, self.m2, self.m2)
 
     def m3_matrix(self, w2: np.ndarray) -> np.ndarray:
         """``M3(w2)`` for w2 (B, m2): (B, m3, m3)."""
         ia, ja = _pairs(self.m2)
-        return ((w2[:, ia] * w2[:, ja]) @ self.a3)[:, _pair_index(self.m3)]
+        return ((w2[:, ia] * w2[:, ja]) @ self._a3_full).reshape(-1, self.m3, self.m3)
 
 
 def _ridged_solve(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,13 +194,19 @@ def _offset_energy(models: list[BilinearGram], parts, z: np.ndarray, w2: np.ndar
 
 
 def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.ndarray,
-                         w2: np.ndarray, w3: np.ndarray, iterations: int, tol: float = 1e-14):
+                         w2: np.ndarray, w3: np.ndarray, iterations: int, tol: float = 1e-14,
+                         newton: bool = True):
     """Joint Levenberg-Marquardt polish of (w2, w3), batched over candidates of several
     problems of the same size (candidates ``offsets[f]:offsets[f+1]`` belong to
     ``models[f]``) with unconstrained solutions ``z`` (B, n).
 
-    The steps of :func:`multilinear._levenberg_marquardt`: Gauss-Newton matrix ``JᵀJ``,
-    damping ``λ(diag JᵀJ + 1e-12)`` with ``λ`` from 1e-6, ×10 on a rejected step (at most 20
+    The steps of :func:`multilinear._levenberg_marquardt`, with the exact Hessian of the
+    error when ``newton`` (default) instead of the Gauss-Newton matrix ``JᵀJ``: the error is
+    not zero at the solution, so Gauss-Newton converges only linearly; the Hessian adds
+    ``E = Rᵀ(Rx − t)`` (m2, m3) to the ``w2``-``w3`` block of ``JᵀJ`` (the second derivative of
+    ``x = w2 ⊗ w3``). On 100 × 25 shapes (leave-one-out folds of the 30 × 7 model) it reached a
+    lower error for 0-59 % of the targets per curve point and a higher one (by at most 2e-2
+    relative) for at most 2 %, 1.3-1.7× faster. Damping ``λ(diag JᵀJ + 1e-12)`` with ``λ`` from 1e-6, ×10 on a rejected step (at most 20
     tries, evaluated in rounds of 1, 2, 4 and 13 dampings), ÷10 (at least 1e-12) on an
     accepted one; stop when a step gains less than ``tol`` relative. Errors are those of
     :func:`_offset_energy`.
@@ -222,6 +238,8 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
         jtj[:, m2:, m2:] = (a2[:, None, :] @ t.reshape(len(idx), m2, m3 * m3)).reshape(
             -1, m3, m3)
         cross = (a3[:, None, None, :] @ t)[:, :, 0, :]                 # j2ᵀ j3, (B, m2, m3)
+        if newton:
+            cross += e                                                  # + ∂²x/∂w2∂w3 term
         jtj[:, :m2, m2:], jtj[:, m2:, :m2] = cross, cross.transpose(0, 2, 1)
         damp = np.diagonal(jtj, axis1=1, axis2=2)[:, :, None] * eye + 1e-12 * eye
         improved = np.zeros(len(idx), bool)
