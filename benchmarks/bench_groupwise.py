@@ -32,6 +32,7 @@ from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
 from facespace.groupwise.optimize import CorrespondenceOptions, _Run
+from facespace.groupwise.noise import perturb_parameters
 from facespace.groupwise.report import correspondence_errors
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
 from facespace.synth import synthesize_population
@@ -114,9 +115,47 @@ def drift_rows(rows, identities: int, drift: float, iterations: int):
                      f"{np.median(after):.3f} mm, mean {before.mean():.3f} → {after.mean():.3f}"))
 
 
+def noise_rows(rows, identities: int, factors, iterations: int, seed: int, variants):
+    """Thesis §6.2.3: parameter noise f × the mean parameter edge on a drift-free world."""
+    clean = world(identities, 0.0, seed)
+    for f in factors:
+        db = perturb_parameters(clean, f, seed=seed)
+        before = correspondence_errors(db)
+        rows.append((f"noise f = {f}: {db.n_identities} × {db.n_expressions} shapes (seed {seed})",
+                     0.0, f"injected mean 3D displacement {before.mean():.3f} mm (thesis "
+                     f"{ {0.25: 1.11, 0.75: 2.50}.get(f, float('nan')) } mm), median "
+                     f"{np.median(before):.3f} mm"))
+        for label, kw in variants:
+            t0 = time.perf_counter()
+            r = optimize_correspondence(db, iterations=iterations, **kw)
+            after = correspondence_errors(r.database)
+            it = r.iterations
+            removed = 1 - after.mean() / before.mean()
+            rows.append((f"  {label}, {iterations} iterations", time.perf_counter() - t0,
+                         f"E_C {it[0]['compactness_energy']:.3f} → "
+                         f"{it[-1]['compactness_energy']:.3f}; correspondence error mean "
+                         f"{before.mean():.3f} → {after.mean():.3f} mm (removed "
+                         f"{100 * removed:.1f} %; target ≥ 50 %), median {np.median(before):.3f}"
+                         f" → {np.median(after):.3f}"))
+
+
+NOISE_VARIANTS = {
+    "thesis": ("MM-MDL, thesis E_R (uniform), w_R = 0.5", {"regularizer": "bilaplacian"}),
+    "mean-value": ("MM-MDL, mean-value E_R, w_R = 0.5", {"regularizer": "mean-value"}),
+    "mean-shape": ("MM-MDL, E_R of the difference from the mean shape, w_R = 0.5",
+                   {"regularizer": "mean-shape"}),
+    "pca": ("PCA-MDL, thesis E_R, w_R = 0.5", {"method": "pca", "regularizer": "bilaplacian"}),
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["mapping", "speed", "drift"])
+    ap.add_argument("--only", choices=["mapping", "speed", "drift", "noise"])
+    ap.add_argument("--noise-identities", type=int, default=50)
+    ap.add_argument("--noise-factors", type=float, nargs="+", default=[0.25, 0.75])
+    ap.add_argument("--seed", type=int, default=21, help="world seed (21: test; tune on others)")
+    ap.add_argument("--variants", nargs="+", default=list(NOISE_VARIANTS),
+                    choices=list(NOISE_VARIANTS))
     ap.add_argument("--identities", type=int, default=50)
     ap.add_argument("--drift-identities", type=int, default=20)
     ap.add_argument("--drift-mm", type=float, default=1.5)
@@ -129,6 +168,9 @@ def main() -> None:
         speed_rows(rows, a.identities)
     if a.only in (None, "drift"):
         drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
+    if a.only in (None, "noise"):
+        noise_rows(rows, a.noise_identities, a.noise_factors, a.iterations, a.seed,
+                   [NOISE_VARIANTS[v] for v in a.variants])
     print(f"\nfacespace groupwise benchmark ({platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__})")
     print("\n| step | seconds | notes |\n|---|---:|---|")

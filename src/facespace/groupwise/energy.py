@@ -205,6 +205,41 @@ def umbrella_matrix(triangles: np.ndarray, n: int) -> sp.csr_matrix:
     return (sp.diags(1.0 / np.maximum(deg, 1)) @ a - sp.identity(n)).tocsr()
 
 
+def mean_value_matrix(triangles: np.ndarray, uv: np.ndarray) -> sp.csr_matrix:
+    """The umbrella operator with the mean-value weights of the template's parameters.
+
+    ``(S x)_j = −x_j + Σ_k λ_jk x_k`` with Floater's (2003) mean-value coordinates
+    ``λ_jk ∝ (tan(θ⁻/2) + tan(θ⁺/2)) / ‖u_k − u_j‖`` of each vertex in its 1-ring in the UV domain
+    (``θ±`` the angles at ``j`` of the two triangles beside the edge ``jk``). They reproduce
+    linear functions, so ``S u = 0`` at every interior vertex: the template's own sampling is
+    the regular one (the uniform operator of eq. A.2 is zero only on a uniformly sampled mesh and
+    pulls every other mesh towards one).
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (t, 3)
+    uv : ndarray, shape (n, 2)
+        The template's parameters (fold-free).
+    """
+    f = np.asarray(triangles)
+    u = np.asarray(uv, np.float64)
+    n = len(u)
+    rows, cols, vals = [], [], []
+    for c in range(3):
+        j, k, l = f[:, c], f[:, (c + 1) % 3], f[:, (c + 2) % 3]
+        a, b = u[k] - u[j], u[l] - u[j]
+        la, lb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        cos = np.clip((a * b).sum(1) / np.maximum(la * lb, 1e-300), -1.0, 1.0)
+        half = np.tan(np.arccos(cos) / 2)                       # tan(θ/2) at corner j
+        rows += [j, j]
+        cols += [k, l]
+        vals += [half / np.maximum(la, 1e-300), half / np.maximum(lb, 1e-300)]
+    w = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n)).tocsr()
+    total = np.asarray(w.sum(1)).ravel()
+    return (sp.diags(1.0 / np.where(total > 0, total, 1.0)) @ w - sp.identity(n)).tocsr()
+
+
 class BiLaplacianEnergy:
     """``E_R = (1/n) ‖R S S x‖²`` (eq. 6.3 / A.3) of one shape, mm².
 
@@ -214,10 +249,15 @@ class BiLaplacianEnergy:
     n_vertices : int
     exclude : array of int, optional
         Vertices without a term; default the mesh boundary and its 1-ring (the author's tool).
+    uv : ndarray, shape (n, 2), optional
+        The template's parameters: use the mean-value operator of :func:`mean_value_matrix`
+        instead of the uniform one (facespace's default; the thesis's E_R without).
     """
 
-    def __init__(self, triangles: np.ndarray, n_vertices: int, exclude: np.ndarray | None = None):
-        s = umbrella_matrix(triangles, n_vertices)
+    def __init__(self, triangles: np.ndarray, n_vertices: int, exclude: np.ndarray | None = None,
+                 uv: np.ndarray | None = None):
+        s = umbrella_matrix(triangles, n_vertices) if uv is None else \
+            mean_value_matrix(triangles, uv)
         if exclude is None:
             bnd = np.concatenate([lp for lp in boundary_loops(triangles)] or [np.zeros(0, int)])
             near = (abs(s)[bnd].sum(0) > 0).A1 if len(bnd) else np.zeros(n_vertices, bool)
@@ -236,4 +276,5 @@ class BiLaplacianEnergy:
         return float((u * u).sum()) / self.n, 2.0 / self.n * (self.normal @ x)
 
 
-__all__ = ["THESIS_DELTA", "BiLaplacianEnergy", "CompactnessEnergy", "umbrella_matrix"]
+__all__ = ["THESIS_DELTA", "BiLaplacianEnergy", "CompactnessEnergy", "mean_value_matrix",
+           "umbrella_matrix"]

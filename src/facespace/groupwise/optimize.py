@@ -47,9 +47,12 @@ from .energy import THESIS_DELTA, BiLaplacianEnergy, CompactnessEnergy, umbrella
 from .parametrization import MAPPINGS, make_mapping
 
 METHODS = ("multilinear", "pca")
-#: ``bilaplacian``: E_R of the shape itself (eq. 6.3: regular sampling); ``displacement``: E_R of
-#: the shape's move from its registration (smooth re-parametrisations, any sampling)
-REGULARIZERS = ("bilaplacian", "displacement")
+#: ``bilaplacian``: E_R of the shape itself with the uniform umbrella operator (eq. 6.3, the
+#: thesis: uniform sampling is regular); ``mean-value``: the same with the template's mean-value
+#: weights (the template's own sampling is regular); ``displacement``: E_R of the shape's move
+#: from its registration (smooth re-parametrisations, any sampling); ``mean-shape``: E_R of the
+#: shape's difference from the (aligned) mean of the others (sampled like the population)
+REGULARIZERS = ("bilaplacian", "mean-value", "mean-shape", "displacement")
 CHECKPOINT_FORMAT = "facespace-correspondence-checkpoint"
 CHECKPOINT_VERSION = 1
 Progress = Callable[[int, int, int, int, float], None] | None   # iteration, of, shape, of, E
@@ -178,7 +181,8 @@ class _Run:
         lo_b[outer] = np.maximum(lo_b[outer], uv[outer] - slack)
         hi_b[outer] = np.minimum(hi_b[outer], uv[outer] + slack)
         self.bounds = Bounds(lo_b[self.free].ravel(), hi_b[self.free].ravel())
-        self.regulariser = BiLaplacianEnergy(tpl.triangles, self.n)
+        self.regulariser = BiLaplacianEnergy(
+            tpl.triangles, self.n, uv=uv if opt.regularizer == "mean-value" else None)
         self.alpha = np.tile(uv, (self.count, 1, 1))
         self.rot, self.trans = procrustes(self.shapes, opt.procrustes_iterations)
         aligned = self.shapes @ self.rot.transpose(0, 2, 1) + self.trans[:, None]
@@ -203,7 +207,16 @@ class _Run:
         gradient there."""
         if self.opt.regularizer == "displacement":
             return self.regulariser.value_and_gradient(local - self.shapes[q])
+        if self.opt.regularizer == "mean-shape":
+            r = self.rot[q]
+            v, g = self.regulariser.value_and_gradient(local @ r.T + self.trans[q]
+                                                       - self.others_mean(q))
+            return v, g @ r
         return self.regulariser.value_and_gradient(local)
+
+    def others_mean(self, q: int) -> np.ndarray:
+        """The mean of the other shapes, aligned (n, 3) mm."""
+        return ((self.energy.total - self.energy.x[q]) / (self.count - 1)).reshape(-1, 3)
 
     def aligned(self, q: int, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, jac = self.mapping.points_and_jacobian(q, alpha)
@@ -243,8 +256,7 @@ class _Run:
                 self.alpha[q][self.free] = res.x.reshape(-1, 2)
             # rigid re-alignment (no scale) of the shape to the mean of the others
             x, _ = self.aligned(q, self.alpha[q])
-            others = (self.energy.total - self.energy.x[q]).reshape(-1, 3) / (self.count - 1)
-            r, t, _ = kabsch(x, others)
+            r, t, _ = kabsch(x, self.others_mean(q))
             self.rot[q] = r @ self.rot[q]
             self.trans[q] = r @ self.trans[q] + t
             local = self.mapping.points(q, self.alpha[q])
