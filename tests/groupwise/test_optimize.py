@@ -12,6 +12,7 @@ from facespace.geometry.proximity import MeshProximity
 from facespace.groupwise import CorrespondenceOptions, optimize_correspondence
 from facespace.groupwise.optimize import mm_per_uv, ring
 from facespace.groupwise.parametrization import GridMapping, MeshMapping, TpsMapping
+from facespace.groupwise.report import correspondence_errors
 from facespace.synth import synthesize_population
 
 FAST = dict(runs_per_shape=2, evaluations_per_run=5)
@@ -69,6 +70,36 @@ def test_a_killed_run_resumes_to_the_same_result(drifted, tmp_path):
                                                             whole.iterations]
     with pytest.raises(FacespaceError, match="other options"):
         optimize_correspondence(drifted, iterations=3, checkpoint=tmp_path, resume=True, **FAST)
+
+
+def test_parallel_shapes_resume_and_match_the_serial_quality(drifted, tmp_path):
+    serial = optimize_correspondence(drifted, iterations=2, **FAST)
+    whole = optimize_correspondence(drifted, iterations=2, parallel_shapes=2, **FAST)
+
+    class Killed(Exception):
+        pass
+
+    def kill_after(it, its, shape, shapes, e, calls=[0]):
+        calls[0] += 1
+        if calls[0] == 9:                   # mid second iteration (6 groups of 2 per iteration)
+            raise Killed
+
+    with pytest.raises(Killed):
+        optimize_correspondence(drifted, iterations=2, checkpoint=tmp_path, progress=kill_after,
+                                parallel_shapes=2, **FAST)
+    resumed = optimize_correspondence(drifted, iterations=2, checkpoint=tmp_path, resume=True,
+                                      parallel_shapes=2, **FAST)
+    assert np.array_equal(resumed.parameters, whole.parameters)
+    e = [it["energy"] for it in whole.iterations]
+    assert e[2] < e[1] < e[0]
+    # against the same snapshot instead of strictly one after another: the same energy and
+    # correspondence error (on this small world) to a small fraction of what the run gains
+    gain = serial.iterations[0]["energy"] - serial.iterations[-1]["energy"]
+    assert abs(e[-1] - serial.iterations[-1]["energy"]) < 0.2 * gain
+    err = [correspondence_errors(r.database).mean() for r in (serial, whole)]
+    assert abs(err[1] - err[0]) < 0.01 * err[0]
+    with pytest.raises(FacespaceError, match="parallel shapes"):
+        optimize_correspondence(drifted, iterations=1, parallel_shapes=0)
 
 
 def test_pca_mdl_and_bad_input(drifted):

@@ -7,7 +7,7 @@ import os
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..data.database import FaceDatabase
-from ..groupwise.optimize import CorrespondenceOptions, optimize_correspondence
+from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
 from ..groupwise.report import correspondence_pictures, correspondence_report
 from ._common import console, write_json
@@ -29,16 +29,24 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=["multilinear", "pca"], default=_D.method)
     p.add_argument("--regularization-weight", type=float, default=_D.regularization_weight,
                    help=f"w_R (default {_D.regularization_weight}, the thesis's)")
-    p.add_argument("--regularizer", choices=["bilaplacian", "displacement"],
-                   default=_D.regularizer,
-                   help="E_R: bi-Laplacian of the shape (thesis: regular sampling) or of its "
-                   "move from the registration (smooth re-parametrisations)")
+    p.add_argument("--regularizer", choices=list(REGULARIZERS), default=_D.regularizer,
+                   help="E_R: bi-Laplacian of the shape with uniform weights (bilaplacian, the "
+                   "thesis's: uniform sampling is regular) or the template's mean-value weights "
+                   "(mean-value: the template's sampling is regular), of its difference from "
+                   "the mean of the others (mean-shape) or of its move from the registration "
+                   "(displacement: smooth re-parametrisations)")
     p.add_argument("--mapping", choices=list(MAPPINGS), default=_D.mapping,
                    help="surface map of the parameters: mesh (default: the registered mesh, "
                    "piecewise linear), tps (the thesis's exact thin-plate spline), grid (the TPS "
                    "sampled on a grid, bicubic)")
     p.add_argument("--runs-per-shape", type=int, default=_D.runs_per_shape)
     p.add_argument("--evaluations-per-run", type=int, default=_D.evaluations_per_run)
+    p.add_argument("--parallel-shapes", type=int, default=_D.parallel_shapes, metavar="K",
+                   help="optimise K shapes at once against the same snapshot of the others, on "
+                   "K dask.distributed worker processes (a deviation from the thesis's strict "
+                   "shape-wise order; the result depends on K and the seed only)")
+    p.add_argument("--scheduler", help="with --parallel-shapes: a dask scheduler address "
+                   "(default: a local cluster)")
     p.add_argument("--checkpoint", help="folder: the state after every shape (state.npz)")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint")
     p.add_argument("--json", help="report (iterations, quality before/after, mesh "
@@ -69,6 +77,7 @@ def run(a: argparse.Namespace) -> int:
             regularization_weight=a.regularization_weight, regularizer=a.regularizer,
             mapping=a.mapping,
             runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
+            parallel_shapes=a.parallel_shapes, scheduler=a.scheduler,
             seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress)
     res.database.save(a.out)
     e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]

@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -44,6 +45,7 @@ from ..geometry.rigid import kabsch
 from ..io.atomic import save_npz
 from ..io.npzfile import load_value
 from .energy import THESIS_DELTA, BiLaplacianEnergy, CompactnessEnergy, umbrella_matrix
+from .parallel import ShapePool
 from .parametrization import MAPPINGS, make_mapping
 
 METHODS = ("multilinear", "pca")
@@ -78,6 +80,7 @@ class CorrespondenceOptions:
     factr: float = 1e7                       # the author's L-BFGS-B settings
     pgtol: float = 1e-5
     maxcor: int = 5
+    parallel_shapes: int = 1                 # K shapes at once on dask workers (facespace)
 
     def __post_init__(self) -> None:
         if self.regularizer not in REGULARIZERS:
@@ -90,6 +93,8 @@ class CorrespondenceOptions:
                                  f"{', '.join(MAPPINGS)})")
         if self.iterations < 0 or self.runs_per_shape < 1 or self.evaluations_per_run < 1:
             raise FacespaceError("iterations ≥ 0, runs per shape and evaluations per run ≥ 1")
+        if self.parallel_shapes < 1:
+            raise FacespaceError("parallel shapes must be ≥ 1")
         if self.regularization_weight < 0 or self.delta <= 0 or self.outer_boundary_mm < 0:
             raise FacespaceError("regularization weight and outer-boundary slack must be ≥ 0, "
                                  "δ > 0")
@@ -257,11 +262,31 @@ class _Run:
             # rigid re-alignment (no scale) of the shape to the mean of the others
             x, _ = self.aligned(q, self.alpha[q])
             r, t, _ = kabsch(x, self.others_mean(q))
-            self.rot[q] = r @ self.rot[q]
-            self.trans[q] = r @ self.trans[q] + t
-            local = self.mapping.points(q, self.alpha[q])
-            self.energy.update(q, local @ self.rot[q].T + self.trans[q])
-            self.reg[q] = self._reg(q, local)[0]
+            self.commit(q, self.alpha[q], r @ self.rot[q], r @ self.trans[q] + t)
+
+    def commit(self, q: int, alpha: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> None:
+        """Set shape ``q``'s parameters (n, 2) and rigid alignment; update the energies."""
+        self.alpha[q], self.rot[q], self.trans[q] = alpha, rot, trans
+        local = self.mapping.points(q, self.alpha[q])
+        self.energy.update(q, local @ self.rot[q].T + self.trans[q])
+        self.reg[q] = self._reg(q, local)[0]
+
+    def optimised(self, q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Shape ``q`` optimised against the current state, which is left as it was: its new
+        parameters, rotation and translation (for :meth:`commit`, here or in a replica)."""
+        e = self.energy
+        i, j = divmod(q, e.d3)
+        saved = (self.alpha[q].copy(), self.rot[q].copy(), self.trans[q].copy(),
+                 float(self.reg[q]), e.gram.copy(), e.total.copy(), e.x[q].copy(),
+                 e.y[q].copy(), e.identity_sums[i].copy(), e.expression_sums[j].copy(),
+                 self.mapping.cache[q].copy() if hasattr(self.mapping, "cache") else None)
+        self.optimise_shape(q)
+        out = (self.alpha[q].copy(), self.rot[q].copy(), self.trans[q].copy())
+        (self.alpha[q], self.rot[q], self.trans[q], self.reg[q], e.gram, e.total, e.x[q],
+         e.y[q], e.identity_sums[i], e.expression_sums[j], cache) = saved
+        if cache is not None:
+            self.mapping.cache[q] = cache
+        return out
 
     # -- checkpoints ------------------------------------------------------------------------
     def fingerprint(self) -> str:
@@ -269,16 +294,20 @@ class _Run:
         h.update(json.dumps(asdict(self.opt), sort_keys=True).encode())
         return h.hexdigest()
 
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything the run has changed since it was built (the checkpoint's arrays)."""
+        return dict(fingerprint=np.array(self.fingerprint()), alpha=self.alpha, rot=self.rot,
+                    trans=self.trans, reg=self.reg, gram=self.energy.gram,
+                    total=self.energy.total, x=self.energy.x, reference=self.energy.reference,
+                    identity_sums=self.energy.identity_sums,
+                    expression_sums=self.energy.expression_sums,
+                    iteration=np.array(self.iteration), position=np.array(self.position),
+                    order=self.order, log=np.array(json.dumps(self.log)),
+                    **({"cache": self.mapping.cache} if hasattr(self.mapping, "cache") else {}))
+
     def save(self, path: Path) -> None:
         save_npz(path, format=np.array(CHECKPOINT_FORMAT), version=np.array(CHECKPOINT_VERSION),
-                 fingerprint=np.array(self.fingerprint()), alpha=self.alpha, rot=self.rot,
-                 trans=self.trans, reg=self.reg, gram=self.energy.gram,
-                 total=self.energy.total, x=self.energy.x, reference=self.energy.reference,
-                 identity_sums=self.energy.identity_sums,
-                 expression_sums=self.energy.expression_sums,
-                 iteration=np.array(self.iteration), position=np.array(self.position),
-                 order=self.order, log=np.array(json.dumps(self.log)),
-                 **({"cache": self.mapping.cache} if hasattr(self.mapping, "cache") else {}))
+                 **self.state())
 
     def restore(self, path: Path) -> None:
         def build(a):
@@ -287,7 +316,12 @@ class _Run:
                                      "options", path)
             return {k: a[k] for k in a}
 
-        a = load_value(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build)
+        self.load_state(load_value(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build))
+
+    def load_state(self, a: dict) -> None:
+        """Take over a :meth:`state` (copies)."""
+        if str(a["fingerprint"]) != self.fingerprint():
+            raise FacespaceError("the state belongs to another database or other options")
         self.alpha, self.rot, self.trans = (np.array(a[k]) for k in ("alpha", "rot", "trans"))
         self.reg = np.array(a["reg"])
         self.energy.gram, self.energy.total = np.array(a["gram"]), np.array(a["total"])
@@ -305,7 +339,8 @@ class _Run:
 @single_threaded
 def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | None = None, *,
                             checkpoint: str | Path | None = None, resume: bool = False,
-                            progress: Progress = None, **overrides) -> CorrespondenceResult:
+                            progress: Progress = None, scheduler: str | None = None,
+                            **overrides) -> CorrespondenceResult:
     """Optimise the correspondence of a complete registered database (thesis chapter 6).
 
     Parameters
@@ -319,6 +354,9 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
     resume : bool
         Continue from ``checkpoint``'s state (same database and options).
     progress : callable(iteration, iterations, shape, shapes, energy), optional
+    scheduler : str, optional
+        With ``parallel_shapes`` K > 1: the address of a dask scheduler to use instead of a
+        local cluster of K single-threaded worker processes.
 
     Returns
     -------
@@ -348,11 +386,31 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
         run.log.append({"iteration": 0, "energy": e, "compactness_energy": ec,
                         "regularization_energy": er, "seconds": 0.0})
     t0 = time.perf_counter()
+    with ExitStack() as stack:
+        pool = stack.enter_context(ShapePool(run, opt.parallel_shapes, scheduler)) \
+            if opt.parallel_shapes > 1 and run.iteration <= opt.iterations else None
+        _schedule(run, opt, pool, state, progress, t0)
+    d2, d3 = db.n_identities, db.n_expressions
+    out = np.stack([run.mapping.points(q, run.alpha[q]) for q in range(run.count)])
+    result_db = FaceDatabase(out.reshape(d2, d3, run.n, 3).astype(np.float32), db.present,
+                             db.identity_ids, db.expression_names, db.expression_intensities,
+                             db.template, db.ground_truth)
+    return CorrespondenceResult(result_db, run.alpha.reshape(d2, d3, run.n, 2), run.log, opt)
+
+
+def _schedule(run: _Run, opt: CorrespondenceOptions, pool: ShapePool | None,
+              state: Path | None, progress: Progress, t0: float) -> None:
+    """The iterations: shape by shape (or ``K`` shapes at a time on ``pool``), a checkpoint
+    after each."""
     while run.iteration <= opt.iterations:
         while run.position < run.count:
-            q = int(run.order[run.position])
-            run.optimise_shape(q)
-            run.position += 1
+            if pool is None:
+                run.optimise_shape(int(run.order[run.position]))
+                run.position += 1
+            else:
+                group = run.order[run.position:run.position + opt.parallel_shapes]
+                pool.step(group)
+                run.position += len(group)
             if progress:
                 progress(run.iteration, opt.iterations, run.position, run.count, run.total()[0])
             if run.position == run.count:
@@ -367,12 +425,6 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
                 run.save(state)
             if run.position == 0:
                 break
-    d2, d3 = db.n_identities, db.n_expressions
-    out = np.stack([run.mapping.points(q, run.alpha[q]) for q in range(run.count)])
-    result_db = FaceDatabase(out.reshape(d2, d3, run.n, 3).astype(np.float32), db.present,
-                             db.identity_ids, db.expression_names, db.expression_intensities,
-                             db.template, db.ground_truth)
-    return CorrespondenceResult(result_db, run.alpha.reshape(d2, d3, run.n, 2), run.log, opt)
 
 
 __all__ = ["METHODS", "CorrespondenceOptions", "CorrespondenceResult",
