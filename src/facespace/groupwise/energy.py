@@ -266,14 +266,14 @@ class BiLaplacianEnergy:
         keep[np.asarray(exclude, int)] = False
         self.n = n_vertices
         self.operator = (s @ s)[keep].tocsr()                   # rows with a term
-        self.normal = (self.operator.T @ self.operator).tocsr()
+        self.transpose = self.operator.T.tocsr()                # (SS)ᵀRᵀ, for the gradient
         self.active = int(keep.sum())
 
     def value_and_gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``E_R`` and ``∂E_R/∂x = (2/n) (SS)ᵀRᵀR(SS) x`` (eq. A.4), (n, 3)."""
         x = np.asarray(x, np.float64).reshape(self.n, 3)
         u = self.operator @ x
-        return float((u * u).sum()) / self.n, 2.0 / self.n * (self.normal @ x)
+        return float((u * u).sum()) / self.n, 2.0 / self.n * (self.transpose @ u)
 
 
 __all__ = ["THESIS_DELTA", "BiLaplacianEnergy", "CompactnessEnergy", "mean_value_matrix",

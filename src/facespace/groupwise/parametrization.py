@@ -111,13 +111,24 @@ class MeshMapping:
         v = self.shapes[q][self.triangles[t]]                       # (m, 3, 3)
         return v[:, 0] + lam[:, :1] * (v[:, 1] - v[:, 0]) + lam[:, 1:] * (v[:, 2] - v[:, 0])
 
+    def _affine(self, q: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every triangle's affine map ``x = A α + b`` on shape ``q``: A (t, 3, 2), b (t, 3)
+        (kept for the last shape asked: an optimisation evaluates one shape many times)."""
+        if getattr(self, "_affine_of", None) != q:
+            v = self.shapes[q][self.triangles]
+            e = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]], axis=2)
+            a = e @ self.inverse
+            self._affine_maps = (a, v[:, 0] - (a @ self.origin[:, :, None])[..., 0])
+            self._affine_of = q
+        return self._affine_maps
+
     def points_and_jacobian(self, q: int, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Φ (m, 3) and ∂Φ/∂α (m, 3, 2): the located triangle's affine map."""
-        t, lam = self.locate(alpha, q)
-        v = self.shapes[q][self.triangles[t]]
-        e = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]], axis=2)   # (m, 3, 2)
-        x = v[:, 0] + (e @ lam[:, :, None])[..., 0]
-        return x, e @ self.inverse[t]
+        t, _ = self.locate(alpha, q)
+        a, b = self._affine(q)
+        jac = a[t]
+        p = np.asarray(alpha, np.float64).reshape(-1, 2)
+        return b[t] + (jac @ p[:, :, None])[..., 0], jac
 
     def jacobian(self, q: int, alpha: np.ndarray) -> np.ndarray:
         return self.points_and_jacobian(q, alpha)[1]
