@@ -31,10 +31,10 @@ from facespace.data.kit import default_template
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
-from facespace.groupwise.optimize import CorrespondenceOptions, _Run
 from facespace.groupwise.noise import perturb_parameters
-from facespace.groupwise.report import correspondence_errors
+from facespace.groupwise.optimize import CorrespondenceOptions, _Run
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
+from facespace.groupwise.report import correspondence_errors, mesh_regularity
 from facespace.synth import synthesize_population
 
 
@@ -139,6 +139,31 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
                          f" → {np.median(after):.3f}"))
 
 
+def regularization_rows(rows, identities: int, drift: float, iterations: int, seed: int):
+    """Thesis §6.2.2: E_C only, E_R only, both — correspondence error and mesh regularity."""
+    db = world(identities, drift, seed)
+    before = correspondence_errors(db)
+    reg0 = mesh_regularity(db)
+    rows.append((f"drift world {db.n_identities} × {db.n_expressions}, drift {drift} mm (seed "
+                 f"{seed})", 0.0, f"correspondence error mean {before.mean():.3f} mm; edge-length"
+                 f" CV {reg0['edge_length_cv']:.4f}"))
+    for label, kw in (("E_C only (w_R = 0)", {"regularization_weight": 0.0}),
+                      ("E_R only (w_C = 0, w_R = 0.5)", {"compactness_weight": 0.0}),
+                      ("E_C + 0.5 E_R (thesis)", {})):
+        t0 = time.perf_counter()
+        r = optimize_correspondence(db, iterations=iterations, **kw)
+        after = correspondence_errors(r.database)
+        reg = mesh_regularity(r.database, r.parameters)
+        it = r.iterations
+        rows.append((f"  {label}, {iterations} iterations", time.perf_counter() - t0,
+                     f"E_C {it[0]['compactness_energy']:.3f} → {it[-1]['compactness_energy']:.3f}"
+                     f", E_R {it[0]['regularization_energy']:.3f} → "
+                     f"{it[-1]['regularization_energy']:.3f}; correspondence error mean "
+                     f"{before.mean():.3f} → {after.mean():.3f} mm; edge-length CV "
+                     f"{reg0['edge_length_cv']:.4f} → {reg['edge_length_cv']:.4f}; flipped UV "
+                     f"triangles {reg['flipped_triangles']}"))
+
+
 NOISE_VARIANTS = {
     "thesis": ("MM-MDL, thesis E_R (uniform), w_R = 0.5", {"regularizer": "bilaplacian"}),
     "mean-value": ("MM-MDL, mean-value E_R, w_R = 0.5", {"regularizer": "mean-value"}),
@@ -150,7 +175,7 @@ NOISE_VARIANTS = {
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["mapping", "speed", "drift", "noise"])
+    ap.add_argument("--only", choices=["mapping", "speed", "drift", "noise", "regularization"])
     ap.add_argument("--noise-identities", type=int, default=50)
     ap.add_argument("--noise-factors", type=float, nargs="+", default=[0.25, 0.75])
     ap.add_argument("--seed", type=int, default=21, help="world seed (21: test; tune on others)")
@@ -168,6 +193,8 @@ def main() -> None:
         speed_rows(rows, a.identities)
     if a.only in (None, "drift"):
         drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
+    if a.only in (None, "regularization"):
+        regularization_rows(rows, a.drift_identities, a.drift_mm, a.iterations, a.seed)
     if a.only in (None, "noise"):
         noise_rows(rows, a.noise_identities, a.noise_factors, a.iterations, a.seed,
                    [NOISE_VARIANTS[v] for v in a.variants])

@@ -29,6 +29,8 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=["multilinear", "pca"], default=_D.method)
     p.add_argument("--regularization-weight", type=float, default=_D.regularization_weight,
                    help=f"w_R (default {_D.regularization_weight}, the thesis's)")
+    p.add_argument("--compactness-weight", type=float, default=_D.compactness_weight,
+                   help="w_C (default 1; 0: E_R alone, the thesis's §6.2.2 ablation)")
     p.add_argument("--regularizer", choices=list(REGULARIZERS), default=_D.regularizer,
                    help="E_R: bi-Laplacian of the shape with uniform weights (bilaplacian, the "
                    "thesis's: uniform sampling is regular) or the template's mean-value weights "
@@ -75,6 +77,7 @@ def run(a: argparse.Namespace) -> int:
         res = optimize_correspondence(
             db, iterations=a.iterations, method=a.method,
             regularization_weight=a.regularization_weight, regularizer=a.regularizer,
+            compactness_weight=a.compactness_weight,
             mapping=a.mapping,
             runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
             parallel_shapes=a.parallel_shapes, scheduler=a.scheduler,

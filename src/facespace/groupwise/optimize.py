@@ -67,6 +67,7 @@ class CorrespondenceOptions:
     iterations: int = 15
     method: str = "multilinear"
     regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
+    compactness_weight: float = 1.0          # w_C: 0 for E_R alone (the §6.2.2 ablation)
     regularizer: str = "bilaplacian"         # E_R of the shape (thesis) or "displacement"
     mapping: str = "mesh"                    # facespace default (the thesis: "tps")
     delta: float = THESIS_DELTA              # δ2 = δ3
@@ -95,9 +96,10 @@ class CorrespondenceOptions:
             raise FacespaceError("iterations ≥ 0, runs per shape and evaluations per run ≥ 1")
         if self.parallel_shapes < 1:
             raise FacespaceError("parallel shapes must be ≥ 1")
-        if self.regularization_weight < 0 or self.delta <= 0 or self.outer_boundary_mm < 0:
-            raise FacespaceError("regularization weight and outer-boundary slack must be ≥ 0, "
-                                 "δ > 0")
+        if self.regularization_weight < 0 or self.compactness_weight < 0 or self.delta <= 0 \
+                or self.outer_boundary_mm < 0:
+            raise FacespaceError("regularization and compactness weights and outer-boundary "
+                                 "slack must be ≥ 0, δ > 0")
 
 
 @dataclass
@@ -205,7 +207,7 @@ class _Run:
     def total(self) -> tuple[float, float, float]:
         ec = self.energy.value()
         er = float(self.reg.sum())
-        return ec + self.opt.regularization_weight * er, ec, er
+        return self.opt.compactness_weight * ec + self.opt.regularization_weight * er, ec, er
 
     def _reg(self, q: int, local: np.ndarray) -> tuple[float, np.ndarray]:
         """E_R of shape ``q`` at its vertices ``local`` (own frame; rotation invariant) and its
@@ -229,7 +231,7 @@ class _Run:
         return x @ r.T + self.trans[q], np.einsum("ij,njk->nik", r, jac)
 
     def objective(self, q: int):
-        w_r = self.opt.regularization_weight
+        w_r, w_c = self.opt.regularization_weight, self.opt.compactness_weight
         base = self.alpha[q].copy()
         free = self.free
 
@@ -241,9 +243,9 @@ class _Run:
             local, jac = self.mapping.points_and_jacobian(q, a)
             vc, gc = self.energy.value_and_gradient(q, local @ r.T + t)
             vr, gr = self._reg(q, local)
-            g = gc @ r + w_r * gr                        # ∂E/∂x in the shape's own frame
+            g = w_c * (gc @ r) + w_r * gr                # ∂E/∂x in the shape's own frame
             ga = np.einsum("nij,ni->nj", jac, g)         # J_vᵀ ∂E/∂x_v (eq. A.1)
-            return vc + w_r * (vr + self.reg.sum() - self.reg[q]), ga[free].ravel()
+            return w_c * vc + w_r * (vr + self.reg.sum() - self.reg[q]), ga[free].ravel()
 
         return fun
 
