@@ -72,7 +72,7 @@ def world(identities: int, drift: float, seed: int = 21):
     return db.subset(range(identities), range(db.n_expressions))
 
 
-def speed_rows(rows, identities: int):
+def speed_rows(rows, identities: int, parallel=(1,)):
     db = world(identities, 1.5)
     run = _Run(db, CorrespondenceOptions())
     fun = run.objective(0)
@@ -88,12 +88,14 @@ def speed_rows(rows, identities: int):
 
     rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions} (mesh mapping, "
                  "one BLAS thread)", evaluations(20), "target ≤ 0.020 s"))
-    t0 = time.perf_counter()
-    r = optimize_correspondence(db, iterations=1)
-    rows.append((f"one iteration over {db.n_identities} × {db.n_expressions} shapes, 1 process",
-                 time.perf_counter() - t0,
-                 f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
-                 "target ≤ 300 s at 50 × 7"))
+    for k in parallel:
+        t0 = time.perf_counter()
+        r = optimize_correspondence(db, iterations=1, parallel_shapes=k)
+        how = "1 process" if k == 1 else f"--parallel-shapes {k} (local dask cluster)"
+        rows.append((f"one iteration over {db.n_identities} × {db.n_expressions} shapes, {how}",
+                     time.perf_counter() - t0,
+                     f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
+                     "target ≤ 300 s at 50 × 7"))
 
 
 def drift_rows(rows, identities: int, drift: float, iterations: int):
@@ -176,6 +178,8 @@ NOISE_VARIANTS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=["mapping", "speed", "drift", "noise", "regularization"])
+    ap.add_argument("--parallel-shapes", type=int, nargs="+", default=[1, 2],
+                    help="speed: one iteration with each K")
     ap.add_argument("--noise-identities", type=int, default=50)
     ap.add_argument("--noise-factors", type=float, nargs="+", default=[0.25, 0.75])
     ap.add_argument("--seed", type=int, default=21, help="world seed (21: test; tune on others)")
@@ -190,7 +194,7 @@ def main() -> None:
     if a.only in (None, "mapping"):
         mapping_rows(rows)
     if a.only in (None, "speed"):
-        speed_rows(rows, a.identities)
+        speed_rows(rows, a.identities, a.parallel_shapes)
     if a.only in (None, "drift"):
         drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
     if a.only in (None, "regularization"):

@@ -21,8 +21,12 @@ checkpoint holds the parameters, the rigid motions and the energy's exact state.
 
 Beyond the thesis: the mapping (``"mesh"`` by default, see
 :mod:`facespace.groupwise.parametrization`), the PCA-MDL baseline (``method="pca"``, Davies et
-al. 2002: the log-eigenvalue sum of all shapes as one mode), and the true correspondence error
-where the database knows it (issue #14).
+al. 2002: the log-eigenvalue sum of all shapes as one mode), the true correspondence error
+where the database knows it (issue #14), further regularisers (:data:`REGULARIZERS`; the
+thesis's uniform bi-Laplacian stays the default), a compactness weight ``w_C`` (0: E_R alone,
+the §6.2.2 ablation) and ``parallel_shapes`` K > 1: the order taken K shapes at a time, each
+optimised against the same snapshot of the others on its own dask.distributed worker
+(:mod:`facespace.groupwise.parallel`), a checkpoint after every K shapes.
 """
 from __future__ import annotations
 
