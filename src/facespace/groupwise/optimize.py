@@ -57,7 +57,8 @@ METHODS = ("multilinear", "pca")
 #: thesis: uniform sampling is regular); ``mean-value``: the same with the template's mean-value
 #: weights (the template's own sampling is regular); ``displacement``: E_R of the shape's move
 #: from its registration (smooth re-parametrisations, any sampling); ``mean-shape``: E_R of the
-#: shape's difference from the (aligned) mean of the others (sampled like the population)
+#: shape's difference from the (aligned) mean of the others (sampled like the population; each
+#: shape's term as of its last optimisation, while the mean moves on)
 REGULARIZERS = ("bilaplacian", "mean-value", "mean-shape", "displacement")
 CHECKPOINT_FORMAT = "facespace-correspondence-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -72,7 +73,7 @@ class CorrespondenceOptions:
     method: str = "multilinear"
     regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
     compactness_weight: float = 1.0          # w_C: 0 for E_R alone (the §6.2.2 ablation)
-    regularizer: str = "bilaplacian"         # E_R of the shape (thesis) or "displacement"
+    regularizer: str = "bilaplacian"         # E_R (REGULARIZERS; the thesis's by default)
     mapping: str = "mesh"                    # facespace default (the thesis: "tps")
     delta: float = THESIS_DELTA              # δ2 = δ3
     runs_per_shape: int = 5                  # the author's schedule: 5 runs …
