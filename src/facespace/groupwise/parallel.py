@@ -65,7 +65,8 @@ class ShapePool:
         try:
             addresses = sorted(self.client.scheduler_info()["workers"])[:workers]
             db = self.client.scatter(run.db, broadcast=True)
-            state = {k: np.array(v) for k, v in run.state().items()}
+            state, = self.client.scatter([{k: np.array(v) for k, v in run.state().items()}],
+                                         broadcast=True)
             futures = [self.client.submit(ShapeWorker, type(run), db, run.opt, state,
                                           actor=True, workers=[a], pure=False)
                        for a in addresses]
