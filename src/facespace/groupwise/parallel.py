@@ -14,6 +14,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..errors import FacespaceError
+
 
 class ShapeWorker:
     """A replica of a run on one dask worker (a dask actor): ``make(db, options)`` builds the
@@ -56,7 +58,11 @@ class ShapePool:
         self.run = run
         self.cluster = None
         if scheduler:
-            self.client = Client(scheduler)
+            try:
+                self.client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise FacespaceError(f"cannot reach the dask scheduler {scheduler!r}: "
+                                     f"{exc}") from None
         else:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                         processes=True, dashboard_address=None,
@@ -64,6 +70,9 @@ class ShapePool:
             self.client = Client(self.cluster)
         try:
             addresses = sorted(self.client.scheduler_info()["workers"])[:workers]
+            if len(addresses) < workers:
+                raise FacespaceError(f"{workers} parallel shapes need {workers} dask workers; "
+                                     f"the scheduler has {len(addresses)}")
             db = self.client.scatter(run.db, broadcast=True)
             state, = self.client.scatter([{k: np.array(v) for k, v in run.state().items()}],
                                          broadcast=True)
