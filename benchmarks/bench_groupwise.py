@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
 import time
 
 import numpy as np
@@ -96,6 +97,19 @@ def speed_rows(rows, identities: int, parallel=(1,)):
                      time.perf_counter() - t0,
                      f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
                      "target ≤ 300 s at 50 × 7"))
+
+
+def memory_rows(rows, identities: int, shapes: int = 5):
+    """Peak resident memory of a run over ``identities`` × 7 shapes (issue #14: ≤ 4 GB at 50 × 7)."""
+    db = world(identities, 1.5)
+    t0 = time.perf_counter()
+    run = _Run(db, CorrespondenceOptions())
+    for q in range(shapes):
+        run.optimise_shape(q)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20      # KiB → GiB
+    rows.append((f"peak RSS: build the run over {db.n_identities} × {db.n_expressions} shapes, "
+                 f"optimise {shapes} of them (process total, synthesis included)",
+                 time.perf_counter() - t0, f"{peak:.2f} GiB; target ≤ 4 GB at 50 × 7"))
 
 
 def drift_rows(rows, identities: int, drift: float, iterations: int):
@@ -177,7 +191,8 @@ NOISE_VARIANTS = {
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["mapping", "speed", "drift", "noise", "regularization"])
+    ap.add_argument("--only", choices=["mapping", "speed", "memory", "drift", "noise",
+                                       "regularization"])
     ap.add_argument("--parallel-shapes", type=int, nargs="+", default=[1, 2],
                     help="speed: one iteration with each K")
     ap.add_argument("--noise-identities", type=int, default=50)
@@ -195,6 +210,8 @@ def main() -> None:
         mapping_rows(rows)
     if a.only in (None, "speed"):
         speed_rows(rows, a.identities, a.parallel_shapes)
+    if a.only == "memory":                 # its own process: the peak is the process's
+        memory_rows(rows, a.identities)
     if a.only in (None, "drift"):
         drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
     if a.only in (None, "regularization"):
