@@ -11,11 +11,22 @@ Prints tables. Sections (``--only``):
 ``speed``
     One evaluation of E and ∇E for one shape and one iteration over ``--identities`` × 7 shapes
     (neutral + six apexes), mesh mapping, one process (targets: ≤ 20 ms, ≤ 5 min at 50 × 7).
+``memory`` (only when asked: its own process)
+    Peak resident memory of a run over ``--identities`` × 7 shapes (target ≤ 4 GB at 50 × 7).
 ``drift``
     The true correspondence error before / after ``--iterations`` iterations on a drift world
     (``--drift-mm``, test seed 21), MM-MDL with w_R = 0.5 (thesis) and 0, and PCA-MDL.
+``regularization``
+    Thesis §6.2.2 on the drift world: E_C only, E_R only, both; E_C, E_R, correspondence error,
+    edge-length CV and flipped UV triangles.
+``noise``
+    Thesis §6.2.3: parameter-domain noise f × the mean parameter edge (``--noise-factors``) on a
+    drift-free world of ``--noise-identities`` × 7, then ``--iterations`` iterations per variant
+    (``--variants``); the share of the injected correspondence error removed (target ≥ 50 %).
 
-Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|drift] [--identities 50]``.
+``--seed`` picks the world (21: the test seed the tables report; tune on others).
+Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|memory|drift|regularization|
+noise] [--identities 50]``.
 """
 from __future__ import annotations
 
