@@ -251,7 +251,7 @@ class BiLaplacianEnergy:
         Vertices without a term; default the mesh boundary and its 1-ring (the author's tool).
     uv : ndarray, shape (n, 2), optional
         The template's parameters: use the mean-value operator of :func:`mean_value_matrix`
-        instead of the uniform one (facespace's default; the thesis's E_R without).
+        instead of the uniform one (the ``mean-value`` regulariser; without: the thesis's).
     """
 
     def __init__(self, triangles: np.ndarray, n_vertices: int, exclude: np.ndarray | None = None,
