@@ -317,18 +317,14 @@ class _Run:
                  **self.state())
 
     def restore(self, path: Path) -> None:
-        def build(a):
-            if str(a["fingerprint"]) != self.fingerprint():
-                raise FacespaceError("the checkpoint belongs to another database or other "
-                                     "options", path)
-            return {k: a[k] for k in a}
+        self.load_state(load_value(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
+                                   lambda a: {k: a[k] for k in a}), path)
 
-        self.load_state(load_value(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build))
-
-    def load_state(self, a: dict) -> None:
-        """Take over a :meth:`state` (copies)."""
+    def load_state(self, a: dict, source: Path | None = None) -> None:
+        """Take over a :meth:`state` (copies); ``source`` names it in the error."""
         if str(a["fingerprint"]) != self.fingerprint():
-            raise FacespaceError("the state belongs to another database or other options")
+            raise FacespaceError("the checkpoint belongs to another database or other options",
+                                 source)
         self.alpha, self.rot, self.trans = (np.array(a[k]) for k in ("alpha", "rot", "trans"))
         self.reg = np.array(a["reg"])
         self.energy.gram, self.energy.total = np.array(a["gram"]), np.array(a["total"])
