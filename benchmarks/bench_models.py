@@ -29,13 +29,17 @@ from facespace.synth import synthesize_population
 from _cache import CACHE, world_key  # noqa: E402
 
 
-def timed(fn, *args, **kw):
-    tracemalloc.start()
+def timed(fn, *args, trace: bool = True, **kw):
+    """``(result, seconds, peak traced bytes)``; ``trace=False`` times without tracemalloc
+    (which slows numpy's many small allocations by about 10 %) and gives no peak."""
+    if trace:
+        tracemalloc.start()
     t0 = time.perf_counter()
     out = fn(*args, **kw)
     dt = time.perf_counter() - t0
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
+    peak = tracemalloc.get_traced_memory()[1] if trace else None
+    if trace:
+        tracemalloc.stop()
     return out, dt, peak
 
 
@@ -101,7 +105,9 @@ def main() -> None:
     if run["quality"]:
         # the defaults of `facespace model evaluate` (10 000 samples, 12 curve points of
         # 1 000 samples, 8 candidates, seed 0)
-        (rep, dt, peak) = timed(evaluate_multilinear, m, db, workers=a.workers)
+        # timed as `facespace model evaluate` runs, without tracemalloc (the forked workers'
+        # memory is not traced anyway); the process's peak RSS is printed below the table
+        (rep, dt, peak) = timed(evaluate_multilinear, m, db, workers=a.workers, trace=False)
         gi, ge = rep["identity"]["generalization_mm"], rep["expression"]["generalization_mm"]
         rows.append((f"Fig. 4.5 model evaluation (30x7 model, both modes, all curves, "
                      f"{a.workers} worker{'s' if a.workers > 1 else ''})", dt, peak,

@@ -1,6 +1,7 @@
 """The 4D commands end to end: synth sequence, register-sequence, evaluate-sequences,
 register-batch."""
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -16,6 +17,21 @@ def seq_dir(tmp_path_factory, small_db):
                  "--expression", "surprise", "--frames", "6", "--preset", "di3d", "--seed", "1",
                  "--out", str(d / "seq")]) == 0
     return d
+
+
+def test_register_sequence_defaults_to_the_simulated_landmarks(seq_dir):
+    """Issue #10's acceptance command names no landmarks: a synthesised sequence folder's
+    simulated_landmarks/ are taken, and the result equals the one with them named."""
+    d = seq_dir
+    common = ["--coarse-iterations", "1", "--fine-iterations", "1"]
+    assert main(["register-sequence", "default", str(d / "seq"), "--out", str(d / "r0"),
+                 "--json", str(d / "r0.json"), *common]) == 0
+    assert main(["register-sequence", "default", str(d / "seq"), "--landmarks",
+                 str(d / "seq" / "simulated_landmarks"), "--out", str(d / "r1"), "--json",
+                 str(d / "r1.json"), *common]) == 0
+    r0, r1 = (json.loads((d / f"r{i}.json").read_text()) for i in (0, 1))
+    assert r0["preset"] == "default"
+    assert r0["expression_coefficients"] == r1["expression_coefficients"]
 
 
 def test_synth_sequence_layout(seq_dir):
@@ -64,9 +80,11 @@ def test_register_sequence_bad_input(seq_dir, tmp_path, capsys):
     assert main(["register-sequence", "default", str(tmp_path), "--out", str(tmp_path / "r")]) \
         == 2
     assert "no sequence.json" in capsys.readouterr().err
-    assert main(["register-sequence", "default", str(seq_dir / "seq"), "--out",
-                 str(tmp_path / "r")]) == 2
-    assert "landmarks" in capsys.readouterr().err
+    # a sequence without landmarks anywhere (no simulated_landmarks/, none named)
+    bare = tmp_path / "bare"
+    shutil.copytree(seq_dir / "seq", bare, ignore=shutil.ignore_patterns("simulated_landmarks"))
+    assert main(["register-sequence", "default", str(bare), "--out", str(tmp_path / "r")]) == 2
+    assert "no landmarks" in capsys.readouterr().err
 
 
 def test_register_batch_resumes(seq_dir, tmp_path):

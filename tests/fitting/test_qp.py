@@ -322,3 +322,34 @@ def test_box_qp3_other_sizes_match_the_general_solver(d):
             np.testing.assert_allclose(f(x), f(ref), atol=1e-8)
         else:
             assert np.all(f(x) <= f(np.zeros((k, d))) + 1e-12)
+
+
+@pytest.mark.parametrize("d", [4, 5])
+def test_box_qp3_singular_local_problems(d):
+    """More local components than a wavelet coefficient's 3 coordinates: H = PᵀP with P of
+    shape (3, d) is singular (a 5 × 5 wavelet model's fit raised LinAlgError). The batch
+    reaches the box optimum of the semi-definite problem, compared with an enumeration of
+    every free / lower / upper pattern (minimum-norm solves on the free variables)."""
+    from itertools import product
+
+    rng = np.random.default_rng(10 + d)
+    k = 30
+    p = rng.normal(size=(k, 3, d))
+    h = p.transpose(0, 2, 1) @ p
+    g = (p.transpose(0, 2, 1) @ rng.normal(size=(k, 3, 1)) * 3)[..., 0]
+    lo, hi = -np.ones((k, d)) * 0.4, np.ones((k, d)) * 0.4
+    x = box_qp3(h, g, lo, hi)
+    assert np.all((x >= lo - 1e-9) & (x <= hi + 1e-9))
+    f = lambda z, i: 0.5 * z @ h[i] @ z - g[i] @ z                          # noqa: E731
+    for i in range(k):
+        best = np.inf
+        for pat in product((0, 1, 2), repeat=d):
+            pat = np.array(pat)
+            z = np.where(pat == 1, lo[i], np.where(pat == 2, hi[i], 0.0))
+            free = pat == 0
+            if free.any():
+                rhs = g[i][free] - h[i][np.ix_(free, ~free)] @ z[~free]
+                z[free] = np.linalg.lstsq(h[i][np.ix_(free, free)], rhs, rcond=None)[0]
+            if np.all((z >= lo[i] - 1e-9) & (z <= hi[i] + 1e-9)):
+                best = min(best, f(z, i))
+        assert f(x[i], i) <= best + 1e-7 * (1 + abs(best))

@@ -4,7 +4,13 @@ import pytest
 
 from facespace.models import MultilinearModel, PCAModel, quality
 from facespace.models.multilinear import bilinear_least_squares, orthonormal_columns
-from facespace.models.projection import project_reduced
+from facespace.models.projection import (
+    BilinearGram,
+    project_gram,
+    project_reduced,
+    reduced_solutions,
+    swap_modes,
+)
 from facespace.models.quality import (
     compactness,
     component_variances,
@@ -304,3 +310,34 @@ def test_parallel_folds_give_the_same_report(tiny_db):
                                   workers=2)
     assert one == two and one["curve"]["mean"][0] > one["curve"]["mean"][1] > 0
     assert not quality._FORKED                        # the fork's data are released
+
+
+def test_whole_evaluation_in_forked_workers_gives_the_same_report(tiny_db):
+    """All folds of both modes and the specificities in one pool of two forked workers."""
+    m = MultilinearModel.from_database(tiny_db, 3, 2)
+    kw = {"specificity_samples": 40, "curve_samples": 30, "curve_points": 3}
+    assert evaluate_multilinear(m, tiny_db, **kw) == evaluate_multilinear(m, tiny_db, workers=2,
+                                                                          **kw)
+    assert not quality._FORKED
+
+
+def test_transposed_model_gives_the_same_projection(rng):
+    """Exchanging the modes of the reduced problem (the expression-fold screen, started from
+    the other mode's coefficients) changes only the layout: near-bilinear targets (one
+    minimum) get the same products w2 ⊗ w3."""
+    m2, m3, targets = 4, 3, 10
+    r = np.linalg.qr(rng.standard_normal((40, m2 * m3)) * np.linspace(3, 0.3, m2 * m3))[1]
+    truth = rng.standard_normal((targets, m2, 1)) * rng.standard_normal((targets, 1, m3))
+    t = truth.reshape(targets, -1) @ r.T + 0.01 * rng.standard_normal((targets, m2 * m3))
+    g = BilinearGram.from_gram(r.T @ r, m2, m3)
+    h, tt, z = t @ r, (t * t).sum(1), reduced_solutions(r, t)
+    s3, s2 = rng.standard_normal((5, m3)), rng.standard_normal((5, m2))
+    a2, a3 = project_gram(g, h, tt, z, s3.mean(0), s3)
+    b3, b2 = project_gram(g.transposed(), swap_modes(h, m2, m3), tt, swap_modes(z, m2, m3),
+                          s2.mean(0), s2)
+    a, b = np.einsum("ja,jb->jab", a2, a3), np.einsum("ja,jb->jab", b2, b3)
+    assert np.allclose(a, b, atol=1e-8)
+    assert np.allclose(a, truth, atol=0.05)
+    assert np.allclose(g.transposed().transposed().gram, g.gram)
+    x = rng.standard_normal((2, m2 * m3))
+    assert np.allclose(swap_modes(x, m2, m3)[:, 1], x[:, m3])        # (a=1, b=0) moves to 1

@@ -185,6 +185,22 @@ def test_fit_reproduces_a_training_face(mwm, small_db, kit):
     assert np.median(surface_errors(r2.vertices, face, tpl.triangles)) < 0.5
 
 
+def test_fit_with_more_local_components_than_coordinates(small_db, kit):
+    """A 5 × 4 wavelet model: each coefficient's local problems have more unknowns than its 3
+    coordinates (singular, decided by the box); the fit raised LinAlgError before. It still
+    reproduces a training face."""
+    import trimesh
+    tpl = kit.template
+    m = MultilinearWaveletModel.from_database(small_db, 5, 4, levels=3)
+    face = small_db.shapes[2, 3]
+    dense_v, dense_t = trimesh.remesh.subdivide(face, tpl.triangles)
+    lm = {k: face[i] for k, i in zip(tpl.landmark_names, tpl.landmark_indices(
+        tpl.landmark_names))}
+    r = W.fit_wavelet_to_scan(m, dense_v, dense_t, lm,
+                              W.WaveletFitOptions(global_box=3.0, regularization_weight=0.0))
+    assert np.median(np.linalg.norm(r.vertices - face, axis=1)) < 0.2
+
+
 def test_local_multiple_pca(small_db, kit):
     lm_model = LinearWaveletModel.from_database(small_db, per_expression=True, levels=3)
     assert set(lm_model.groups) == set(small_db.expression_names)

@@ -228,7 +228,7 @@ def register_batch(model: str | os.PathLike, manifest: str | os.PathLike,
     outdir.mkdir(parents=True, exist_ok=True)
     items = []
     for r in rows:
-        lm = r.get("landmarks") or str(Path(r["sequence"]) / "simulated_landmarks")
+        lm = r.get("landmarks") or None      # None: register_sequence's simulated_landmarks/
         for v in variants:
             d = outdir / r["id"] / v if len(variants) > 1 else outdir / r["id"]
             contained(outdir, d, manifest)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -71,9 +72,9 @@ def add_parser(sub) -> None:
                    help="training shapes compared exactly per specificity sample, nearest by "
                    "RMS distance first (default 8; 0 = all, brute force)")
     e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--workers", type=int, default=1,
-                   help="processes sharing the leave-one-out folds (default 1; the report "
-                   "does not depend on it)")
+    e.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes sharing the leave-one-out folds and the specificities "
+                   "(default: the machine's cores; the report does not depend on it)")
     e.set_defaults(func=run_evaluate)
 
     w = s.add_parser("show", help="render ±3σ variations of the first components (Fig. 3.4)")

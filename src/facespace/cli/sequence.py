@@ -70,8 +70,8 @@ def add_parser(sub) -> None:
         "frame), registration.npz and registration.json into --out.")
     r.add_argument("model", help="model file or 'default'")
     r.add_argument("sequence", help="sequence folder")
-    r.add_argument("--landmarks", help="folder of <frame>.lmk.txt (predicted or given; a "
-                   "simulated sequence has them in SEQDIR/simulated_landmarks)")
+    r.add_argument("--landmarks", help="folder of <frame>.lmk.txt (predicted or given; "
+                   "default: SEQDIR/simulated_landmarks, where `synth sequence` writes them)")
     _registration_options(r)
     r.add_argument("--out", required=True, help="output folder")
     r.add_argument("--json", help="also write the report here (holds `seconds`)")

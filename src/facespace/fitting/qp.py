@@ -468,18 +468,25 @@ def _box_qp_enumerate(h, g, lo, hi):
 
 
 def _masked_solve(h, g, lo, hi, at_lo, at_hi):
-    """Minimisers with the variables of ``at_lo`` / ``at_hi`` (k, 3) fixed at their bounds."""
+    """Minimisers with the variables of ``at_lo`` / ``at_hi`` (k, d) fixed at their bounds."""
     xc = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
     free = (~(at_lo | at_hi)).astype(float)
-    m = h * (free[:, :, None] * free[:, None, :]) + np.eye(3)[None] * (1 - free)[:, :, None]
+    d = h.shape[-1]
+    m = h * (free[:, :, None] * free[:, None, :]) + np.eye(d)[None] * (1 - free)[:, :, None]
     rhs = free * (g - (h @ xc[..., None])[..., 0]) + xc
-    return _solve_sym3(m, rhs)
+    return _solve_sym(m, rhs)
+
+
+def _solve_sym(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Batched symmetric solves, (k, d, d) and (k, d) -> (k, d): by the adjugate for d = 3."""
+    return _solve_sym3(h, g) if h.shape[-1] == 3 else np.linalg.solve(h, g[..., None])[..., 0]
 
 
 def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
             x0: np.ndarray | None = None, sweeps: int = 6) -> np.ndarray:
     """Minimisers of ``½ xᵀ H x − gᵀ x`` on boxes, for a batch of 3-variable problems (fewer
-    variables are padded to three; more are solved one by one with :func:`box_qp`).
+    variables are padded to three; more take the same steps with LAPACK solves, and the
+    problems left after the active-set step are solved one by one with :func:`box_qp`).
 
     Problems whose unconstrained minimiser lies in the box are done, then those settled by one
     active-set step (violated variables fixed at their bounds, KKT conditions checked; Nocedal
@@ -491,17 +498,17 @@ def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
 
     Parameters
     ----------
-    h : ndarray, shape (k, 3, 3)
+    h : ndarray, shape (k, d, d)
         Symmetric positive semi-definite (a relative ``1e-9`` ridge is added).
-    g, lo, hi : ndarray, shape (k, 3)
-    x0 : ndarray, shape (k, 3), optional
+    g, lo, hi : ndarray, shape (k, d)
+    x0 : ndarray, shape (k, d), optional
         Feasible starts; selects coordinate descent instead of enumeration.
     sweeps : int
         Coordinate-descent sweeps.
 
     Returns
     -------
-    ndarray, shape (k, 3)
+    ndarray, shape (k, d)
     """
     d = g.shape[1]
     if d < 3:
@@ -515,10 +522,10 @@ def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
         xp = box_qp3(hp, np.hstack([g, z]), np.hstack([lo, z]), np.hstack([hi, z]),
                      None if x0 is None else np.hstack([x0, z]), sweeps)
         return xp[:, :d]
-    if d > 3:
-        return np.stack([box_qp(h[i], g[i], lo[i], hi[i]) for i in range(len(g))])
+    # the ridge makes H definite; with more than 3 variables (more local components than a
+    # wavelet coefficient's 3 coordinates) H = PᵀP is singular without it
     h = h + np.eye(d) * (1e-12 + 1e-9 * np.trace(h, axis1=1, axis2=2))[:, None, None]
-    x = _solve_sym3(h, g)
+    x = _solve_sym(h, g)
     bad = np.flatnonzero(((x < lo - 1e-12) | (x > hi + 1e-12)).any(1))
     if len(bad):
         # one active-set step (fix the violated variables at their bounds), then KKT check
@@ -530,14 +537,16 @@ def box_qp3(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               & ~np.any((at_lo & (grad < -1e-9)) | (at_hi & (grad > 1e-9)), axis=1))
         x[bad[ok]] = x1[ok]
         rest = bad[~ok]
-        if len(rest) and x0 is None:
+        if len(rest) and x0 is None and d == 3:
             x[rest] = _box_qp_enumerate(h[rest], g[rest], lo[rest], hi[rest])
+        elif len(rest) and x0 is None:                  # 3^d patterns: one exact QP each
+            x[rest] = [box_qp(h[i], g[i], lo[i], hi[i]) for i in rest]
         elif len(rest):
             hr, gr, lr, ur = h[rest], g[rest], lo[rest], hi[rest]
             xr = np.clip(x0[rest], lr, ur)
             diag = np.maximum(np.diagonal(hr, axis1=1, axis2=2), 1e-300)
             for _ in range(sweeps):
-                for i in range(3):
+                for i in range(d):
                     r = gr[:, i] - (hr[:, i] * xr).sum(1) + hr[:, i, i] * xr[:, i]
                     xr[:, i] = np.clip(r / diag[:, i], lr[:, i], ur[:, i])
             x[rest] = xr

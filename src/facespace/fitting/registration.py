@@ -140,6 +140,8 @@ def _frames(frames: Any, landmarks: Any, known) -> tuple[dict, list[SequenceFram
     """Frames from a sequence folder, a simulated sequence or a list; landmarks from a folder,
     a list of dicts (one per frame) or the frames' own."""
     if isinstance(frames, (str, os.PathLike)):
+        if landmarks is None and (Path(frames) / "simulated_landmarks").is_dir():
+            landmarks = Path(frames) / "simulated_landmarks"        # as `synth sequence` writes
         lm_dir = landmarks if isinstance(landmarks, (str, os.PathLike)) else None
         meta, out = load_sequence_frames(frames, lm_dir, known)
         if landmarks is not None and lm_dir is None:
@@ -202,7 +204,9 @@ def register_sequence(model, frames: Any, landmarks: Any = None, *, preset: str 
         :func:`facespace.simulate_sequence`, or scans in temporal order (mm, any pose).
     landmarks : path or list of dict, optional
         A folder of ``<frame>.lmk.txt`` files, or one dict per frame (name -> (3,) mm);
-        default: the frames' own landmarks. At least the first frame needs three.
+        default: a sequence folder's ``simulated_landmarks/`` (where ``facespace synth
+        sequence`` writes them), else the frames' own landmarks. At least the first frame
+        needs three.
     preset : {"default", "thesis"}
         ``"thesis"``: every constant as in the thesis (w_T = 10⁴, fixed poses, L-BFGS only;
         wavelet models: the thesis's initialisation and regulariser).

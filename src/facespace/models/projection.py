@@ -25,7 +25,7 @@ that of ``w3`` is ``M3(w2) = Σ_aa' w2_a w2_a' G[a·, a'·]``. Both are products
 matrix ``Γ`` (pairs ``a ≤ a'`` × pairs ``b ≤ b'``, the symmetrised ``G``) with the pair
 products of the coefficients, so one sweep over ``B`` candidates is two matrix products of
 about ``B·n²/4`` multiply-adds. The screen's error is ``‖t‖² − 2 w2ᵀ H w3 + w3ᵀ M3(w2) w3``
-with ``H = h`` reshaped to (m2, m3); the polish, whose stopping test is relative to 1e-14,
+with ``H = h`` reshaped to (m2, m3); the polish, whose stopping test is relative to 1e-12,
 uses ``(x − z)ᵀ G (x − z)`` with the unconstrained solution ``z``, which has no cancellation.
 The polish of several problems of the same size (e.g. the folds of a leave-one-out
 evaluation) runs as one batch (:func:`polish_gram`).
@@ -118,6 +118,11 @@ class BilinearGram:
         n, p = k * self.m3, k * (k + 1) // 2
         return BilinearGram(self.gram[:n, :n], k, self.m3, self.a2[:p], self.a3[:p])
 
+    def transposed(self) -> BilinearGram:
+        """The same model with the modes exchanged, ``R (w3 ⊗ w2)`` (see :func:`swap_modes`)."""
+        g = self.gram.reshape(self.m2, self.m3, self.m2, self.m3).transpose(1, 0, 3, 2)
+        return BilinearGram.from_gram(g.reshape(self.gram.shape), self.m3, self.m2)
+
     # -- normal matrices ----------------------------------------------------------------------
     @cached_property
     def _a2_full(self) -> np.ndarray:
@@ -131,13 +136,34 @@ class BilinearGram:
 
     def m2_matrix(self, w3: np.ndarray) -> np.ndarray:
         """``M2(w3)`` for w3 (B, m3): (B, m2, m2)."""
-        ib, jb = _pairs(self.m3)
-        return ((w3[:, ib] * w3[:, jb]) @ self._a2_full).reshape(-1, self.m2, self.m2)
+        return (pair_products(w3) @ self._a2_full).reshape(-1, self.m2, self.m2)
 
     def m3_matrix(self, w2: np.ndarray) -> np.ndarray:
         """``M3(w2)`` for w2 (B, m2): (B, m3, m3)."""
-        ia, ja = _pairs(self.m2)
-        return ((w2[:, ia] * w2[:, ja]) @ self._a3_full).reshape(-1, self.m3, self.m3)
+        return (pair_products(w2) @ self._a3_full).reshape(-1, self.m3, self.m3)
+
+
+def pair_products(w: np.ndarray) -> np.ndarray:
+    """``w_i w_j`` over the pairs ``i ≤ j`` of :func:`_pairs`, for w (B, m): (B, m(m+1)/2).
+
+    The pairs of one ``j`` are contiguous, so for ``m ≥ 16`` they are ``m`` broadcast
+    products of slices (2.6× faster than the gather at m = 99, the same numbers)."""
+    m = w.shape[1]
+    if m < 16:
+        i, j = _pairs(m)
+        return w[:, i] * w[:, j]
+    out = np.empty((len(w), m * (m + 1) // 2))
+    off = 0
+    for j in range(m):
+        np.multiply(w[:, :j + 1], w[:, j:j + 1], out=out[:, off:off + j + 1])
+        off += j + 1
+    return out
+
+
+def swap_modes(v: np.ndarray, m2: int, m3: int) -> np.ndarray:
+    """Vectors (J, m2·m3) indexed ``a·m3 + b`` re-indexed ``b·m2 + a`` (the layout of
+    :meth:`BilinearGram.transposed`)."""
+    return v.reshape(len(v), m2, m3).transpose(0, 2, 1).reshape(len(v), -1)
 
 
 def _ridged_solve(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -152,22 +178,42 @@ def _ridged_solve(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return np.linalg.solve(m, rhs[..., None])[..., 0], eps
 
 
+_BLOCK_BYTES = 1 << 21      # normal matrices per block of candidates (they stay in cache)
+
+
+def _blocks(count: int, k: int) -> list[tuple[int, int]]:
+    """Slices of ``count`` candidates whose (k, k) normal matrices fill about 2 MB."""
+    step = max(1, _BLOCK_BYTES // (8 * k * k))
+    return [(lo, min(lo + step, count)) for lo in range(0, count, step)]
+
+
 def _w2_step(model: BilinearGram, h3: np.ndarray, w3: np.ndarray) -> np.ndarray:
     """Best ``w2`` given ``w3`` (J, S, m3) for targets ``h3`` (J, m2, m3): (J, S, m2)."""
     nj, ns = w3.shape[:2]
-    m = model.m2_matrix(w3.reshape(-1, model.m3)).reshape(nj, ns, model.m2, model.m2)
-    return _ridged_solve(m, (h3[:, None] @ w3[..., None])[..., 0])[0]
+    flat = w3.reshape(-1, model.m3)
+    rhs = (h3[:, None] @ w3[..., None]).reshape(nj * ns, model.m2)
+    out = np.empty_like(rhs)
+    for lo, hi in _blocks(len(flat), model.m2):
+        out[lo:hi] = _ridged_solve(model.m2_matrix(flat[lo:hi]), rhs[lo:hi])[0]
+    return out.reshape(nj, ns, model.m2)
 
 
 def _w3_step(model: BilinearGram, h3: np.ndarray, tt: np.ndarray, w2: np.ndarray):
     """Best ``w3`` given ``w2`` (J, S, m2) for targets ``h3`` (J, m2, m3) with ``‖t‖²`` tt
     (J,); returns ``w3`` (J, S, m3) and the errors ``‖R(w2 ⊗ w3) − t‖²`` (J, S)."""
     nj, ns = w2.shape[:2]
-    m = model.m3_matrix(w2.reshape(-1, model.m2)).reshape(nj, ns, model.m3, model.m3)
+    flat = w2.reshape(-1, model.m2)
     rhs = (w2[:, :, None, :] @ h3[:, None])[:, :, 0]                  # Hᵀ w2
-    w3, eps = _ridged_solve(m, rhs)
-    quad = ((m @ w3[..., None])[..., 0] * w3).sum(-1) - eps * (w3 * w3).sum(-1)
-    return w3, tt[:, None] - 2 * (w3 * rhs).sum(-1) + quad
+    rf = rhs.reshape(nj * ns, model.m3)
+    w3 = np.empty_like(rf)
+    quad = np.empty(len(rf))
+    for lo, hi in _blocks(len(flat), model.m3):
+        m = model.m3_matrix(flat[lo:hi])
+        w3[lo:hi], eps = _ridged_solve(m, rf[lo:hi])
+        quad[lo:hi] = (((m @ w3[lo:hi, :, None])[..., 0] * w3[lo:hi]).sum(-1)
+                       - eps * (w3[lo:hi] * w3[lo:hi]).sum(-1))
+    w3 = w3.reshape(nj, ns, model.m3)
+    return w3, tt[:, None] - 2 * (w3 * rhs).sum(-1) + quad.reshape(nj, ns)
 
 
 def _parts(rows: np.ndarray, offsets: np.ndarray) -> list[tuple[int, int, int]]:
@@ -206,10 +252,14 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
     ``E = Rᵀ(Rx − t)`` (m2, m3) to the ``w2``-``w3`` block of ``JᵀJ`` (the second derivative of
     ``x = w2 ⊗ w3``). On 100 × 25 shapes (leave-one-out folds of the 30 × 7 model) it reached a
     lower error for 0-59 % of the targets per curve point and a higher one (by at most 2e-2
-    relative) for at most 2 %, 1.3-1.7× faster. Damping ``λ(diag JᵀJ + 1e-12)`` with ``λ`` from 1e-6, ×10 on a rejected step (at most 20
-    tries, evaluated in rounds of 1, 2, 4 and 13 dampings), ÷10 (at least 1e-12) on an
-    accepted one; stop when a step gains less than ``tol`` relative. Errors are those of
-    :func:`_offset_energy`.
+    relative) for at most 2 %, 1.3-1.7× faster. Damping ``λ(diag JᵀJ + 1e-12)`` with ``λ``
+    from 1e-6, ×10 on a rejected step (at most 20 tries, evaluated in rounds of 1, 2, 4 and
+    13 dampings), ÷3 (at least 1e-12) on an accepted one (the smallest decrease of
+    Nielsen's rule, H. B. Nielsen, *Damping parameter in Marquardt's method*, IMM-REP-1999-05:
+    ÷10 had 39 % of the first tries rejected on those folds; ÷3 took 30 % less time to the
+    same minima, a different one for 0.3 % of the targets, the total error 0.001 % lower on
+    the identity folds and 0.003 % higher on the expression folds); stop when a step gains
+    less than ``tol`` relative. Errors are those of :func:`_offset_energy`.
     """
     m2, m3 = models[0].m2, models[0].m3
     w2, w3 = w2.copy(), w3.copy()
@@ -219,7 +269,6 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
     # T[a, b, b'] = Σ_a' G[a b, a' b'] w2_a' from one product with G laid out (a', a, b, b')
     gts = [m.gram.reshape(m2, m3, m2, m3).transpose(2, 0, 1, 3).reshape(m2, -1).copy()
            for m in models]
-    eye = np.eye(m2 + m3)
     factors = 10.0 ** np.arange(_LM_TRIALS)
     for _ in range(iterations):
         idx = np.flatnonzero(active)
@@ -241,7 +290,7 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
         if newton:
             cross += e                                                  # + ∂²x/∂w2∂w3 term
         jtj[:, :m2, m2:], jtj[:, m2:, :m2] = cross, cross.transpose(0, 2, 1)
-        damp = np.diagonal(jtj, axis1=1, axis2=2)[:, :, None] * eye + 1e-12 * eye
+        damp = np.diagonal(jtj, axis1=1, axis2=2) + 1e-12                  # (B, m2+m3)
         improved = np.zeros(len(idx), bool)
         pend, tried = np.arange(len(idx)), 0
         for count in _TRIAL_ROUNDS:
@@ -249,7 +298,8 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
                 break
             trials = factors[tried:tried + count] / factors[tried]
             lp = lam[idx[pend]][:, None] * trials[None]                 # (P, T)
-            a = jtj[pend][:, None] + lp[:, :, None, None] * damp[pend][:, None]
+            a = np.repeat(jtj[pend][:, None], len(trials), axis=1)         # (P, T, ., .)
+            a.reshape(*a.shape[:2], -1)[..., :: m2 + m3 + 1] += lp[:, :, None] * damp[pend][:, None]
             step = np.linalg.solve(a, -g[pend][:, None, :, None])[..., 0]   # (P, T, m2+m3)
             n2 = (a2[pend][:, None] + step[..., :m2]).reshape(-1, m2)
             n3 = (a3[pend][:, None] + step[..., m2:]).reshape(-1, m3)
@@ -264,7 +314,7 @@ def _levenberg_marquardt(models: list[BilinearGram], offsets: np.ndarray, z: np.
             gi = idx[acc]
             improved[acc] = e0[has] - en[pick] > tol * np.maximum(e0[has], 1e-300)
             w2[gi], w3[gi], err[gi], gd[gi] = n2[pick], n3[pick], en[pick], gn[pick]
-            lam[gi] = np.maximum(lam[gi] * trials[first[has]] / 10, 1e-12)
+            lam[gi] = np.maximum(lam[gi] * trials[first[has]] / 3, 1e-12)
             lam[idx[pend[~has]]] *= 10 * trials[-1]
             pend, tried = pend[~has], tried + count
         active[idx[~improved]] = False
@@ -331,16 +381,19 @@ def screen_gram(model: BilinearGram, h: np.ndarray, tt: np.ndarray, z: np.ndarra
 
 @single_threaded
 def polish_gram(models: list[BilinearGram], z: list[np.ndarray], w2: list[np.ndarray],
-                w3: list[np.ndarray], iterations: int = 50
+                w3: list[np.ndarray], iterations: int = 50, tol: float = 1e-12
                 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Step 4 of the projection (Levenberg-Marquardt polish) for several problems of the same
     size at once: problem ``f`` has model ``models[f]``, unconstrained solutions ``z[f]``
     (J_f, n) and starting points ``w2[f]`` (J_f, m2), ``w3[f]`` (J_f, m3) from
-    :func:`screen_gram`. Returns ``(w2, w3)`` per problem."""
+    :func:`screen_gram`; a candidate stops when a step gains less than ``tol`` relative (on
+    the leave-one-out folds of 100 × 25 shapes, 1e-12 instead of 1e-14 gave the same errors
+    to 1e-13 relative for all but one of 3 000 left-out shapes (0.7 % there) in 20 % less
+    time). Returns ``(w2, w3)`` per problem."""
     sizes = [len(a) for a in w2]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     a2, a3 = _levenberg_marquardt(models, offsets, np.concatenate(z).astype(float),
-                                  np.concatenate(w2), np.concatenate(w3), iterations)
+                                  np.concatenate(w2), np.concatenate(w3), iterations, tol)
     return [(a2[lo:hi], a3[lo:hi]) for lo, hi in pairwise(offsets)]
 
 

@@ -26,9 +26,11 @@ then all z) so that per-vertex distances read contiguous memory.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
+from itertools import pairwise
 from multiprocessing import get_all_start_methods, get_context
 
 import numpy as np
@@ -40,7 +42,7 @@ from ..data.database import FaceDatabase
 from ..tensor.tucker import _top_eigvecs
 from .multilinear import MultilinearModel
 from .pca import PCAModel, pca_basis
-from .projection import BilinearGram, polish_gram, screen_gram
+from .projection import BilinearGram, polish_gram, screen_gram, swap_modes
 
 Progress = Callable[[str, int, int], None] | None
 
@@ -177,17 +179,22 @@ class _Population:
 
     Attributes
     ----------
-    x : ndarray, shape (da, db, p)
-        Shapes centred on their mean, planar coordinates (``p = 3n``), mm.
+    x : ndarray, shape (da, db, p), float32
+        Shapes centred on their mean, planar coordinates (``p = 3n``), mm. Single precision
+        (about 1e-5 mm here), which halves the time of the reconstructions; the Gram
+        matrix and the sums are double precision.
     mean : ndarray, shape (p,)
         Their mean, planar, mm.
     gram : ndarray, shape (da·db, da·db)
-        Inner products of the centred shapes, mm².
+        Inner products of the centred shapes (computed in double precision), mm².
+    total : ndarray, shape (p,)
+        ``x.sum((0, 1))`` in double precision (zero up to rounding), mm.
     """
 
     x: np.ndarray
     mean: np.ndarray
     gram: np.ndarray
+    total: np.ndarray
 
     @property
     def gram4(self) -> np.ndarray:
@@ -199,7 +206,7 @@ class _Population:
         da, db = self.x.shape[:2]
         return _Population(np.ascontiguousarray(self.x.transpose(1, 0, 2)), self.mean,
                            np.ascontiguousarray(self.gram4.transpose(1, 0, 3, 2))
-                           .reshape(da * db, da * db))
+                           .reshape(da * db, da * db), self.total)
 
 
 def _population(db: FaceDatabase, mode: str = "identity") -> _Population:
@@ -208,7 +215,8 @@ def _population(db: FaceDatabase, mode: str = "identity") -> _Population:
     mean = x.mean((0, 1))
     x -= mean
     flat = x.reshape(-1, x.shape[2])
-    pop = _Population(x, mean, flat @ flat.T)
+    x32 = x.astype(np.float32)
+    pop = _Population(x32, mean, flat @ flat.T, x32.sum((0, 1), dtype=np.float64))
     return pop if mode == "identity" else pop.transposed()
 
 
@@ -286,8 +294,9 @@ class _Reduced:
         ``skip`` of the first mode, centred on ``mean`` (p,) (planar coordinates, mm)."""
         da, p = x.shape[0], x.shape[2]
         ua_all = self.ua if skip is None else np.insert(self.ua, skip, 0.0, axis=0)
-        c = (ua_all.T @ np.matmul(self.ub.T, x).reshape(da, -1)).reshape(-1, p)
-        c -= np.outer(np.kron(self.ua.sum(0), self.ub.sum(0)), mean)
+        ua_all, ub = ua_all.astype(x.dtype), self.ub.astype(x.dtype)     # x's precision
+        c = (ua_all.T @ np.matmul(ub.T, x).reshape(da, -1)).reshape(-1, p)
+        c -= np.outer(np.kron(self.ua.sum(0), self.ub.sum(0)), mean).astype(x.dtype)
         return c
 
 
@@ -344,9 +353,11 @@ def _fold_model(pop: _Population, i: int, k: int, mb: int, method: str):
     e[held] = 0.0
     m = pop.gram @ e                                                    # <x_n, μ>
     c = float(e @ m)                                                    # <μ, μ>
-    k_tt = pop.gram[np.ix_(train, train)] - m[train][:, None] - m[train][None] + c
+    k_tt = pop.gram[np.ix_(train, train)]                              # centred in place
+    k_tt -= m[train][:, None] - c
+    k_tt -= m[train][None]
     k_ht = pop.gram[np.ix_(held, train)] - m[held][:, None] - m[train][None] + c
-    mu = (x.sum((0, 1)) - x[i].sum(0)) / nt                             # training mean
+    mu = (pop.total - x[i].sum(0, dtype=np.float64)) / nt               # training mean
     red = _reduced_model(k_tt.reshape(da - 1, db, da - 1, db), k_ht.reshape(db, da - 1, db),
                          k, mb, method)
     nr = len(red.r)
@@ -379,9 +390,27 @@ def _fold_screen(pop: _Population, i: int, jobs) -> list:
         fits = {}
         for k in ks:
             model, h, tt, z = _projection_problem(red, t, k)
-            fits[k] = (model, z, *screen_gram(model, h, tt, z, red.ub.mean(0), red.ub))
+            fits[k] = (model, z, *_screen(model, h, tt, z, red.ua[:, :k], red.ub))
         out.append((red, mu, fits))
     return out
+
+
+def _screen(model: BilinearGram, h: np.ndarray, tt: np.ndarray, z: np.ndarray,
+            ua: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Screened ``(w2, w3)`` of one fold's projection problem, started from the training
+    coefficients of the mode with fewer training entries: ``ub`` (db, mb) of the fixed mode
+    as :func:`~facespace.models.multilinear.bilinear_least_squares` does, or ``ua`` (da', k)
+    of the evaluated mode when ``da' < db`` (then the problem is solved with its modes
+    exchanged). The problem has many local minima; on leave-one-expression-out folds of
+    100 × 25 shapes (30 identity components) the 34 starts of the 24 training expressions
+    reached a 0.1 % lower total error than the 110 starts of the 100 identities, in a
+    quarter of the time."""
+    if len(ua) >= len(ub):
+        return screen_gram(model, h, tt, z, ub.mean(0), ub)
+    m2, m3 = model.m2, model.m3
+    w3, w2 = screen_gram(model.transposed(), swap_modes(h, m2, m3), tt,
+                         swap_modes(z, m2, m3), ua.mean(0), ua)
+    return w2, w3
 
 
 def _fold_sums(pop: _Population, i: int, red: _Reduced, mu: np.ndarray,
@@ -389,10 +418,10 @@ def _fold_sums(pop: _Population, i: int, red: _Reduced, mu: np.ndarray,
     """Per-vertex reconstruction errors of fold ``i``'s left-out shapes from the coefficient
     products ``{k: (db, k·mb)}``, as ``{k: (count, sum, sum of squares)}`` (mm)."""
     core = red.core(pop.x, mu, skip=i)
-    off = mu - pop.x[i]
+    off = (mu - pop.x[i]).astype(core.dtype)
     sums = {}
     for k, w in products.items():
-        v = _plane_norms(w @ core[:w.shape[1]] + off)
+        v = _plane_norms(w.astype(core.dtype) @ core[:w.shape[1]] + off)
         sums[k] = (v.size, float(v.sum()), float((v.astype(np.float64) ** 2).sum()))
     return sums
 
@@ -420,13 +449,92 @@ def _generalization_chunk(pop: _Population, folds: Sequence[int], jobs) -> list:
     return out
 
 
-_FORKED: dict = {}          # the population and jobs of a parallel evaluation (forked workers)
+_FORKED: dict = {}          # the tasks of a parallel evaluation (inherited by forked workers)
 
 
 @single_threaded
-def _forked_chunk(folds: Sequence[int]) -> list:
-    """Worker of a parallel :func:`_generalization`: one chunk of folds, data from the fork."""
-    return _generalization_chunk(_FORKED["pop"], folds, _FORKED["jobs"])
+def _forked_task(index: int):
+    """Worker of :func:`_run_tasks`: task ``index``, inherited from the fork."""
+    return _FORKED["tasks"][index]()
+
+
+def _run_tasks(tasks: Sequence[Callable[[], object]], costs: Sequence[float],
+               workers: int = 1) -> Iterator[object]:
+    """The results of ``tasks`` in their order. ``workers`` > 1 runs them in that many forked
+    processes, the costliest first (so that the workers finish together); the results do not
+    depend on it."""
+    if workers > 1 and len(tasks) > 1 and "fork" in get_all_start_methods():
+        _FORKED["tasks"] = list(tasks)
+        try:
+            with ProcessPoolExecutor(min(workers, len(tasks)),
+                                     mp_context=get_context("fork")) as ex:
+                futures = {}
+                for i in np.argsort(-np.asarray(costs, float), kind="stable"):
+                    futures[int(i)] = ex.submit(_forked_task, int(i))
+                for i in range(len(tasks)):
+                    yield futures[i].result()
+        finally:
+            _FORKED.clear()
+    else:
+        for task in tasks:
+            yield task()
+
+
+@dataclass
+class _GeneralizationPlan:
+    """The leave-one-out folds of one mode, in chunks (one task each), and their pooling."""
+
+    pop: _Population
+    ks: list[int]
+    jobs: list
+    chunks: list[range]
+    scalar: int | None
+    scalar_acc: _Moments | None
+
+    @classmethod
+    def make(cls, pop: _Population, fixed_components: int,
+             components: Sequence[int], scalar_components: int | None = None,
+             method: str = "hosvd", chunk: int = 10) -> _GeneralizationPlan:
+        da, db_ = pop.x.shape[:2]
+        ksc = None if scalar_components is None else min(scalar_components, da - 1)
+        ks = {min(int(k), da - 1) for k in components if k >= 1}
+        if ksc is not None and method == "hosvd":
+            ks.add(ksc)                     # the scalar is then a point of the curve
+        ks = sorted(ks)
+        mb = min(fixed_components, db_)
+        accs = {k: _Moments() for k in ks}
+        jobs = [("hosvd", ks, mb, accs)]
+        if ksc is not None and method != "hosvd":
+            sc_acc = _Moments()
+            jobs.append((method, [ksc], mb, {ksc: sc_acc}))
+        else:
+            sc_acc = accs[ksc] if ksc is not None else None
+        # an even number of balanced chunks (two workers finish together), none over `chunk`
+        count = 2 * -(-da // (2 * chunk))
+        bounds = np.linspace(0, da, count + 1).round().astype(int)
+        chunks = [range(lo, hi) for lo, hi in pairwise(bounds) if hi > lo]
+        return cls(pop, ks, jobs, chunks, ksc, sc_acc)
+
+    def tasks(self) -> tuple[list[Callable[[], list]], list[float]]:
+        """One task per chunk and its estimated cost (candidate starts × model sizes)."""
+        da, db_ = self.pop.x.shape[:2]
+        starts = min(da - 1, db_) + 10
+        size = sum((k * mb) ** 2 for _, ks, mb, _ in self.jobs for k in ks)
+        return ([partial(_generalization_chunk, self.pop, folds, self.jobs)
+                 for folds in self.chunks],
+                [len(folds) * db_ * starts * size for folds in self.chunks])
+
+    def pool(self, parts: list) -> None:
+        for jn, k, n, s, ss in parts:
+            self.jobs[jn][3][k].add_sums(n, s, ss)
+
+    def result(self) -> dict:
+        accs = self.jobs[0][3]
+        res = {"curve": {"components": self.ks, **{key: [accs[k].result()[key] for k in self.ks]
+                                                   for key in ("mean", "std")}}}
+        if self.scalar is not None:
+            res["scalar"] = {**self.scalar_acc.result(), "components": self.scalar}
+        return res
 
 
 @single_threaded
@@ -434,50 +542,16 @@ def _generalization(pop: _Population, mode: str, fixed_components: int,
                     components: Sequence[int], scalar_components: int | None = None,
                     method: str = "hosvd", progress: Progress = None, chunk: int = 10,
                     workers: int = 1) -> dict:
-    """:func:`multilinear_generalization` of a population; ``chunk`` folds share a polish;
-    ``workers`` > 1 runs the chunks in forked processes (results identical: the same sums,
-    pooled in the same order)."""
-    da, db_ = pop.x.shape[:2]
-    ksc = None if scalar_components is None else min(scalar_components, da - 1)
-    ks = {min(int(k), da - 1) for k in components if k >= 1}
-    if ksc is not None and method == "hosvd":
-        ks.add(ksc)                     # the scalar is then a point of the curve
-    ks = sorted(ks)
-    mb = min(fixed_components, db_)
-    accs = {k: _Moments() for k in ks}
-    jobs = [("hosvd", ks, mb, accs)]
-    if ksc is not None and method != "hosvd":
-        sc_acc = _Moments()
-        jobs.append((method, [ksc], mb, {ksc: sc_acc}))
-    else:
-        sc_acc = accs[ksc] if ksc is not None else None
-    chunks = [range(f0, min(f0 + chunk, da)) for f0 in range(0, da, chunk)]
-
-    def pool(parts):
-        for jn, k, n, s, ss in parts:
-            jobs[jn][3][k].add_sums(n, s, ss)
-
-    if workers > 1 and len(chunks) > 1 and "fork" in get_all_start_methods():
-        _FORKED.update(pop=pop, jobs=jobs)
-        try:
-            with ProcessPoolExecutor(min(workers, len(chunks)),
-                                     mp_context=get_context("fork")) as ex:
-                for folds, parts in zip(chunks, ex.map(_forked_chunk, chunks)):
-                    pool(parts)
-                    if progress:
-                        progress(f"generalization ({mode})", folds[-1] + 1, da)
-        finally:
-            _FORKED.clear()
-    else:
-        for folds in chunks:
-            pool(_generalization_chunk(pop, folds, jobs))
-            if progress:
-                progress(f"generalization ({mode})", folds[-1] + 1, da)
-    res = {"curve": {"components": ks, **{key: [accs[k].result()[key] for k in ks]
-                                          for key in ("mean", "std")}}}
-    if ksc is not None:
-        res["scalar"] = {**sc_acc.result(), "components": ksc}
-    return res
+    """:func:`multilinear_generalization` of a population; the folds of a chunk (at most
+    ``chunk``, an even number of chunks) share a polish; ``workers`` > 1 runs the chunks in
+    forked processes (results identical: the same sums, pooled in the same order)."""
+    plan = _GeneralizationPlan.make(pop, fixed_components, components,
+                                    scalar_components, method, chunk)
+    for folds, parts in zip(plan.chunks, _run_tasks(*plan.tasks(), workers), strict=True):
+        plan.pool(parts)
+        if progress:
+            progress(f"generalization ({mode})", folds[-1] + 1, len(pop.x))
+    return plan.result()
 
 
 def multilinear_generalization(db: FaceDatabase, mode: str, fixed_components: int,
@@ -543,8 +617,9 @@ def _specificity_curve(pop: _Population, fixed_components: int, components: Sequ
         to_coords, shapes_to_coords = red.orthonormal_coordinates(k)
         a = red.proj[:, :n] @ shapes_to_coords
         core = model_core[:n]
+        w32 = w.astype(core.dtype)
 
-        def samples_of(i, j, w=w, core=core):
+        def samples_of(i, j, w=w32, core=core):
             return (pop.mean + w[i:j] @ core).astype(np.float32)
 
         e = _nearest_errors(w @ to_coords, a, np.maximum(norms - (a * a).sum(1), 0.0),
@@ -621,7 +696,6 @@ def compactness(eigenvalues: np.ndarray) -> list[float]:
     return c.tolist()
 
 
-@single_threaded
 def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
                          specificity_samples: int = 10000, curve_samples: int = 1000,
                          curve_points: int = 12, seed: int = 0, candidates: int | None = 8,
@@ -633,34 +707,66 @@ def evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, *,
     the model's components), and curves ``generalization_curve_mm``, ``specificity_curve_mm``.
     ``workers`` processes share the leave-one-out folds (the report does not depend on it).
     """
+    pop = _population(db)           # the shapes' Gram matrix: one large product, BLAS threads
+    return _evaluate_multilinear(model, db, pop, specificity_samples, curve_samples,
+                                 curve_points, seed, candidates, progress, workers)
+
+
+@single_threaded
+def _evaluate_multilinear(model: MultilinearModel, db: FaceDatabase, pop: _Population,
+                          specificity_samples: int, curve_samples: int, curve_points: int,
+                          seed: int, candidates: int | None, progress: Progress,
+                          workers: int) -> dict:
+    """:func:`evaluate_multilinear` given the population, in single-threaded processes."""
     d2, d3 = db.n_identities, db.n_expressions
     m2, m3 = model.n_identity_components, model.n_expression_components
-    spec = multilinear_specificity(model, db, specificity_samples, seed, candidates)
-    if progress:
-        progress("specificity", 1, 1)
     out = {"model": {"identity_components": m2, "expression_components": m3,
                      "method": model.method, "training_identities": model.training_shape[0],
                      "training_expressions": model.training_shape[1]},
            "database": {"identities": d2, "expressions": d3, "vertices": db.n_vertices}}
-    pops = {"identity": _population(db)}
+    pops = {"identity": pop}
     pops["expression"] = pops["identity"].transposed()
     g2, g3 = _mode_grams(pops["identity"].gram4)
     eig2, eig3 = _top_eigvecs(g2, 1)[0], _top_eigvecs(g3, 1)[0]
-    for mode, d, m, fixed, eig in (("identity", d2, m2, m3, eig2),
-                                   ("expression", d3, m3, m2, eig3)):
-        gen = _generalization(pops[mode], mode, fixed, default_curve_points(d - 1, curve_points),
-                              scalar_components=m, method=model.method, progress=progress,
-                              workers=workers)
-        sc = _specificity_curve(pops[mode], fixed, default_curve_points(d, curve_points),
-                                curve_samples, seed, candidates)
-        if progress:
-            progress(f"specificity curve ({mode})", 1, 1)
+    # one list of tasks (all folds of both modes and the specificities), run by one pool
+    modes = (("identity", d2, m2, m3, eig2), ("expression", d3, m3, m2, eig3))
+    tasks = [partial(multilinear_specificity, model, db, specificity_samples, seed, candidates)]
+    costs, labels, plans = [None], ["specificity"], {}
+    for mode, d, m, fixed, _ in modes:
+        plan = plans[mode] = _GeneralizationPlan.make(
+            pops[mode], fixed, default_curve_points(d - 1, curve_points),
+            scalar_components=m, method=model.method)
+        t, c = plan.tasks()
+        tasks += t
+        costs += c
+        labels += [mode] * len(t)
+        tasks.append(partial(_specificity_curve, pops[mode], fixed,
+                             default_curve_points(d, curve_points), curve_samples, seed,
+                             candidates))
+        costs.append(None)
+        labels.append(f"specificity curve ({mode})")
+    small = min(c for c in costs if c is not None) / 2       # the specificities come last
+    costs = [small if c is None else c for c in costs]
+    results = {}
+    chunk_of = {mode: iter(plans[mode].chunks) for mode in plans}
+    for label, res in zip(labels, _run_tasks(tasks, costs, workers), strict=True):
+        if label in plans:
+            plans[label].pool(res)
+            if progress:
+                progress(f"generalization ({label})", next(chunk_of[label])[-1] + 1,
+                         len(pops[label].x))
+        else:
+            results[label] = res
+            if progress:
+                progress(label, 1, 1)
+    for mode, _, _, fixed, eig in modes:
+        gen = plans[mode].result()
         out[mode] = {
             "compactness": compactness(eig),
             "generalization_mm": gen["scalar"],
-            "specificity_mm": dict(spec),
+            "specificity_mm": dict(results["specificity"]),
             "generalization_curve_mm": gen["curve"],
-            "specificity_curve_mm": sc,
+            "specificity_curve_mm": results[f"specificity curve ({mode})"],
             "fixed_other_components": fixed,
         }
     return out
