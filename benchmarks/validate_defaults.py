@@ -17,7 +17,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T and, at
   w_T = 1000, a landmark term during the optimisation, the tangential pull and the box, and at
   w_T = 300 a Gaussian prior (``--grid prior``: those rows alone; ``--grid around``: the rows
-  around the best of them). Ranked by
+  around the best of them; ``--grid landmarks``: a landmark term in the optimisation and the
+  pose updates, with predicted and with given landmarks). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 
@@ -120,9 +121,12 @@ def _sequence_job(job):
     if setting is None:
         proj = oracle_projections(model, truths)[0]
         return float(np.median(np.linalg.norm(proj - truths, axis=2)))
+    setting = dict(setting)
+    if setting.pop("given landmarks", 0):     # the simulated annotations instead of predictions
+        lm = [f.landmarks for f in s.scans]
     fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
           for j, (f, p) in enumerate(zip(s.scans, lm))]
-    reg = fs.register_sequence(model, fr, **dict(setting))
+    reg = fs.register_sequence(model, fr, **setting)
     err = np.linalg.norm(reg.vertices - truths, axis=2)
     mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
@@ -168,8 +172,15 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                   (300.0, 0.3, box2, ()), (300.0, 0.1, box3, ()), (300.0, 0.3, box3, ()),
                   (1000.0, 0.1, box2, ()), (100.0, 0.1, box2, ()),
                   (300.0, 0.1, box2, (("tangential_weight", 0.1),)))]
-    settings = {"all": settings + prior_rows[1:] + around, "prior": prior_rows,
-                "around": around}[grid]
+    # landmarks in the optimisation (and, with them, in each frame's pose update), predicted
+    # or given (the simulated annotations: accurate, with definitional noise)
+    given = (("given landmarks", 1),)
+    landmark_rows = [(), (("landmark_weight", 0.1),), (("landmark_weight", 0.3),),
+                     (("pose_landmark_weight", 0.3),), given,
+                     given + (("landmark_weight", 0.1),), given + (("landmark_weight", 0.3),),
+                     given + (("landmark_weight", 1.0),)]
+    settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
+                "prior": prior_rows, "around": around, "landmarks": landmark_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -178,7 +189,8 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     rows = []
     for st in settings:
         out = [res[(k, st)] for k in range(len(seqs))]
-        name = ", ".join(f"{k} {v:g}" for k, v in st)
+        name = ", ".join(f"{k} {v:g}" if k != "given landmarks" else k
+                         for k, v in st) or "default"
         med = [o[0] for o in out]
         ok = [m <= 1.5 * orc for m, orc in zip(med, oracles)]
         rows.append((-np.mean(ok), float(np.median(med)), name,
@@ -203,9 +215,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--grid", choices=["all", "prior", "around"], default="all",
-                    help="sequence settings: all, only the prior rows and their baseline, or "
-                    "the rows around the best prior setting")
+    ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks"], default="all",
+                    help="sequence settings: all, only the prior rows and their baseline, "
+                    "the rows around the best prior setting, or the landmark rows (predicted "
+                    "and given landmarks in the optimisation and the pose updates)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

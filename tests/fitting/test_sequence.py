@@ -187,3 +187,56 @@ def test_intensity_profiles_of_the_hard_cases():
     assert open_end[-1] == 1 and open_end[0] == 0
     late, _ = intensity_profile(100, rng, start_neutral=False)
     assert late[0] > 0
+
+
+def test_pose_step_landmarks_fix_the_slide_that_planes_leave_free(rng):
+    """On a plane, point-to-plane rows cannot see a sliding translation; the landmark rows of
+    the pose step (weight w_L / l, as in the landmark term) recover it."""
+    from facespace.fitting.sequence import _pose_step
+    from facespace.fitting.static import rigid_plane_step
+
+    model_pts = np.c_[rng.uniform(-40, 40, size=(400, 2)), np.zeros(400)]
+    normals = np.tile([0.0, 0.0, 1.0], (400, 1))
+    shift = np.array([2.0, -1.5, 0.7])
+    targets = model_pts + shift                       # scan points, slid and lifted
+    lm_model = model_pts[:6]
+    lm_scan = lm_model + shift
+    plain = rigid_plane_step(targets, model_pts, normals)
+    assert np.allclose(plain.apply(targets)[:, 2], 0.0, atol=1e-9)     # lift removed ...
+    assert np.linalg.norm(plain.apply(lm_scan) - lm_model, axis=1).min() > 2.0  # ... slide not
+    step = _pose_step(targets, model_pts, normals, lm_scan, lm_model, 0.3)
+    assert np.allclose(step.apply(lm_scan), lm_model, atol=1e-6)
+    assert np.allclose(_pose_step(targets, model_pts, normals, lm_scan, lm_model, 0.0)
+                       .apply(targets), plain.apply(targets))
+    # weights: duplicating a row equals doubling its weight
+    noisy = targets + rng.normal(0, 0.3, (400, 3))
+    curved = model_pts + np.c_[np.zeros((400, 2)), 0.01 * model_pts[:, 0] ** 2]
+    bent = normals + np.c_[-0.02 * model_pts[:, 0], np.zeros((400, 2))]
+    bent /= np.linalg.norm(bent, axis=1)[:, None]
+    w = np.ones(400)
+    w[:50] = 2.0
+    a = rigid_plane_step(noisy, curved, bent, w)
+    b = rigid_plane_step(np.vstack([noisy, noisy[:50]]), np.vstack([curved, curved[:50]]),
+                         np.vstack([bent, bent[:50]]))
+    assert np.allclose(a.apply(noisy), b.apply(noisy), atol=1e-9)
+    assert not np.allclose(a.apply(noisy), rigid_plane_step(noisy, curved, bent).apply(noisy),
+                           atol=1e-6)
+
+
+def test_given_landmarks_in_the_energy_and_the_pose_updates_lower_the_error(short_sequence):
+    """With accurate landmarks (the simulated annotations), a landmark term that also steers
+    each frame's pose update gives a lower vertex error than the landmark-free default (issue
+    #11: validation sequences 1.43 vs 1.58 mm; before the pose update saw them, w_L = 0.3 made
+    the error worse, 1.84 mm)."""
+    from facespace.models import load_model
+    model = load_model("default")
+    frames = [SequenceFrame(s.vertices, s.triangles, s.landmarks, f"{k}")
+              for k, s in enumerate(short_sequence.scans)]
+    truths = np.stack([s.ground_truth for s in short_sequence.scans])
+    errors = {}
+    for w in (0.0, 0.3):
+        opts = SequenceOptions(coarse_iterations=3, fine_iterations=1, temporal_weight=1000.0,
+                               landmark_weight=w)
+        reg = register_sequence(model, frames, opts)
+        errors[w] = float(np.median(np.linalg.norm(reg.vertices - truths, axis=2)))
+    assert errors[0.3] < 0.85 * errors[0.0]      # measured 0.70-0.74 on three seeds

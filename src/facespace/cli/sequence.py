@@ -131,7 +131,12 @@ def _registration_options(r, variant: bool = True) -> None:
                    help="w_T (default 300, the best on validation sequences; thesis 10 000, "
                    "eq. 4.5; wavelet models: 1, eq. 5.8)")
     r.add_argument("--landmark-weight", type=float,
-                   help="w_L during the sequence optimisation (default 0)")
+                   help="w_L during the sequence optimisation; the landmarks then also steer "
+                   "each frame's pose update (default 0, the best with predicted landmarks; "
+                   "0.3 measures best with accurate, e.g. annotated, landmarks)")
+    r.add_argument("--pose-landmark-weight", type=float,
+                   help="landmark weight of the pose updates alone, when --landmark-weight "
+                   "is 0 (global models; default 0)")
     r.add_argument("--init-landmark-weight", type=float,
                    help="w_L of the per-frame initial fits (default 0.2)")
     r.add_argument("--no-neutral-endpoints", action="store_true",
@@ -149,7 +154,8 @@ def registration_overrides(a: argparse.Namespace) -> dict:
     opts = {k: getattr(a, k) for k in ("variant", "temporal_weight", "landmark_weight",
                                        "init_landmark_weight", "coarse_iterations",
                                        "fine_iterations", "box_identity", "box_expression",
-                                       "prior_identity", "prior_expression")
+                                       "prior_identity", "prior_expression",
+                                       "pose_landmark_weight")
             if getattr(a, k, None) is not None}
     if a.no_neutral_endpoints:
         opts["neutral_endpoints"] = False

@@ -103,6 +103,8 @@ class SequenceOptions:
     init_fine_iterations: int = 0
     refine_poses: bool = True              # facespace: per-frame rigid updates (thesis: fixed)
     block_sweeps: int = 5                  # exact alternating solves before L-BFGS-B (0: off)
+    pose_landmark_weight: float = 0.0      # facespace: landmarks in the pose updates (used
+    #                                        when landmark_weight is 0; else landmark_weight)
     prior_identity: float = 0.3            # facespace: Gaussian (Mahalanobis) prior weights,
     prior_expression: float = 0.3          # as the static fit's (thesis: the box only)
 
@@ -116,7 +118,7 @@ class SequenceOptions:
             "box_identity", "box_expression", "init_landmark_weight", "landmark_weight",
             "temporal_weight", "coarse_iterations", "fine_iterations", "tangential_weight",
             "init_coarse_iterations", "init_fine_iterations", "block_sweeps",
-            "prior_identity", "prior_expression"),
+            "pose_landmark_weight", "prior_identity", "prior_expression"),
         positive=(
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations"))
 
@@ -310,6 +312,25 @@ def _landmark_arrays(template, landmarks: dict) -> tuple[np.ndarray, np.ndarray]
     return template.landmark_indices(names), np.array([landmarks[k] for k in names], float)
 
 
+def _pose_step(targets: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
+               landmarks: np.ndarray, model_landmarks: np.ndarray, landmark_weight: float
+               ) -> RigidTransform:
+    """One rigid step of a frame's pose: the scan targets (k, 3) onto the model's tangent
+    planes (each row weight ``1/k``, as in the data term) and, with ``landmark_weight`` > 0, the
+    scan landmarks (l, 3) onto the model's landmark vertices (point to point, weight
+    ``landmark_weight / l``, as in the landmark term). Without the landmarks the step slides
+    the face along its own surface where the fit's shape misfit pulls it (issue #11)."""
+    k, n_l = len(targets), len(landmarks)
+    if landmark_weight <= 0 or n_l == 0:
+        return rigid_plane_step(targets, model_points, model_normals)
+    axes = np.tile(np.eye(3), (n_l, 1))
+    return rigid_plane_step(
+        np.vstack([targets, np.repeat(landmarks, 3, axis=0)]),
+        np.vstack([model_points, np.repeat(model_landmarks, 3, axis=0)]),
+        np.vstack([model_normals, axes]),
+        np.r_[np.full(k, 1.0 / k), np.full(3 * n_l, landmark_weight / n_l)])
+
+
 @single_threaded
 def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                       options: SequenceOptions | None = None,
@@ -419,6 +440,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             np.r_[np.full(m2, opt.prior_identity * d2),
                   np.full(F * m3, opt.prior_expression * d3)])
     w_l = opt.landmark_weight if opt.uses_landmarks else 0.0
+    w_pose = (w_l or opt.pose_landmark_weight) if opt.uses_landmarks else 0.0
     lm = [_landmark_arrays(tpl, fr.landmarks) for fr in frames]
     lm_rows = [MultilinearRows(model.mean, model.tensor, idx) if w_l > 0 and len(idx) else None
                for idx, _ in lm]                   # built once, not per step
@@ -437,11 +459,14 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             c = surf.correspond(inv.apply(face[subset]), inv.apply_vectors(normals[subset]),
                                 opt.max_distance_mm, opt.max_angle_deg, opt.reject_boundary)
             sel = c.valid
+            idx, pts = lm[f]
             if opt.refine_poses and sel.sum() >= 30:
                 # facespace: a rigid pose update per frame and step (the thesis fixes the
-                # poses after the initialisation)
-                step_t = rigid_plane_step(pose.apply(c.targets[sel]), face[subset][sel],
-                                          normals[subset][sel])
+                # poses after the initialisation), of the energy the shape solve sees: the
+                # point-to-plane rows and, with their weights, the landmarks
+                step_t = _pose_step(pose.apply(c.targets[sel]), face[subset][sel],
+                                    normals[subset][sel], pose.apply(pts),
+                                    face[idx], w_pose)
                 pose = poses[f] = step_t.compose(pose)
             terms = []
             if sel.sum() >= 10:
@@ -452,7 +477,6 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             else:
                 notes.append(f"frame {frames[f].name or f}, step {step + 1}: fewer than 10 "
                              "valid correspondences")
-            idx, pts = lm[f]
             if lm_rows[f] is not None:
                 p = pose.apply(pts)
                 terms.append(BilinearQuadraticTerm.point_plane(

@@ -154,12 +154,18 @@ def gauss_newton_scale(form: QuadraticForm, x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d, 1e-12 * top))
 
 
-def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray
-                     ) -> RigidTransform:
+def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
+                     weights: np.ndarray | None = None) -> RigidTransform:
     """The linearised rigid motion that moves ``points`` (k, 3) onto the tangent planes of the
-    model at ``model_points`` with ``model_normals`` (least squares, Chen & Medioni 1992)."""
+    model at ``model_points`` with ``model_normals`` (least squares, Chen & Medioni 1992).
+
+    ``weights`` (k,), optional, weigh the squared plane distances (a point-to-point pair is
+    three rows with the coordinate axes as normals)."""
     r = ((points - model_points) * model_normals).sum(1)
     a = np.hstack([np.cross(points, model_normals), model_normals])
+    if weights is not None:
+        sw = np.sqrt(np.asarray(weights, float))
+        a, r = a * sw[:, None], r * sw
     sol = np.linalg.lstsq(a, -r, rcond=None)[0]
     return RigidTransform(rotation_matrix(sol[:3]), sol[3:])
 
