@@ -14,9 +14,12 @@ trained on the default model's training population, its landmarks at the true co
   projection of each true frame onto the model; the old absolute rule, ≤ 1.5 mm, beside it),
   consecutive-frame movement (fraction below 1 mm, Fig. 4.11), for the defaults, facespace's
   method at the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
+* a row registered from the given landmarks (the simulated annotations) with a landmark term
+  w_L = 0.3, which then also steers each frame's pose update;
 * landmark errors per landmark and the success rate per frame: all 18 landmarks within 5 mm,
   and all landmarks the scanner saw within 5 mm (a landmark in a hole has no data to be found
-  on; the occluded ones are listed per frame by the scanner);
+  on; the occluded ones are listed per frame by the scanner) — of the tracking, and of the
+  registrations (the template's landmark vertices of the registered faces);
 * success counts of the four variants of Table 4.3 (on the first ``--variant-sequences``);
 * consecutive-frame movement of per-frame template fitting (NICP) on a subsequence;
 * expression recognition at the apex for {anger, happiness, surprise} and
@@ -77,12 +80,19 @@ def _register(job):
         truths = np.stack([f.ground_truth for f in seqs[k].scans])
         proj = oracle_projections(model, truths)[0]
         return float(np.median(np.linalg.norm(proj - truths, axis=2)))
-    r = register_sequence(model, frames_of(seqs[k], predicted[k]),
-                          options_for(model, setting, variant))
+    lms = predicted[k] if setting not in GIVEN else [s.landmarks for s in seqs[k].scans]
+    r = register_sequence(model, frames_of(seqs[k], lms), options_for(model, setting, variant))
     err, move = errors(r, seqs[k])
+    # the landmarks of the registration: the template's landmark vertices, scan frame
+    tpl = model.template       # the registration's landmarks (SequenceResult.landmarks)
+    names = [n for n in tpl.landmarks if not n.startswith("mp68_")]
+    idx = tpl.landmark_indices(names)
+    per: dict = {}
+    lm = landmark_score([dict(zip(names, v[idx])) for v in r.vertices], seqs[k], per)
     r.vertices = r.vertices[:1]          # keep the result small for the pipe
     return {"median": float(np.median(err)), "f1": float((err < 1).mean()),
-            "move": float((move < 1).mean()), "seconds": r.seconds, "reg": r}
+            "move": float((move < 1).mean()), "seconds": r.seconds, "reg": r,
+            "landmarks": lm, "per_landmark": per}
 
 
 #: the rows: facespace's defaults (w_T = 300, chosen on validation sequences), facespace's
@@ -90,7 +100,11 @@ def _register(job):
 #: fixed after the initialisation, L-BFGS-B only)
 SETTINGS = {"default": ("default", {}),
             "w_T = 10⁴ (thesis weight, facespace method)": ("default", {"temporal_weight": 1e4}),
-            "thesis (preset thesis)": ("thesis", {})}
+            "thesis (preset thesis)": ("thesis", {}),
+            "given landmarks, w_L = 0.3": ("default", {"landmark_weight": 0.3})}
+#: rows registered from the simulated annotations (accurate landmarks with definitional
+#: noise; `synth sequence` writes them as simulated_landmarks/) instead of predicted ones
+GIVEN = {"given landmarks, w_L = 0.3"}
 
 
 def options_for(model, setting: str, variant: str = "combined"):
@@ -179,6 +193,8 @@ def main() -> None:
     regs_thesis = [results[(k, "thesis (preset thesis)", "combined")]["reg"]
                    for k in range(len(seqs))]
     regs_light = [results[(k, "default", "combined")]["reg"] for k in range(len(seqs))]
+    regs_given = [results[(k, "given landmarks, w_L = 0.3", "combined")]["reg"]
+                  for k in range(len(seqs))]
     variants = {}
     for v in ("base", "base-multires", "base-lmks", "combined"):
         ok = [registered(results[(k, "default", v)], k)
@@ -204,7 +220,8 @@ def main() -> None:
     recog = {}
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
         clf = LandmarkExpressionClassifier.fit(train_db, classes)
-        for label, regs in (("thesis", regs_thesis), ("light", regs_light)):
+        for label, regs in (("thesis", regs_thesis), ("light", regs_light),
+                            ("given", regs_given)):
             pick = [k for k, (_, e) in enumerate(cases) if e in classes]
             if not pick:
                 recog[("/".join(classes), label)] = float("nan")
@@ -247,7 +264,18 @@ def main() -> None:
     for name, r in rows.items():
         print(f"| {name} | {r[0]:.3f} | {100 * r[1]:.1f} % | {100 * r[2]:.0f} % | "
               f"{100 * r[3]:.0f} % | {100 * r[4]:.1f} % | {r[5]:.1f} |")
-    print(f"\nlandmarks: median error {np.median([x[0] for x in lm_scores]):.2f} mm, success "
+    for name in SETTINGS:
+        rs = [results[(k, name, "combined")] for k in range(len(seqs))]
+        print(f"landmarks of the registrations ({name}): median error "
+              f"{np.median([r['landmarks'][0] for r in rs]):.2f} mm, success (all within 5 mm) "
+              f"{100 * np.mean([r['landmarks'][1] for r in rs]):.1f} % of frames, (all seen) "
+              f"{100 * np.mean([r['landmarks'][2] for r in rs]):.1f} %")
+    print("\n| landmark of the default registrations | median mm | within 5 mm |\n|---|---:|---:|")
+    for name in per_landmark:
+        e = np.array([x for k in range(len(seqs))
+                      for x, _ in results[(k, "default", "combined")]["per_landmark"][name]])
+        print(f"| {name} | {np.median(e):.2f} | {100 * np.mean(e <= 5):.1f} % |")
+    print(f"\nlandmarks (tracking): median error {np.median([x[0] for x in lm_scores]):.2f} mm, success "
           f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames, "
           f"(all seen landmarks within 5 mm) {100 * np.mean([x[2] for x in lm_scores]):.1f} %\n")
     print("| landmark | median mm | p90 mm | within 5 mm | seen | within 5 mm where seen |\n"
@@ -264,9 +292,11 @@ def main() -> None:
     print("\n| variant (Table 4.3) | registered |\n|---|---:|")
     for v, (k, n) in variants.items():
         print(f"| {v} | {k} / {n} |")
-    print("\n| recognition | thesis (preset) | default |\n|---|---:|---:|")
+    print("\n| recognition | thesis (preset) | default | given landmarks, w_L = 0.3 |\n"
+          "|---|---:|---:|---:|")
     for c in ("anger/happiness/surprise", "happiness/sadness/surprise"):
-        print(f"| {c} | {100 * recog[(c, 'thesis')]:.1f} % | {100 * recog[(c, 'light')]:.1f} % |")
+        print(f"| {c} | {100 * recog[(c, 'thesis')]:.1f} % | {100 * recog[(c, 'light')]:.1f} % | "
+              f"{100 * recog[(c, 'given')]:.1f} % |")
 
 
 if __name__ == "__main__":

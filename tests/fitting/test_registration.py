@@ -27,6 +27,12 @@ def test_global_model_registration_matches_the_ground_truth(seq_world):
     back = read_registration(d / "out")
     assert np.allclose(back["identity"], reg.identity)
     assert back["report"]["preset"] == "default"
+    # the registered faces' landmarks, against the simulated truth (db in true correspondence)
+    lms = reg.landmarks(model.template)
+    assert len(lms) == len(seq.frames) and "nose_tip" in lms[0]
+    err = [np.linalg.norm(lm[k] - v) for lm, f in zip(lms, seq.frames)
+           for k, v in f.true_landmarks.items() if k in lm]
+    assert np.median(err) < 2.5
     thesis = fs.register_sequence(model, seq, preset="thesis", coarse_iterations=2,
                                   fine_iterations=1)
     assert thesis.options["temporal_weight"] == 1e4 and not thesis.options["refine_poses"]

@@ -98,6 +98,15 @@ class SequenceResult:
         """Median over frames of the median fit-to-scan distance (mm)."""
         return float(np.median([d["median"] for d in self.registration.distance_mm]))
 
+    def landmarks(self, template) -> list[dict]:
+        """The registered faces' landmarks: per frame, name -> (3,) mm in the scan's frame (the
+        template's named landmark vertices of the fitted face). On the benchmark sequences
+        these are closer to the truth than the tracked landmarks the registration started
+        from (BENCHMARKS.md, faces in motion)."""
+        names = [n for n in template.landmarks if not n.startswith("mp68_")]
+        idx = template.landmark_indices(names)
+        return [dict(zip(names, v[idx])) for v in self.vertices]
+
     def to_json(self) -> dict:
         """Exactly what ``registration.json`` (and ``register-sequence --json``) holds."""
         return {"sequence": self.sequence, "landmarks_dir": self.landmarks_dir,
