@@ -32,6 +32,12 @@ def test_register_sequence_defaults_to_the_simulated_landmarks(seq_dir):
     r0, r1 = (json.loads((d / f"r{i}.json").read_text()) for i in (0, 1))
     assert r0["preset"] == "default"
     assert r0["expression_coefficients"] == r1["expression_coefficients"]
+    # the landmarks in the pose updates alone: recorded, and a different registration
+    assert main(["register-sequence", "default", str(d / "seq"), "--out", str(d / "r2"),
+                 "--json", str(d / "r2.json"), "--pose-landmark-weight", "0.3", *common]) == 0
+    r2 = json.loads((d / "r2.json").read_text())
+    assert r2["options"]["pose_landmark_weight"] == 0.3
+    assert r2["expression_coefficients"] != r0["expression_coefficients"]
 
 
 def test_synth_sequence_layout(seq_dir):
