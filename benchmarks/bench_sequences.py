@@ -15,7 +15,7 @@ trained on the default model's training population, its landmarks at the true co
   consecutive-frame movement (fraction below 1 mm, Fig. 4.11), for the defaults, facespace's
   method at the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
 * a row registered from the given landmarks (the simulated annotations) with a landmark term
-  w_L = 0.3, which then also steers each frame's pose update;
+  w_L = 0.1 (the best with them on validation sequences), which then also steers each frame's pose update;
 * landmark errors per landmark and the success rate per frame: all 18 landmarks within 5 mm,
   and all landmarks the scanner saw within 5 mm (a landmark in a hole has no data to be found
   on; the occluded ones are listed per frame by the scanner) — of the tracking, and of the
@@ -101,10 +101,10 @@ def _register(job):
 SETTINGS = {"default": ("default", {}),
             "w_T = 10⁴ (thesis weight, facespace method)": ("default", {"temporal_weight": 1e4}),
             "thesis (preset thesis)": ("thesis", {}),
-            "given landmarks, w_L = 0.3": ("default", {"landmark_weight": 0.3})}
+            "given landmarks, w_L = 0.1": ("default", {"landmark_weight": 0.1})}
 #: rows registered from the simulated annotations (accurate landmarks with definitional
 #: noise; `synth sequence` writes them as simulated_landmarks/) instead of predicted ones
-GIVEN = {"given landmarks, w_L = 0.3"}
+GIVEN = {"given landmarks, w_L = 0.1"}
 
 
 def options_for(model, setting: str, variant: str = "combined"):
@@ -193,7 +193,7 @@ def main() -> None:
     regs_thesis = [results[(k, "thesis (preset thesis)", "combined")]["reg"]
                    for k in range(len(seqs))]
     regs_light = [results[(k, "default", "combined")]["reg"] for k in range(len(seqs))]
-    regs_given = [results[(k, "given landmarks, w_L = 0.3", "combined")]["reg"]
+    regs_given = [results[(k, "given landmarks, w_L = 0.1", "combined")]["reg"]
                   for k in range(len(seqs))]
     variants = {}
     for v in ("base", "base-multires", "base-lmks", "combined"):
@@ -292,7 +292,7 @@ def main() -> None:
     print("\n| variant (Table 4.3) | registered |\n|---|---:|")
     for v, (k, n) in variants.items():
         print(f"| {v} | {k} / {n} |")
-    print("\n| recognition | thesis (preset) | default | given landmarks, w_L = 0.3 |\n"
+    print("\n| recognition | thesis (preset) | default | given landmarks, w_L = 0.1 |\n"
           "|---|---:|---:|---:|")
     for c in ("anger/happiness/surprise", "happiness/sadness/surprise"):
         print(f"| {c} | {100 * recog[(c, 'thesis')]:.1f} % | {100 * recog[(c, 'light')]:.1f} % | "

@@ -226,8 +226,8 @@ def test_pose_step_landmarks_fix_the_slide_that_planes_leave_free(rng):
 def test_given_landmarks_in_the_energy_and_the_pose_updates_lower_the_error(short_sequence):
     """With accurate landmarks (the simulated annotations), a landmark term that also steers
     each frame's pose update gives a lower vertex error than the landmark-free default (issue
-    #11: validation sequences 1.43 vs 1.58 mm; before the pose update saw them, w_L = 0.3 made
-    the error worse, 1.84 mm)."""
+    #11, 12 validation sequences: w_L 0.1 / 0.3 1.364 / 1.385 mm vs 1.499 mm; before the pose
+    update saw the landmarks, w_L = 0.3 made the error worse: 1.84 vs 1.58 mm on 6 of them)."""
     from facespace.models import load_model
     model = load_model("default")
     frames = [SequenceFrame(s.vertices, s.triangles, s.landmarks, f"{k}")

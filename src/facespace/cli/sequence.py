@@ -133,7 +133,7 @@ def _registration_options(r, variant: bool = True) -> None:
     r.add_argument("--landmark-weight", type=float,
                    help="w_L during the sequence optimisation; the landmarks then also steer "
                    "each frame's pose update (default 0, the best with predicted landmarks; "
-                   "0.3 measures best with accurate, e.g. annotated, landmarks)")
+                   "0.1 measures best with accurate, e.g. annotated, landmarks)")
     r.add_argument("--pose-landmark-weight", type=float,
                    help="landmark weight of the pose updates alone, when --landmark-weight "
                    "is 0 (global models; default 0)")
