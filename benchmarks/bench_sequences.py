@@ -44,7 +44,11 @@ import numpy as np  # noqa: E402
 
 from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.fitting.registration import sequence_options  # noqa: E402
-from facespace.fitting.sequence import SequenceFrame, register_sequence  # noqa: E402
+from facespace.fitting.sequence import (  # noqa: E402
+    SequenceFrame,
+    landmarks_of_faces,
+    register_sequence,
+)
 from facespace.models import load_model  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
@@ -84,11 +88,8 @@ def _register(job):
     r = register_sequence(model, frames_of(seqs[k], lms), options_for(model, setting, variant))
     err, move = errors(r, seqs[k])
     # the landmarks of the registration: the template's landmark vertices, scan frame
-    tpl = model.template       # the registration's landmarks (SequenceResult.landmarks)
-    names = [n for n in tpl.landmarks if not n.startswith("mp68_")]
-    idx = tpl.landmark_indices(names)
-    per: dict = {}
-    lm = landmark_score([dict(zip(names, v[idx])) for v in r.vertices], seqs[k], per)
+    per: dict = {}             # the registration's landmarks (SequenceResult.landmarks)
+    lm = landmark_score(landmarks_of_faces(model.template, r.vertices), seqs[k], per)
     r.vertices = r.vertices[:1]          # keep the result small for the pipe
     return {"median": float(np.median(err)), "f1": float((err < 1).mean()),
             "move": float((move < 1).mean()), "seconds": r.seconds, "reg": r,

@@ -25,7 +25,7 @@ from ..models.multilinear import MultilinearModel
 from ..models.wavelet import MultilinearWaveletModel
 from .engine import build_options
 from .result import options_dict
-from .sequence import SequenceOptions
+from .sequence import SequenceOptions, landmarks_of_faces
 from .sequence import register_sequence as _register_global
 from .wavelet import WaveletFitOptions, register_sequence_wavelet
 
@@ -103,9 +103,7 @@ class SequenceResult:
         template's named landmark vertices of the fitted face). On the benchmark sequences
         these are closer to the truth than the tracked landmarks the registration started
         from (BENCHMARKS.md, faces in motion)."""
-        names = [n for n in template.landmarks if not n.startswith("mp68_")]
-        idx = template.landmark_indices(names)
-        return [dict(zip(names, v[idx])) for v in self.vertices]
+        return landmarks_of_faces(template, self.vertices)
 
     def to_json(self) -> dict:
         """Exactly what ``registration.json`` (and ``register-sequence --json``) holds."""

@@ -312,6 +312,14 @@ def _landmark_arrays(template, landmarks: dict) -> tuple[np.ndarray, np.ndarray]
     return template.landmark_indices(names), np.array([landmarks[k] for k in names], float)
 
 
+def landmarks_of_faces(template, faces: np.ndarray) -> list[dict]:
+    """The named landmarks (not the Multi-PIE ones) of faces in template topology: per face
+    (F, n, 3), name -> (3,) mm, the template's landmark vertices."""
+    names = [n for n in template.landmarks if not n.startswith("mp68_")]
+    idx = template.landmark_indices(names)
+    return [dict(zip(names, v[idx])) for v in faces]
+
+
 def _pose_step(targets: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
                landmarks: np.ndarray, model_landmarks: np.ndarray, landmark_weight: float
                ) -> RigidTransform:
