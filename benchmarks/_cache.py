@@ -26,6 +26,15 @@ def world_key() -> str:
     return h.hexdigest()[:10]
 
 
+def source_key(package) -> str:
+    """A short hash of a package's source code (e.g. ``facespace.landmarks``): for cached
+    results of that code (landmark predictions), which must not outlive a change of it."""
+    h = hashlib.sha1()
+    for p in sorted(Path(package.__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:8]
+
+
 def cached(name: str, make):
     """The object cached under ``name`` (in this world's folder), made by ``make()`` the first
     time."""

@@ -18,11 +18,17 @@ default 30 × 7 model, errors against the ground truth in template topology.
   w_T = 1000, a landmark term during the optimisation, the tangential pull and the box, and at
   w_T = 300 a Gaussian prior (``--grid prior``: those rows alone; ``--grid around``: the rows
   around the best of them; ``--grid landmarks``: a landmark term in the optimisation and the
-  pose updates, with predicted and with given landmarks). Ranked by
+  pose updates, with predicted and with given landmarks; ``--grid predicted-landmarks``: the
+  landmark weight with predicted landmarks alone). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
+* ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
+  validation people: the thesis method (no shape prior), the first frame's scale estimate, the
+  point-distribution model's noise level (its data-vs-prior balance), the prior's width and its
+  iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
+  ones), then the median landmark error.
 
-Usage: ``python benchmarks/validate_defaults.py [static|sequence|all]``. Data are cached in
+Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|all]``. Data are cached in
 ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -45,7 +51,8 @@ from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
 
-from _cache import cached  # noqa: E402
+import facespace.landmarks  # noqa: E402
+from _cache import cached, source_key  # noqa: E402
 
 SEED = 555
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
@@ -145,7 +152,7 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
                                                               seed=500 + k))
             for k, (i, e) in enumerate(cases)]
-    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}.pkl",
+    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}_{source_key(facespace.landmarks)}.pkl",
                         lambda s=s: predict_sequence_landmarks(
                             [(f.vertices, f.triangles) for f in s.scans], lmk))
                  for k, s in enumerate(seqs)]
@@ -179,8 +186,12 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                      (("pose_landmark_weight", 0.3),), given,
                      given + (("landmark_weight", 0.1),), given + (("landmark_weight", 0.3),),
                      given + (("landmark_weight", 1.0),)]
+    # the landmark weight with predicted landmarks alone (after a change of the tracker)
+    predicted_rows = [(), (("landmark_weight", 0.03),), (("landmark_weight", 0.1),),
+                      (("landmark_weight", 0.3),)]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
-                "prior": prior_rows, "around": around, "landmarks": landmark_rows}[grid]
+                "prior": prior_rows, "around": around, "landmarks": landmark_rows,
+                "predicted-landmarks": predicted_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -207,24 +218,82 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
         print(f"| {name} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
 
 
+def _landmark_job(job):
+    """Worker (forked): per-frame landmark errors (F, 18) of sequence k tracked with ``opts``."""
+    k, opts = job
+    lmk, seqs = _JOB
+    s = seqs[k]
+    pred = predict_sequence_landmarks([(f.vertices, f.triangles) for f in s.scans], lmk,
+                                      **dict(opts))
+    return np.array([[np.linalg.norm(p[n] - f.true_landmarks[n]) for n in lmk.names]
+                     for p, f in zip(pred, s.scans)])
+
+
+def landmarks(count: int, frames: int, processes: int = 2) -> None:
+    """The landmark tracker's settings, ranked by success rate on validation sequences."""
+    n_ids = int(np.ceil(count / len(EXPRESSIONS)))
+    db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
+                lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
+    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
+    seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
+                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
+                                                              seed=500 + k))
+            for k, (i, e) in enumerate(cases)]
+    global _JOB
+    _JOB = (lmk, seqs)
+    thesis = (("shape_prior", False), ("estimate_scale", False))
+    grid = [(), thesis, (("estimate_scale", True), ("pdm_noise_mm", 1.0)),  # (the old default)
+            (("estimate_scale", True),)] + [
+        (("pdm_noise_mm", w),) for w in (0.5, 1.0, 1.5, 2.5, 3.0, 4.0)] + [
+        (("prior_sigma_mm", 0.5),), (("prior_sigma_mm", 2.0),), (("pdm_iterations", 10),),
+        (("extrapolate_mm", float("inf")),), (("conditional_edges", False),)]
+    jobs = [(k, st) for st in grid for k in range(len(seqs))]
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
+    rows = []
+    for st in grid:
+        err = np.concatenate([res[(k, st)] for k in range(len(seqs))])
+        ok = (err <= 5.0).all(axis=1)
+        per_seq = [float((res[(k, st)] <= 5.0).all(axis=1).mean()) for k in range(len(seqs))]
+        name = ("thesis method (no shape prior, no scale)" if st == thesis else
+                ", ".join(f"{k} {v:g}" if not isinstance(v, bool) else f"{k} {v}"
+                          for k, v in st) or "default")
+        rows.append((-float(ok.mean()), float(np.median(err)), name,
+                     float(np.min(per_seq)), float(np.percentile(err, 90))))
+        print(f"  {name}: success {100 * ok.mean():.1f} %, median {np.median(err):.2f} mm",
+              flush=True)
+    print(f"\nLandmark tracking, validation ({count} sequences × {frames} frames, seed {SEED}; "
+          "success: all 18 landmarks within 5 mm):")
+    print("| setting | success | median error mm | p90 error mm | worst sequence |")
+    print("|---|---:|---:|---:|---:|")
+    for neg_ok, m, name, worst, p90 in sorted(rows):
+        print(f"| {name} | {-100 * neg_ok:.1f} % | {m:.2f} | {p90:.2f} | {100 * worst:.0f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", nargs="?", default="all", choices=["static", "sequence", "all"])
+    ap.add_argument("what", nargs="?", default="all", choices=["static", "sequence", "landmarks", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks"], default="all",
+    ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
+                                       "predicted-landmarks"], default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
-                    "the rows around the best prior setting, or the landmark rows (predicted "
-                    "and given landmarks in the optimisation and the pose updates)")
+                    "the rows around the best prior setting, the landmark rows (predicted "
+                    "and given landmarks in the optimisation and the pose updates), or the "
+                    "landmark weight with predicted landmarks alone")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
         static(a.scans)
     if a.what in ("sequence", "all"):
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
+    if a.what == "landmarks":
+        landmarks(a.sequences, a.frames, a.processes)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 

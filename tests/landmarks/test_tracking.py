@@ -252,6 +252,42 @@ def test_shape_prior_improves_on_thesis_method(track, sequence, lmk_model):
     assert np.median(errors(track.prior_landmarks)) < 2.5
 
 
+def test_small_face_needs_no_scale_estimate(sequence, lmk_model):
+    """A face 12 % smaller than the sequence's (scans and truth scaled about the face centre):
+    the default alignment is rigid (the canonical frame keeps each face's size, the PDM
+    carries it) and still finds every landmark within 5 mm. (On a uniformly scaled face the
+    optional scale estimate is as good; on the validation people, whose upper and lower face
+    differ, it lowered the success rate from 87 % to 66 %.)"""
+    c = sequence[0].ground_truth.mean(0)
+    frames = [(c + 0.88 * (s.vertices - c), s.triangles) for s in sequence[:3]]
+    truth = [{k: c + 0.88 * (v - c) for k, v in s.true_landmarks.items()} for s in sequence[:3]]
+
+    def worst(**opts):
+        lms = predict_sequence_landmarks(frames, lmk_model, **opts)
+        return np.array([[np.linalg.norm(lm[k] - t[k]) for k in lmk_model.names]
+                         for lm, t in zip(lms, truth)])
+
+    default, scaled = worst(), worst(estimate_scale=True)
+    assert np.median(default) < 2.0 and default.max() < 5.0, default.max(1)
+    assert np.median(scaled) < 2.0                      # the option works too
+
+
+def test_tracking_presets(lmk_model, sequence):
+    from facespace.landmarks.tracking import TRACKING_PRESETS, tracking_options
+
+    assert tracking_options() == {} and tracking_options(None, radius_mm=3.0) == {
+        "radius_mm": 3.0}
+    th = tracking_options("thesis", radius_mm=3.0)
+    assert th["shape_prior"] is False and th["radius_mm"] == 3.0
+    assert tracking_options("thesis", shape_prior=True)["shape_prior"] is True   # explicit wins
+    assert set(TRACKING_PRESETS) == {"default", "thesis"}
+    with pytest.raises(FacespaceError, match="unknown landmark tracking preset"):
+        tracking_options("fast")
+    s = sequence[0]
+    with pytest.raises(FacespaceError, match="pdm_noise_mm"):
+        predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_noise_mm=0.0)
+
+
 def test_temporal_edges_keep_frames_close(sequence, lmk_model, track):
     frames = [(s.vertices, s.triangles) for s in sequence]
     per_frame = predict_sequence_landmarks(frames, lmk_model, temporal=False,
@@ -329,9 +365,10 @@ def test_cli_train_and_predict(tmp_path, small_db, seq_dir):
     for f in range(2):
         (bare / f"frame_{f:04d}.ply").write_bytes((seq_dir / f"frame_{f:04d}.ply").read_bytes())
     assert _cli(["landmarks", str(bare), "--model", str(tmp_path / "lmk.npz"), "--out",
-                 str(tmp_path / "pred2"), "--no-temporal"]) == 0
+                 str(tmp_path / "pred2"), "--no-temporal", "--preset", "thesis"]) == 0
     rep2 = json.loads((tmp_path / "pred2" / "landmarks.json").read_text())
     assert rep2["n_frames"] == 2 and "success_rate" not in rep2
+    assert rep2["preset"] == "thesis" and rep["preset"] == "default"
 
 
 def test_cli_usage_errors(tmp_path, capsys):

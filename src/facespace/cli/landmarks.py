@@ -67,6 +67,16 @@ def add_parser(sub) -> None:
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--no-temporal", action="store_true",
                    help="per-frame prediction only (no sequence-wide propagation)")
+    s.add_argument("--preset", choices=("default", "thesis"), default="default",
+                   help="thesis: the thesis's method alone (no shape prior); default: "
+                   "facespace's settings, chosen on validation sequences (default)")
+    s.add_argument("--no-shape-prior", action="store_true",
+                   help="without the point-distribution model's shape prior")
+    s.add_argument("--pdm-noise", type=float, default=None,
+                   help="noise level of the shape prior's fit, mm (default 2.5; larger trusts "
+                   "the PCA prior more)")
+    s.add_argument("--estimate-scale", action="store_true",
+                   help="let the first frame's alignment estimate a uniform scale")
     s.add_argument("--threshold", type=float, default=5.0,
                    help="success: all landmarks of a frame within this error, mm (default 5)")
     p.set_defaults(func=run_landmarks, _landmarks_parser=p)
@@ -102,12 +112,25 @@ def run_train(a: argparse.Namespace, db_path: str) -> int:
     return 0
 
 
+def _tracker_flags(a: argparse.Namespace) -> dict:
+    """The tracker keywords set explicitly on the command line (the rest from the preset)."""
+    out: dict = {}
+    if a.no_shape_prior:
+        out["shape_prior"] = False
+    if a.pdm_noise is not None:
+        out["pdm_noise_mm"] = a.pdm_noise
+    if a.estimate_scale:
+        out["estimate_scale"] = True
+    return out
+
+
 def run_predict(a: argparse.Namespace, seq: str) -> int:
     with progress_bar() as update:
         report = predict_landmarks_folder(
             a.model, seq, a.out, threshold_mm=a.threshold, radius_mm=a.radius, seed=a.seed,
             search_radius_mm=a.search_radius, max_labels=a.max_labels,
-            temporal=not a.no_temporal, progress=simple(update, "predicting landmarks"))
+            temporal=not a.no_temporal, progress=simple(update, "predicting landmarks"),
+            preset=a.preset, **_tracker_flags(a))
     n, secs = report["n_frames"], report["seconds"]
     line = (f"{n} frames: landmarks in {secs['total']:.2f} s "
             f"({secs['total'] / n:.3f} s/frame, reading {secs['reading']:.2f} s)")

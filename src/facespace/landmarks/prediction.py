@@ -18,7 +18,7 @@ from ..io.sequences import read_sequence_meta
 from ..io.validate import validate_scan
 from .evaluation import landmark_errors
 from .model import LandmarkModel
-from .tracking import LandmarkTrack, track_sequence_landmarks
+from .tracking import LandmarkTrack, track_sequence_landmarks, tracking_options
 
 
 def train_landmark_model(database: FaceDatabase | str | os.PathLike, **options) -> LandmarkModel:
@@ -80,7 +80,7 @@ def _scan_frames(frames: Any) -> tuple[list[tuple[np.ndarray, np.ndarray]], list
 
 def track_landmarks(model: LandmarkModel | str | os.PathLike, frames: Any,
                     progress: Callable[[int, int], None] | None = None,
-                    **options) -> LandmarkTrack:
+                    preset: str | None = None, **options) -> LandmarkTrack:
     """Predict landmarks in every frame of a 3D face sequence (thesis §4.1.2, MRF + loopy BP).
 
     Parameters
@@ -90,9 +90,13 @@ def track_landmarks(model: LandmarkModel | str | os.PathLike, frames: Any,
     frames : path, simulated sequence or list of meshes / (vertices, triangles)
         A sequence folder or scans in temporal order (mm; triangle meshes).
     progress : callable(done, total), optional
+    preset : {"default", "thesis"}, optional
+        Named settings (:data:`~facespace.landmarks.tracking.TRACKING_PRESETS`): ``"thesis"``
+        runs the thesis's method alone; explicit ``options`` override the preset.
     **options
         Of :func:`~facespace.landmarks.tracking.track_sequence_landmarks` (``radius_mm``,
-        ``search_radius_mm``, ``max_labels``, ``temporal``, ``shape_prior`` …).
+        ``search_radius_mm``, ``max_labels``, ``temporal``, ``shape_prior``,
+        ``pdm_noise_mm`` …).
 
     Returns
     -------
@@ -110,21 +114,24 @@ def track_landmarks(model: LandmarkModel | str | os.PathLike, frames: Any,
     (3, True)
     """
     fr, _ = _scan_frames(frames)
-    return track_sequence_landmarks(fr, _model(model), progress=progress, **options)
+    return track_sequence_landmarks(fr, _model(model), progress=progress,
+                                    **tracking_options(preset, **options))
 
 
 def predict_landmarks_folder(model: LandmarkModel | str | os.PathLike,
                              sequence: str | os.PathLike, out: str | os.PathLike, *,
                              threshold_mm: float = 5.0,
                              progress: Callable[[int, int], None] | None = None,
-                             **options) -> dict:
+                             preset: str | None = None, **options) -> dict:
     """Predict the landmarks of a sequence folder and write ``<frame>.lmk.txt`` per frame and
     ``landmarks.json`` (the report; errors against the true landmarks where the folder has
-    them) into ``out``. Returns the report."""
+    them) into ``out``. Returns the report (``preset`` and ``options`` as for
+    :func:`track_landmarks`; the report names the preset)."""
     seq_dir, out_dir = Path(sequence), Path(out)
     t_read = time.perf_counter()
     frames, rows = _scan_frames(seq_dir)
     t_read = time.perf_counter() - t_read
+    options = tracking_options(preset, **options)
     track = track_sequence_landmarks(frames, _model(model), progress=progress, **options)
     report_frames, errs = [], []
     for r, lm, pose in zip(rows, track.landmarks, track.poses):
@@ -145,7 +152,7 @@ def predict_landmarks_folder(model: LandmarkModel | str | os.PathLike,
                   model, LandmarkModel) else "", "frames": report_frames,
               "n_frames": n, "seconds": {"reading": t_read, **secs},
               "seconds_per_frame": secs["total"] / n,
-              "radius_mm": options.get("radius_mm", 4.0),
+              "preset": preset or "default", "radius_mm": options.get("radius_mm", 4.0),
               "temporal": options.get("temporal", True), "sequence_bp": track.sequence_bp}
     if errs:
         names = list(errs[0]["per_landmark"])

@@ -5,9 +5,11 @@ Given scans ``s_1, …, s_F`` of a face in motion and a trained
 
 1. **aligns** the first frame to the model's mean face with spin-image correspondences and
    RANSAC (Johnson & Hebert 1999, thesis Fig. 4.3;
-   :func:`facespace.geometry.spin_images.align_by_spin_images`), refined by trimmed
-   point-to-plane ICP of the whole mean face onto the scan — rigid, then with a uniform scale
-   (an extension: edge vectors of a larger or smaller face then still match the model). Every
+   :func:`facespace.geometry.spin_images.align_by_spin_images`), refined by trimmed rigid
+   point-to-plane ICP of the whole mean face onto the scan (optionally with a uniform scale as
+   well, ``estimate_scale``: off by default, since the model's canonical frame keeps each
+   face's size and the point-distribution model carries it; an upper-face scale of a small
+   face then stretched the lower face's landmarks by 10 % and more). Every
    later frame starts from the previous frame's pose and is refined by a few ICP iterations
    against the first frame's rigid part (forehead, eyes, nose) mapped into the model frame: the
    same person, so neither the mean face's shape nor accumulated drift biases the pose;
@@ -78,6 +80,28 @@ from .model import LandmarkModel
 from .shape_prior import ModelFrameTree, PDMState, fit_shape_prior
 
 Frame = tuple[np.ndarray, np.ndarray]
+
+
+#: Named settings of :func:`track_sequence_landmarks`: ``"thesis"`` is the thesis's method
+#: (§4.1.2: spin-image alignment refined rigidly, label sets by descriptor alone, the MRF
+#: without facespace's shape prior or robust node term); ``"default"`` is facespace's
+#: (the function's defaults, chosen on validation sequences).
+TRACKING_PRESETS: dict[str, dict] = {
+    "default": {},
+    "thesis": {"shape_prior": False, "estimate_scale": False, "prior_radius_mm": 0.0,
+               "refine_first_frame": False, "max_mahalanobis": float("inf")},
+}
+
+
+def tracking_options(preset: str | None = None, **options) -> dict:
+    """Keywords of :func:`track_sequence_landmarks` for ``preset`` (a name of
+    :data:`TRACKING_PRESETS`; ``None`` = ``"default"``), explicit ``options`` taking precedence.
+    """
+    name = "default" if preset is None else preset
+    if name not in TRACKING_PRESETS:
+        raise FacespaceError(f"unknown landmark tracking preset {name!r} (choose from "
+                             f"{', '.join(TRACKING_PRESETS)})")
+    return {**TRACKING_PRESETS[name], **options}
 
 
 @dataclass
@@ -154,10 +178,10 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              sequence_bp_iterations: int = 40, damping: float = 0.5,
                              bp_tol: float = 1e-4,
                              initial_pose: RigidTransform | None = None,
-                             estimate_scale: bool = True,
+                             estimate_scale: bool = False,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
                              max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 5,
-                             pdm_first_iterations: int = 20, pdm_noise_mm: float = 1.0,
+                             pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
                              pdm_points: int = 1000,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
                              progress: Callable[[int, int], None] | None = None
@@ -207,8 +231,11 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         A known scan → model pose of the first frame; skips the spin-image alignment (ICP still
         refines it).
     estimate_scale : bool
-        Let the first frame's ICP estimate a uniform scale (the canonical frame normalises the
-        face's size); the later frames keep that scale.
+        Let the first frame's ICP estimate a uniform scale as well; the later frames keep that
+        scale. Off by default: the training faces are aligned without scale, so the canonical
+        frame and the PDM keep each face's size (on validation sequences the scale estimate
+        lowered the success rate from 87 % to 66 %; ``benchmarks/validate_defaults.py
+        landmarks``).
     shape_prior : bool
         Use the model's point-distribution model (when it has one) as a shape prior: fit it to
         every frame and add the Gaussian prior term around its landmarks to the node potentials,
@@ -219,7 +246,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         ICP iterations of the PDM fit per frame (warm-started from the previous frame), and for
         the first frame.
     pdm_noise_mm : float
-        Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm.
+        Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm; chosen on
+        validation sequences (``benchmarks/validate_defaults.py landmarks``: 2.5 mm gave 88 %
+        of the frames with every landmark within 5 mm, 1 mm 71 %, 0.5 mm 61 %, 4 mm 84 %).
     pdm_points : int
         Most PDM vertices (landmarks plus an even subsample) used by the fit.
     conditional_edges : bool
@@ -241,6 +270,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("the sequence has no frames")
     if radius_mm <= 0 or search_radius_mm <= 0:
         raise FacespaceError("radius_mm and search_radius_mm must be positive lengths")
+    if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
+        raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:
         raise FacespaceError("label set sizes must be at least 1")
     t_start = time.perf_counter()
