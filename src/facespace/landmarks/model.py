@@ -22,9 +22,9 @@ database's true correspondence, as manual landmarks on real scans are):
    (regularised, trimmed point-to-plane ICP over the coefficients) and uses the fitted
    landmarks as a Gaussian *shape prior* in the node potentials and as extra label-set centres
    (:mod:`facespace.landmarks.tracking`). It is what locates the landmarks whose curvature is
-   weak (chin, mouth corners, outer brows) and follows fast expression changes: on 30
-   sequences of unseen identities it raised the success rate (all landmarks within 5 mm)
-   from 17 % to 94 % (see the tracking module).
+   weak (chin, mouth corners, outer brows) and follows fast expression changes: on 24
+   validation sequences of the calibrated world (issue #11) the thesis method alone puts all
+   18 landmarks within 5 mm in 1 % of the frames, with the PDM prior 88 % (BENCHMARKS.md).
 
 Covariances get a diagonal floor (``descriptor_floor``, ``edge_floor_mm``): the training faces
 are clean registrations at the template's resolution, while scans carry noise, holes and another
