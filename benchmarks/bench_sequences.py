@@ -15,11 +15,13 @@ trained on the default model's training population, its landmarks at the true co
   consecutive-frame movement (fraction below 1 mm, Fig. 4.11), for the defaults, facespace's
   method at the thesis's w_T = 10⁴, and the thesis's method (``preset="thesis"``);
 * a row registered from the given landmarks (the simulated annotations) with a landmark term
-  w_L = 0.1 (the best with them on validation sequences), which then also steers each frame's pose update;
+  w_L = 0.1 (the best with them on validation sequences), which then also steers each
+  frame's pose update;
 * landmark errors per landmark and the success rate per frame: all 18 landmarks within 5 mm,
   and all landmarks the scanner saw within 5 mm (a landmark in a hole has no data to be found
   on; the occluded ones are listed per frame by the scanner) — of the tracking, and of the
-  registrations (the template's landmark vertices of the registered faces);
+  registrations (the template's landmark vertices of the registered faces); the success
+  rate of the thesis's tracker (``--preset thesis``) on the first ``--variant-sequences``;
 * success counts of the four variants of Table 4.3 (on the first ``--variant-sequences``);
 * consecutive-frame movement of per-frame template fitting (NICP) on a subsequence;
 * expression recognition at the apex for {anger, happiness, surprise} and
@@ -154,6 +156,7 @@ def main() -> None:
 
     # landmark model and tracking
     from facespace.landmarks import LandmarkModel, predict_sequence_landmarks
+    from facespace.landmarks.tracking import tracking_options
     train_db = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
     lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
     predicted, lm_times = [], []
@@ -164,6 +167,12 @@ def main() -> None:
         lm_times.append(time.perf_counter() - t)
     per_landmark = {}
     lm_scores = [landmark_score(p, s, per_landmark) for p, s in zip(predicted, seqs)]
+    # the thesis's tracker (no shape prior; `facespace landmarks --preset thesis`), on the
+    # first --variant-sequences sequences
+    n_th = min(a.variant_sequences, len(seqs))
+    thesis_scores = [landmark_score(predict_sequence_landmarks(
+        [(s.vertices, s.triangles) for s in seqs[k].scans], lmk,
+        **tracking_options("thesis")), seqs[k]) for k in range(n_th)]
     print("landmarks", np.median([x[0] for x in lm_scores]), np.mean([x[1] for x in lm_scores]),
           flush=True)
 
@@ -261,7 +270,8 @@ def main() -> None:
     print(f"per-frame vertex oracle: median over sequences {np.median(oracle):.3f} mm "
           f"(range {min(oracle):.3f}–{max(oracle):.3f})\n")
     print("| setting | median vertex error mm | fraction < 1 mm | registered (≤ 1.5 × oracle) | "
-          "registered (≤ 1.5 mm) | movement < 1 mm | median s |\n|---|---:|---:|---:|---:|---:|---:|")
+          "registered (≤ 1.5 mm) | movement < 1 mm | median s |\n"
+          "|---|---:|---:|---:|---:|---:|---:|")
     for name, r in rows.items():
         print(f"| {name} | {r[0]:.3f} | {100 * r[1]:.1f} % | {100 * r[2]:.0f} % | "
               f"{100 * r[3]:.0f} % | {100 * r[4]:.1f} % | {r[5]:.1f} |")
@@ -276,9 +286,16 @@ def main() -> None:
         e = np.array([x for k in range(len(seqs))
                       for x, _ in results[(k, "default", "combined")]["per_landmark"][name]])
         print(f"| {name} | {np.median(e):.2f} | {100 * np.mean(e <= 5):.1f} % |")
-    print(f"\nlandmarks (tracking): median error {np.median([x[0] for x in lm_scores]):.2f} mm, success "
+    print(f"\nlandmarks (tracking): median error {np.median([x[0] for x in lm_scores]):.2f} mm, "
+          "success "
           f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames, "
           f"(all seen landmarks within 5 mm) {100 * np.mean([x[2] for x in lm_scores]):.1f} %\n")
+    if thesis_scores:
+        print(f"landmarks (tracking, --preset thesis: the thesis's method, first {n_th} "
+              f"sequences): median error {np.median([x[0] for x in thesis_scores]):.2f} mm, "
+              f"success {100 * np.mean([x[1] for x in thesis_scores]):.1f} % of frames "
+              f"(facespace's on the same sequences: "
+              f"{100 * np.mean([x[1] for x in lm_scores[:n_th]]):.1f} %)\n")
     print("| landmark | median mm | p90 mm | within 5 mm | seen | within 5 mm where seen |\n"
           "|---|---:|---:|---:|---:|---:|")
     for k, v in per_landmark.items():

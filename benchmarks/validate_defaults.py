@@ -28,8 +28,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
   ones), then the median landmark error.
 
-Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|all]``. Data are cached in
-``benchmarks/.cache/``.
+Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|all]``. Data are
+cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
 
@@ -274,7 +274,8 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", nargs="?", default="all", choices=["static", "sequence", "landmarks", "all"])
+    ap.add_argument("what", nargs="?", default="all",
+                    choices=["static", "sequence", "landmarks", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
