@@ -152,7 +152,8 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
                                                               seed=500 + k))
             for k, (i, e) in enumerate(cases)]
-    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}_{source_key(facespace.landmarks)}.pkl",
+    tracker = source_key(facespace.landmarks)          # predictions of this tracker code
+    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
                         lambda s=s: predict_sequence_landmarks(
                             [(f.vertices, f.triangles) for f in s.scans], lmk))
                  for k, s in enumerate(seqs)]
