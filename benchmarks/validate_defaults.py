@@ -26,10 +26,11 @@ default 30 × 7 model, errors against the ground truth in template topology.
   validation people: the thesis method (no shape prior), the first frame's scale estimate, the
   point-distribution model's noise level (its data-vs-prior balance), the prior's width and its
   iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
-  ones), then the median landmark error.
+  ones), then the median landmark error. ``landmark-bias``: the error and per-sequence bias of
+  the tracker's landmarks and of the simulated annotations on the ``sequence`` sequences.
 
-Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|all]``. Data are
-cached in ``benchmarks/.cache/``.
+Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|landmark-bias|all]``.
+Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
 
@@ -273,10 +274,47 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
         print(f"| {name} | {-100 * neg_ok:.1f} % | {m:.2f} | {p90:.2f} | {100 * worst:.0f} % |")
 
 
+def landmark_bias(count: int, frames: int) -> None:
+    """Error and per-sequence bias of the tracker's landmarks and of the simulated annotations
+    (``frame.landmarks``), against the true landmarks, on the validation sequences of
+    ``sequence`` (the same cached predictions)."""
+    n_ids = int(np.ceil(count / len(EXPRESSIONS)))
+    db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
+                lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
+    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    tracker = source_key(facespace.landmarks)
+    out: dict = {"tracker": ([], []), "annotations": ([], [])}
+    for k in range(count):
+        i, e = k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]
+        s = cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
+                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
+                                                              seed=500 + k))
+        pred = cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
+                      lambda s=s: predict_sequence_landmarks(
+                          [(f.vertices, f.triangles) for f in s.scans], lmk))
+        for name, lms in (("tracker", pred), ("annotations", [f.landmarks for f in s.scans])):
+            # offsets in the face's own frame (head pose removed), NaN where not annotated
+            d = np.array([[f.pose.inverse().apply_vectors((lm[n] - f.true_landmarks[n])[None])[0]
+                           if n in lm else np.full(3, np.nan) for n in lmk.names]
+                          for lm, f in zip(lms, s.scans)])
+            out[name][0].append(np.linalg.norm(d, axis=2))
+            out[name][1].append(np.linalg.norm(np.nanmean(d, axis=0), axis=1))
+    print(f"\nLandmark error and bias, validation ({count} sequences × {frames} frames, seed "
+          f"{SEED}):")
+    print("| landmarks | median error mm | median per-sequence bias mm | frames with all within "
+          "5 mm |\n|---|---:|---:|---:|")
+    for name, (err, bias) in out.items():
+        e = np.concatenate(err)
+        ok = np.where(np.isnan(e), 0.0, e) <= 5.0
+        print(f"| {name} | {np.nanmedian(e):.2f} | {np.nanmedian(np.array(bias)):.2f} | "
+              f"{100 * ok.all(axis=1).mean():.1f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["static", "sequence", "landmarks", "all"])
+                    choices=["static", "sequence", "landmarks", "landmark-bias", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
@@ -296,6 +334,8 @@ def main() -> None:
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     if a.what == "landmarks":
         landmarks(a.sequences, a.frames, a.processes)
+    if a.what == "landmark-bias":
+        landmark_bias(a.sequences, a.frames)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 
