@@ -51,6 +51,7 @@ import facespace as fs  # noqa: E402
 from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
+from facespace.landmarks.tracking import tracking_options  # noqa: E402
 
 import facespace.landmarks  # noqa: E402
 from _cache import cached, source_key  # noqa: E402
@@ -245,7 +246,7 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
             for k, (i, e) in enumerate(cases)]
     global _JOB
     _JOB = (lmk, seqs)
-    thesis = (("shape_prior", False), ("estimate_scale", False))
+    thesis = tuple(tracking_options("thesis").items())     # --preset thesis
     grid = [(), thesis, (("estimate_scale", True), ("pdm_noise_mm", 1.0)),  # (the old default)
             (("estimate_scale", True),)] + [
         (("pdm_noise_mm", w),) for w in (0.5, 1.0, 1.5, 2.5, 3.0, 4.0)] + [
@@ -259,7 +260,7 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
         err = np.concatenate([res[(k, st)] for k in range(len(seqs))])
         ok = (err <= 5.0).all(axis=1)
         per_seq = [float((res[(k, st)] <= 5.0).all(axis=1).mean()) for k in range(len(seqs))]
-        name = ("thesis method (no shape prior, no scale)" if st == thesis else
+        name = ("thesis method (--preset thesis)" if st == thesis else
                 ", ".join(f"{k} {v:g}" if not isinstance(v, bool) else f"{k} {v}"
                           for k, v in st) or "default")
         rows.append((-float(ok.mean()), float(np.median(err)), name,
