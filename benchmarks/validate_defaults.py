@@ -141,9 +141,9 @@ def _sequence_job(job):
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
 
 
-def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2,
-             grid: str = "all") -> None:
-    model = fs.default_model()
+def validation_sequences(count: int, frames: int):
+    """The landmark model (of the default model's training people) and ``count`` validation
+    di3d sequences (``frames`` frames, the six expressions in turn), cached."""
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
                 lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
@@ -154,11 +154,23 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
                                                               seed=500 + k))
             for k, (i, e) in enumerate(cases)]
+    return lmk, seqs
+
+
+def predicted_landmarks(lmk, seqs, frames: int) -> list:
+    """The default tracker's landmarks of every sequence, cached per tracker source code."""
     tracker = source_key(facespace.landmarks)          # predictions of this tracker code
-    predicted = [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
-                        lambda s=s: predict_sequence_landmarks(
-                            [(f.vertices, f.triangles) for f in s.scans], lmk))
-                 for k, s in enumerate(seqs)]
+    return [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
+                   lambda s=s: predict_sequence_landmarks(
+                       [(f.vertices, f.triangles) for f in s.scans], lmk))
+            for k, s in enumerate(seqs)]
+
+
+def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2,
+             grid: str = "all") -> None:
+    model = fs.default_model()
+    lmk, seqs = validation_sequences(count, frames)
+    predicted = predicted_landmarks(lmk, seqs, frames)
     global _JOB
     _JOB = (model, seqs, predicted)
     # the temporal weight, then at the default w_T the settings the static fit's validation
@@ -234,16 +246,7 @@ def _landmark_job(job):
 
 def landmarks(count: int, frames: int, processes: int = 2) -> None:
     """The landmark tracker's settings, ranked by success rate on validation sequences."""
-    n_ids = int(np.ceil(count / len(EXPRESSIONS)))
-    db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
-                lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
-    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
-    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
-    cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
-    seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
-                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
-                                                              seed=500 + k))
-            for k, (i, e) in enumerate(cases)]
+    lmk, seqs = validation_sequences(count, frames)
     global _JOB
     _JOB = (lmk, seqs)
     thesis = tuple(tracking_options("thesis").items())     # --preset thesis
@@ -279,21 +282,10 @@ def landmark_bias(count: int, frames: int) -> None:
     """Error and per-sequence bias of the tracker's landmarks and of the simulated annotations
     (``frame.landmarks``), against the true landmarks, on the validation sequences of
     ``sequence`` (the same cached predictions)."""
-    n_ids = int(np.ceil(count / len(EXPRESSIONS)))
-    db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
-                lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
-    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
-    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
-    tracker = source_key(facespace.landmarks)
+    lmk, seqs = validation_sequences(count, frames)
+    predicted = predicted_landmarks(lmk, seqs, frames)
     out: dict = {"tracker": ([], []), "annotations": ([], [])}
-    for k in range(count):
-        i, e = k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]
-        s = cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
-                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
-                                                              seed=500 + k))
-        pred = cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
-                      lambda s=s: predict_sequence_landmarks(
-                          [(f.vertices, f.triangles) for f in s.scans], lmk))
+    for s, pred in zip(seqs, predicted):
         for name, lms in (("tracker", pred), ("annotations", [f.landmarks for f in s.scans])):
             # offsets in the face's own frame (head pose removed), NaN where not annotated
             d = np.array([[f.pose.inverse().apply_vectors((lm[n] - f.true_landmarks[n])[None])[0]
