@@ -19,7 +19,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   w_T = 300 a Gaussian prior (``--grid prior``: those rows alone; ``--grid around``: the rows
   around the best of them; ``--grid landmarks``: a landmark term in the optimisation and the
   pose updates, with predicted and with given landmarks; ``--grid predicted-landmarks``: the
-  landmark weight with predicted landmarks alone). Ranked by
+  landmark weight with predicted landmarks alone; ``--grid init-landmarks``: their weight in
+  the per-frame initial fits). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 * ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
@@ -28,8 +29,12 @@ default 30 × 7 model, errors against the ground truth in template topology.
   iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
   ones), then the median landmark error. ``landmark-bias``: the error and per-sequence bias of
   the tracker's landmarks and of the simulated annotations on the ``sequence`` sequences.
+  ``alignment``: the first frame's spin-image alignment (restarts, sequential RANSAC
+  hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
+  suffices: only frame 0 is used).
 
-Usage: ``python benchmarks/validate_defaults.py [static|sequence|landmarks|landmark-bias|all]``.
+Usage: ``python benchmarks/validate_defaults.py
+[static|sequence|landmarks|landmark-bias|alignment|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -51,7 +56,10 @@ import facespace as fs  # noqa: E402
 from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
+from facespace.geometry.mesh import vertex_normals  # noqa: E402
+from facespace.landmarks.alignment import align_first_frame  # noqa: E402
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
 
 import facespace.landmarks  # noqa: E402
 from _cache import cached, source_key  # noqa: E402
@@ -204,9 +212,12 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     # the landmark weight with predicted landmarks alone (after a change of the tracker)
     predicted_rows = [(), (("landmark_weight", 0.03),), (("landmark_weight", 0.1),),
                       (("landmark_weight", 0.3),)]
+    # the weight of the predicted landmarks in the per-frame initial fits (default 0.2)
+    init_rows = [(), (("init_landmark_weight", 0.05),), (("init_landmark_weight", 0.0),),
+                 (("init_landmark_weight", 0.5),)]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
                 "prior": prior_rows, "around": around, "landmarks": landmark_rows,
-                "predicted-landmarks": predicted_rows}[grid]
+                "predicted-landmarks": predicted_rows, "init-landmarks": init_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -278,6 +289,49 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
         print(f"| {name} | {-100 * neg_ok:.1f} % | {m:.2f} | {p90:.2f} | {100 * worst:.0f} % |")
 
 
+def alignment(count: int, frames: int, processes: int = 2) -> None:
+    """The first frame's spin-image alignment (restarts × sequential RANSAC hypotheses), on the
+    first frames of ``count`` validation sequences: the aligned mean face's landmarks against
+    the true ones (before any landmark prediction). Failed: median landmark error > 12 mm."""
+    lmk, seqs = validation_sequences(count, frames)
+    global _JOB
+    _JOB = (lmk, seqs)
+    before = (("restarts", 1), ("hypotheses", 1), ("spin_icp_iterations", 40))
+    grid = [before] + [(("restarts", r), ("hypotheses", h), ("margin_mm", m))
+                       for r, h, m in ((1, 2, 0.2), (3, 2, 0.0), (3, 2, 0.2), (3, 2, 0.4),
+                                       (5, 2, 0.2))]
+    jobs = [(k, st) for st in grid for k in range(len(seqs))]
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        res = dict(zip(jobs, ex.map(_alignment_job, jobs)))
+    print(f"\nFirst-frame alignment, validation ({count} first frames of di3d sequences, seed "
+          f"{SEED}; the aligned mean face's 18 landmarks vs the true ones; failed: median > 12 "
+          "mm):")
+    print("| setting | failed | median of medians mm | worst median mm | s/frame |")
+    print("|---|---:|---:|---:|---:|")
+    for st in grid:
+        med = np.array([res[(k, st)][0] for k in range(len(seqs))])
+        sec = np.median([res[(k, st)][1] for k in range(len(seqs))])
+        name = ", ".join(f"{k} {v}" for k, v in st)
+        print(f"| {name} | {int((med > 12).sum())} of {len(med)} | {np.median(med):.2f} | "
+              f"{med.max():.2f} | {sec:.1f} |", flush=True)
+
+
+def _alignment_job(job):
+    """Worker (forked): (median landmark error mm, seconds) of the first-frame alignment."""
+    k, opts = job
+    lmk, seqs = _JOB
+    f = seqs[k].scans[0]
+    v, t = np.asarray(f.vertices, float), np.asarray(f.triangles)
+    t0 = time.perf_counter()
+    to_scan = align_first_frame(              # as track_sequence_landmarks calls it
+        v, t, vertex_normals(v, t), cKDTree(v), lmk,
+        lmk.mean_face[::max(1, len(lmk.mean_face) // 1500)], None, 0, 30, False, **dict(opts))
+    sec = time.perf_counter() - t0
+    pred = to_scan.apply(lmk.mean_landmarks)
+    return float(np.median([np.linalg.norm(pred[j] - f.true_landmarks[n])
+                            for j, n in enumerate(lmk.names)])), sec
+
+
 def landmark_bias(count: int, frames: int) -> None:
     """Error and per-sequence bias of the tracker's landmarks and of the simulated annotations
     (``frame.landmarks``), against the true landmarks, on the validation sequences of
@@ -307,18 +361,21 @@ def landmark_bias(count: int, frames: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["static", "sequence", "landmarks", "landmark-bias", "all"])
+                    choices=["static", "sequence", "landmarks", "landmark-bias", "alignment",
+                             "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
-                                       "predicted-landmarks"], default="all",
+                                       "predicted-landmarks", "init-landmarks"],
+                    default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
                     "and given landmarks in the optimisation and the pose updates), or the "
-                    "landmark weight with predicted landmarks alone")
+                    "landmark weight with predicted landmarks alone, or the predicted landmarks' "
+                    "weight in the per-frame initial fits")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
@@ -327,6 +384,8 @@ def main() -> None:
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     if a.what == "landmarks":
         landmarks(a.sequences, a.frames, a.processes)
+    if a.what == "alignment":
+        alignment(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
         landmark_bias(a.sequences, a.frames)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")

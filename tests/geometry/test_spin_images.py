@@ -10,6 +10,7 @@ from facespace.geometry.spin_images import (
     align_by_spin_images,
     match_spin_images,
     ransac_rigid,
+    spin_image_alignments,
     spin_image_shape,
     spin_images,
 )
@@ -133,6 +134,26 @@ def test_align_scan_to_template(kit, seed):
     angle, shift = _errors(est, truth, scan.ground_truth)
     assert angle < 2.0 and shift < 2.0
     assert np.linalg.norm(est.translation - truth.translation) < 2.0
+
+
+def test_alignments_give_ranked_alternatives(kit):
+    """Sequential RANSAC: the alternatives are distinct, ranked by their trimmed residual, and
+    the best is what align_by_spin_images returns (the true pose)."""
+    from facespace.synth.scanner import simulate_scan
+    tpl = kit.template
+    scan = simulate_scan(tpl.vertices, preset="3dmd", seed=4)
+    hyps = spin_image_alignments(scan.vertices, scan.triangles, tpl.vertices, tpl.triangles,
+                                 seed=4, hypotheses=3)
+    scores = [s for _, s in hyps]
+    assert 1 <= len(hyps) <= 3 and scores == sorted(scores) and scores[0] < 1.5
+    for (a, _), (b, _) in zip(hyps, hyps[1:]):          # no pose twice
+        assert a.compose(b.inverse()).angle_degrees() > 1.0 or np.linalg.norm(
+            a.translation - b.translation) > 1.0
+    best = align_by_spin_images(scan.vertices, scan.triangles, tpl.vertices, tpl.triangles,
+                                seed=4, hypotheses=3)
+    assert np.allclose(best.rotation, hyps[0][0].rotation)
+    angle, shift = _errors(best, scan.pose.inverse(), scan.ground_truth)
+    assert angle < 2.0 and shift < 2.0
 
 
 def test_align_raises_without_a_consistent_alignment(kit):

@@ -272,6 +272,41 @@ def test_small_face_needs_no_scale_estimate(sequence, lmk_model):
     assert np.median(scaled) < 2.0                      # the option works too
 
 
+def test_first_frame_alignment_rejects_an_upside_down_hypothesis(sequence, lmk_model,
+                                                                   monkeypatch):
+    """When RANSAC's first hypothesis is the face upside down (as on some test sequences), the
+    alternative that puts the mean face closer to the scan wins; within the margin the first
+    hypothesis is kept."""
+    import facespace.landmarks.alignment as al
+    from scipy.spatial import cKDTree
+
+    from facespace.geometry.mesh import vertex_normals
+
+    s = sequence[0]
+    v, t = s.vertices, s.triangles
+    tree, nrm = cKDTree(v), vertex_normals(v, t)
+    face_src = lmk_model.mean_face[::4]
+    right = al.align_first_frame(v, t, nrm, tree, lmk_model, face_src, None, 0, 30, False)
+    c = right.apply(lmk_model.mean_face.mean(0))
+    # the face turned by 180° about the scanner's view axis, about its centre
+    turn = RigidTransform(np.diag([-1.0, -1.0, 1.0]), c - np.diag([-1.0, -1.0, 1.0]) @ c)
+    flipped = turn.compose(right)
+    monkeypatch.setattr(al, "spin_image_alignments",
+                        lambda *a, **k: [(flipped.inverse(), 2.0), (right.inverse(), 2.5)])
+
+    def error(pose):
+        p = pose.apply(lmk_model.mean_landmarks)
+        return float(np.median([np.linalg.norm(p[j] - s.true_landmarks[n])
+                                for j, n in enumerate(lmk_model.names)]))
+
+    chosen = al.align_first_frame(v, t, nrm, tree, lmk_model, face_src, None, 0, 30, False,
+                                  restarts=1, hypotheses=2)
+    kept = al.align_first_frame(v, t, nrm, tree, lmk_model, face_src, None, 0, 30, False,
+                                restarts=1, hypotheses=2, margin_mm=50.0)
+    assert error(chosen) < 6.0 < 30.0 < error(kept)
+    assert error(right) < 6.0
+
+
 def test_tracking_presets(lmk_model, sequence):
     from facespace.landmarks.tracking import TRACKING_PRESETS, tracking_options
 
@@ -286,20 +321,30 @@ def test_tracking_presets(lmk_model, sequence):
     s = sequence[0]
     with pytest.raises(FacespaceError, match="pdm_noise_mm"):
         predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_noise_mm=0.0)
+    with pytest.raises(FacespaceError, match="restarts and hypotheses"):
+        predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model,
+                                   alignment_restarts=0)
 
 
 def test_temporal_edges_keep_frames_close(sequence, lmk_model, track):
     frames = [(s.vertices, s.triangles) for s in sequence]
-    per_frame = predict_sequence_landmarks(frames, lmk_model, temporal=False,
-                                           initial_pose=track.poses[0])
-    assert len(per_frame) == N_FRAMES and set(per_frame[0]) == set(lmk_model.names)
 
     def jitter(lms, poses):
         pts = np.array([[p.apply(lm[k]) for k in lmk_model.names] for lm, p in zip(lms, poses)])
         return np.linalg.norm(np.diff(pts, axis=0), axis=2).mean()
 
-    # with temporal edges, landmarks move less between frames (in the model frame)
-    assert jitter(track.landmarks, track.poses) <= jitter(per_frame, track.poses) + 1e-9
+    # the thesis's MRF (no shape prior): the temporal edges are what keeps the landmarks of
+    # adjacent frames close (in the model frame), from the same first-frame pose
+    pose = track.poses[0]
+    per_frame = predict_sequence_landmarks(frames, lmk_model, temporal=False, shape_prior=False,
+                                           initial_pose=pose)
+    assert len(per_frame) == N_FRAMES and set(per_frame[0]) == set(lmk_model.names)
+    joint = predict_sequence_landmarks(frames, lmk_model, shape_prior=False, initial_pose=pose)
+    assert jitter(joint, track.poses) < 0.7 * jitter(per_frame, track.poses)
+    # with the shape prior (warm-started from frame to frame) the frames are close already;
+    # the temporal edges keep them so
+    prior_only = predict_sequence_landmarks(frames, lmk_model, temporal=False, initial_pose=pose)
+    assert jitter(track.landmarks, track.poses) < 1.05 * jitter(prior_only, track.poses)
 
 
 def test_prediction_input_errors(lmk_model, sequence):
@@ -365,7 +410,8 @@ def test_cli_train_and_predict(tmp_path, small_db, seq_dir):
     for f in range(2):
         (bare / f"frame_{f:04d}.ply").write_bytes((seq_dir / f"frame_{f:04d}.ply").read_bytes())
     assert _cli(["landmarks", str(bare), "--model", str(tmp_path / "lmk.npz"), "--out",
-                 str(tmp_path / "pred2"), "--no-temporal", "--preset", "thesis"]) == 0
+                 str(tmp_path / "pred2"), "--no-temporal", "--preset", "thesis",
+                 "--alignment-restarts", "1"]) == 0
     rep2 = json.loads((tmp_path / "pred2" / "landmarks.json").read_text())
     assert rep2["n_frames"] == 2 and "success_rate" not in rep2
     assert rep2["preset"] == "thesis" and rep["preset"] == "default"

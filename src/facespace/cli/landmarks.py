@@ -77,6 +77,9 @@ def add_parser(sub) -> None:
                    "the PCA prior more)")
     s.add_argument("--estimate-scale", action="store_true",
                    help="let the first frame's alignment estimate a uniform scale")
+    s.add_argument("--alignment-restarts", type=int, default=None,
+                   help="first frame: spin-image alignments with this many seeds, the best "
+                   "kept (default 3; thesis 1)")
     s.add_argument("--threshold", type=float, default=5.0,
                    help="success: all landmarks of a frame within this error, mm (default 5)")
     p.set_defaults(func=run_landmarks, _landmarks_parser=p)
@@ -121,6 +124,8 @@ def _tracker_flags(a: argparse.Namespace) -> dict:
         out["pdm_noise_mm"] = a.pdm_noise
     if a.estimate_scale:
         out["estimate_scale"] = True
+    if a.alignment_restarts is not None:
+        out["alignment_restarts"] = a.alignment_restarts
     return out
 
 

@@ -30,7 +30,7 @@ from .mesh import triangle_normals, vertex_normals
 from .rigid import RigidTransform, icp_point_to_plane, kabsch, similarity_from_points
 
 __all__ = ["spin_image_shape", "spin_images", "match_spin_images", "ransac_rigid",
-           "align_by_spin_images"]
+           "align_by_spin_images", "spin_image_alignments"]
 
 
 # -- spin images ---------------------------------------------------------------------------------
@@ -464,7 +464,27 @@ def _spread_subset(points: np.ndarray, count: int, rng: np.random.Generator) -> 
 
 def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarray,
                          target_vertices: np.ndarray, target_triangles: np.ndarray,
-                         seed: int | None = 0, *, voxel_mm: float = 3.0,
+                         seed: int | None = 0, **options) -> RigidTransform:
+    """Rigid transform mapping a source surface onto a target surface, without an initial guess:
+    the best of :func:`spin_image_alignments` (same parameters; see there).
+
+    Examples
+    --------
+    >>> from facespace.data import load_kit
+    >>> from facespace.synth.scanner import simulate_scan
+    >>> tpl = load_kit().template
+    >>> scan = simulate_scan(tpl.vertices, preset="3dmd", seed=1)
+    >>> t = align_by_spin_images(scan.vertices, scan.triangles, tpl.vertices, tpl.triangles)
+    >>> bool(t.compose(scan.pose).angle_degrees() < 1.0)
+    True
+    """
+    return spin_image_alignments(source_vertices, source_triangles, target_vertices,
+                                 target_triangles, seed, **options)[0][0]
+
+
+def spin_image_alignments(source_vertices: np.ndarray, source_triangles: np.ndarray,
+                          target_vertices: np.ndarray, target_triangles: np.ndarray,
+                          seed: int | None = 0, *, hypotheses: int = 1, voxel_mm: float = 3.0,
                          normal_radius_mm: float = 5.0, n_basis: int = 300,
                          n_target_basis: int | None = 1500,
                          support_mm: float = 36.0, bin_mm: float = 3.0,
@@ -473,8 +493,8 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
                          inlier_mm: float = 5.0, min_inliers: int = 10,
                          icp_iterations: int = 40, icp_trim: float = 0.7,
                          icp_max_distance_mm: float = 5.0,
-                         min_overlap: float = 0.25) -> RigidTransform:
-    """Rigid transform mapping a source surface onto a target surface, without an initial guess.
+                         min_overlap: float = 0.25) -> list[tuple[RigidTransform, float]]:
+    """Rigid transforms mapping a source surface onto a target surface, without an initial guess.
 
     1. Both meshes are resampled on a ``voxel_mm`` grid (area-weighted points, normals averaged
        over ``normal_radius_mm``, areas as weights, so the two samplings need not match).
@@ -482,10 +502,16 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
        (one per cell of a coarse grid) are compared with those of ``n_target_basis``
        well-spread target samples; each source point keeps its ``matches_per_point`` best
        matches (:func:`match_spin_images`).
-    3. :func:`ransac_rigid` on four-point samples picks a consistent subset of the matches.
+    3. :func:`ransac_rigid` on four-point samples picks a consistent subset of the matches;
+       with ``hypotheses`` > 1, RANSAC runs again on the matches that no earlier hypothesis
+       explains (sequential RANSAC), so the alternatives differ (a face matched upside down
+       and upright, say); one that ICP takes to a pose already found (within 1° and 1 mm) is
+       dropped.
     4. Trimmed point-to-plane ICP (:func:`facespace.geometry.rigid.icp_point_to_plane`) refines
        the transform with all source samples against the target vertices, and the result is
-       accepted if at least ``min_overlap`` of the source lies on the target.
+       accepted if at least ``min_overlap`` of the source lies on the target. Each accepted
+       hypothesis is scored by the mean distance of the ``icp_trim`` closest source samples to
+       the target after ICP (mm).
 
     Parameters
     ----------
@@ -498,6 +524,8 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
         outward).
     seed : int or None
         Seed of the basis choice and of RANSAC.
+    hypotheses : int
+        Most RANSAC hypotheses tried (sequentially, each on the matches the earlier ones leave).
     voxel_mm : float
         Resampling grid, mm.
     normal_radius_mm : float
@@ -532,30 +560,22 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
 
     Returns
     -------
-    RigidTransform
-        ``source → target`` (scale 1).
+    list of (RigidTransform, float)
+        The accepted ``source → target`` transforms (scale 1) with their trimmed mean
+        residual (mm), best first; at least one.
 
     Raises
     ------
     FacespaceError
         If no consistent alignment is found (too few spin-image matches agree, or too little
-        of the source ends on the target).
+        of the source ends on the target, for every hypothesis).
 
     Notes
     -----
     Matching uses plain normalised correlation by default: on simulated face scans it gave
     more correct matches than Johnson's overlap similarity and is cheaper.
-    Aligning faces of different people gives a plausible rigid fit, not a unique one.
-
-    Examples
-    --------
-    >>> from facespace.data import load_kit
-    >>> from facespace.synth.scanner import simulate_scan
-    >>> tpl = load_kit().template
-    >>> scan = simulate_scan(tpl.vertices, preset="3dmd", seed=1)
-    >>> t = align_by_spin_images(scan.vertices, scan.triangles, tpl.vertices, tpl.triangles)
-    >>> bool(t.compose(scan.pose).angle_degrees() < 1.0)
-    True
+    Aligning faces of different people gives a plausible rigid fit, not a unique one; the
+    alternatives (``hypotheses``) let a caller choose by a criterion of its own.
     """
     rng = np.random.default_rng(seed)
     src_p, src_an, src_a = _surface_samples(source_vertices, source_triangles, voxel_mm)
@@ -575,22 +595,48 @@ def align_by_spin_images(source_vertices: np.ndarray, source_triangles: np.ndarr
     if len(si) < max(4, min_inliers):
         raise FacespaceError(f"spin images gave only {len(si)} candidate correspondences; "
                              "no consistent alignment (do the surfaces overlap?)")
-    transform, _ = ransac_rigid(src_p[basis[si]], dst_p[di], iterations=ransac_iterations,
-                                inlier_mm=inlier_mm, seed=rng.integers(2 ** 31),
-                                min_inliers=min_inliers)
     tv = np.asarray(target_vertices, float)
     tn = vertex_normals(tv, np.asarray(target_triangles))
     on_surface = np.linalg.norm(tn, axis=1) > 0                 # drop unused vertices
     tv, tn = tv[on_surface], tn[on_surface]
     tree = cKDTree(tv)
-    if icp_iterations > 0:
-        transform = icp_point_to_plane(src_p, tv, tn, init=transform,
-                                       max_iterations=icp_iterations, trim=icp_trim,
-                                       max_distance=icp_max_distance_mm, tree=tree).transform
-    dist, _ = tree.query(transform.apply(src_p))
-    overlap = float(np.mean(dist <= icp_max_distance_mm))
-    if overlap < min_overlap:
-        raise FacespaceError(f"spin-image alignment: only {overlap:.0%} of the source lies within "
-                             f"{icp_max_distance_mm:g} mm of the target (need "
-                             f"{min_overlap:.0%}); no consistent alignment")
-    return transform
+    src_m, dst_m = src_p[basis[si]], dst_p[di]
+    left = np.ones(len(si), bool)                               # matches not yet explained
+    out: list[tuple[RigidTransform, float]] = []
+    problem = ""
+    for _ in range(max(1, int(hypotheses))):
+        if left.sum() < max(4, min_inliers):
+            break
+        try:
+            transform, inl = ransac_rigid(src_m[left], dst_m[left], iterations=ransac_iterations,
+                                          inlier_mm=inlier_mm, seed=rng.integers(2 ** 31),
+                                          min_inliers=min_inliers)
+        except FacespaceError as e:
+            problem = problem or e.problem
+            break
+        left[np.flatnonzero(left)[inl]] = False
+        if icp_iterations > 0:
+            try:
+                transform = icp_point_to_plane(
+                    src_p, tv, tn, init=transform, max_iterations=icp_iterations,
+                    trim=icp_trim, max_distance=icp_max_distance_mm, tree=tree).transform
+            except FacespaceError as e:
+                problem = problem or e.problem
+                continue
+        dist, _ = tree.query(transform.apply(src_p))
+        overlap = float(np.mean(dist <= icp_max_distance_mm))
+        if overlap < min_overlap:
+            problem = problem or (
+                f"spin-image alignment: only {overlap:.0%} of the source lies within "
+                f"{icp_max_distance_mm:g} mm of the target (need {min_overlap:.0%}); no "
+                "consistent alignment")
+            continue
+        if any(transform.compose(h.inverse()).angle_degrees() < 1.0 and np.linalg.norm(
+                transform.apply(src_p[basis]) - h.apply(src_p[basis]), axis=1).max() < 1.0
+               for h, _ in out):
+            continue                                            # the same pose again
+        near = np.sort(dist)[:max(1, int(icp_trim * len(dist)))]
+        out.append((transform, float(near.mean())))
+    if not out:
+        raise FacespaceError(problem or "spin images: no consistent alignment")
+    return sorted(out, key=lambda h: h[1])

@@ -7,42 +7,72 @@ from scipy.spatial import cKDTree
 
 from ..errors import FacespaceError
 from ..geometry.rigid import RigidTransform, icp_point_to_plane
-from ..geometry.spin_images import align_by_spin_images
+from ..geometry.spin_images import spin_image_alignments
 from .model import LandmarkModel
 
 
 def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: cKDTree,
-                       model: LandmarkModel, face_src: np.ndarray,
-                       initial_pose: RigidTransform | None, seed: int, icp_iterations: int,
-                       estimate_scale: bool) -> RigidTransform:
+                      model: LandmarkModel, face_src: np.ndarray,
+                      initial_pose: RigidTransform | None, seed: int, icp_iterations: int,
+                      estimate_scale: bool, restarts: int = 1, hypotheses: int = 1,
+                      trim: float = 0.8, spin_icp_iterations: int = 10,
+                      margin_mm: float = 0.2) -> RigidTransform:
     """Model → scan pose of the first frame: spin images + RANSAC, then ICP (thesis Fig. 4.3).
 
-    ICP moves the whole (subsampled) mean face onto the scan, trimmed; the rigid motion first,
-    then, optionally, with a uniform scale as well (the scale is unstable far from the optimum).
+    ICP moves the whole (subsampled) mean face onto the scan, trimmed (``trim``); the rigid
+    motion first, then, optionally, with a uniform scale as well (the scale is unstable far
+    from the optimum). With ``restarts`` > 1 or ``hypotheses`` > 1 (facespace), the spin-image
+    alignment (:func:`~facespace.geometry.spin_images.spin_image_alignments`) runs with the
+    seeds ``seed … seed + restarts − 1``, each giving up to ``hypotheses`` alternatives; every
+    alternative is refined so, and the one whose ``trim`` closest mean-face points lie nearest
+    the scan (mean distance) wins if it beats the first seed's best by more than ``margin_mm``
+    (a single RANSAC run sometimes matched a face upside down, 0.5-0.7 mm worse; a face of
+    another shape than the mean's fits every nearby pose about equally well, and the small
+    differences then say nothing).
+    ``spin_icp_iterations`` bounds the ICP inside each spin-image alignment (scan samples onto
+    the mean face), before the mean face's own ICP.
     """
     if initial_pose is not None:
-        to_model = initial_pose
+        starts = [initial_pose]
     else:
-        try:
-            to_model = align_by_spin_images(v, t, model.mean_face, model.triangles, seed=seed)
-        except FacespaceError as e:
+        starts, problem = [], ""
+        for k in range(max(1, int(restarts))):
+            try:
+                starts += [h for h, _ in spin_image_alignments(
+                    v, t, model.mean_face, model.triangles, seed=seed + k,
+                    hypotheses=hypotheses, icp_iterations=spin_icp_iterations)]
+            except FacespaceError as e:
+                problem = problem or e.problem
+        if not starts:
             raise FacespaceError(f"frame 0: the initial alignment by spin images failed "
-                                 f"({e.problem})") from None
-    to_scan = to_model.inverse()
-    if icp_iterations > 0:
-        try:
-            to_scan = icp_point_to_plane(face_src, v, normals, init=to_scan,
-                                         max_iterations=icp_iterations, trim=0.8,
-                                         max_distance=10.0, tree=tree).transform
-            if estimate_scale:
+                                 f"({problem})")
+    best, best_score = None, np.inf
+    for start in starts:
+        to_scan = start.inverse()
+        if icp_iterations > 0:
+            try:
                 to_scan = icp_point_to_plane(face_src, v, normals, init=to_scan,
-                                             max_iterations=icp_iterations, trim=0.8,
-                                             max_distance=5.0, tree=tree,
-                                             estimate_scale=True).transform
-        except FacespaceError:
-            raise FacespaceError("frame 0: the initial alignment failed (ICP found no overlap "
-                                 "with the mean face)") from None
-    return to_scan
+                                             max_iterations=icp_iterations, trim=trim,
+                                             max_distance=10.0, tree=tree).transform
+                if estimate_scale:
+                    to_scan = icp_point_to_plane(face_src, v, normals, init=to_scan,
+                                                 max_iterations=icp_iterations, trim=trim,
+                                                 max_distance=5.0, tree=tree,
+                                                 estimate_scale=True).transform
+            except FacespaceError:
+                continue
+        if len(starts) == 1:
+            return to_scan
+        dist, _ = tree.query(to_scan.apply(face_src))
+        score = float(np.sort(dist)[:max(1, int(trim * len(dist)))].mean())
+        if best is None:
+            best, best_score, first_score = to_scan, score, score
+        elif score < best_score and score < first_score - margin_mm:
+            best, best_score = to_scan, score
+    if best is None:
+        raise FacespaceError("frame 0: the initial alignment failed (ICP found no overlap "
+                             "with the mean face)")
+    return best
 
 
 def rotation_from_vector(w: np.ndarray) -> np.ndarray:

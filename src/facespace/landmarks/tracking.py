@@ -9,7 +9,11 @@ Given scans ``s_1, …, s_F`` of a face in motion and a trained
    point-to-plane ICP of the whole mean face onto the scan (optionally with a uniform scale as
    well, ``estimate_scale``: off by default, since the model's canonical frame keeps each
    face's size and the point-distribution model carries it; an upper-face scale of a small
-   face then stretched the lower face's landmarks by 10 % and more). Every
+   face then stretched the lower face's landmarks by 10 % and more). facespace runs the
+   spin-image alignment with three seeds, two RANSAC hypotheses each, and keeps the one that
+   puts the mean face clearly closest to the scan: RANSAC's single best matched 2 of 72
+   validation first frames upside down or 20 mm off, the restarts none
+   (``benchmarks/validate_defaults.py alignment``). Every
    later frame starts from the previous frame's pose and is refined by a few ICP iterations
    against the first frame's rigid part (forehead, eyes, nose) mapped into the model frame: the
    same person, so neither the mean face's shape nor accumulated drift biases the pose;
@@ -89,6 +93,7 @@ Frame = tuple[np.ndarray, np.ndarray]
 TRACKING_PRESETS: dict[str, dict] = {
     "default": {},
     "thesis": {"shape_prior": False, "estimate_scale": False, "prior_radius_mm": 0.0,
+               "alignment_restarts": 1, "alignment_hypotheses": 1,
                "refine_first_frame": False, "max_mahalanobis": float("inf")},
 }
 
@@ -178,7 +183,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              sequence_bp_iterations: int = 40, damping: float = 0.5,
                              bp_tol: float = 1e-4,
                              initial_pose: RigidTransform | None = None,
-                             estimate_scale: bool = False,
+                             estimate_scale: bool = False, alignment_restarts: int = 3,
+                             alignment_hypotheses: int = 2,
+                             alignment_margin_mm: float = 0.2,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
                              max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 5,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
@@ -236,6 +243,16 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         frame and the PDM keep each face's size (on validation sequences the scale estimate
         lowered the success rate from 87 % to 66 %; ``benchmarks/validate_defaults.py
         landmarks``).
+    alignment_restarts, alignment_hypotheses : int
+        Independent spin-image alignments of the first frame (seeds ``seed`` …) and the
+        alternatives each gives (sequential RANSAC); every alternative is refined by ICP and
+        the one that puts the mean face closest to the scan wins, if by more than
+        ``alignment_margin_mm`` (mm) over the first seed's best (facespace; the thesis takes
+        RANSAC's single best, ``1`` and ``1``). A single run matched a face upside down in
+        some sequences (:func:`~facespace.landmarks.alignment.align_first_frame`).
+    alignment_margin_mm : float
+        0.0 and 0.2 tie on validation (no failure in 72 first frames); with 0 a face of
+        another size than the mean's took a pose 7 mm off whose residual was 0.08 mm lower.
     shape_prior : bool
         Use the model's point-distribution model (when it has one) as a shape prior: fit it to
         every frame and add the Gaussian prior term around its landmarks to the node potentials,
@@ -274,6 +291,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:
         raise FacespaceError("label set sizes must be at least 1")
+    if alignment_restarts < 1 or alignment_hypotheses < 1:
+        raise FacespaceError(f"alignment restarts and hypotheses must be at least 1, got "
+                             f"{alignment_restarts} and {alignment_hypotheses}")
     t_start = time.perf_counter()
     secs = {"alignment": 0.0, "labels": 0.0, "frame_bp": 0.0, "sequence_bp": 0.0}
     rng = np.random.default_rng(seed)
@@ -304,7 +324,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             if f == 0:
                 to_scan = align_first_frame(v, t, normals, tree, model, face_src,
                                              initial_pose, seed, icp_iterations,
-                                             estimate_scale)
+                                             estimate_scale, alignment_restarts,
+                                             alignment_hypotheses,
+                                             margin_mm=alignment_margin_mm)
             elif frame_icp_iterations > 0:
                 to_scan = icp_point_to_plane(reference, v, normals, init=to_scan,
                                              max_iterations=frame_icp_iterations, trim=0.8,
