@@ -27,7 +27,8 @@ trained on the default model's training population, its landmarks at the true co
 * expression recognition at the apex for {anger, happiness, surprise} and
   {happiness, sadness, surprise}, trained on the static training population.
 
-Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60]``. Sequences are
+Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
+(``--only tracking``: the landmark tracking rows alone). Sequences are
 cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -132,12 +133,39 @@ def landmark_score(pred, seq, per: dict | None = None):
     return float(np.median(errs)), float(np.mean(ok)), float(np.mean(ok_seen))
 
 
+def print_tracking(lm_scores, thesis_scores, per_landmark) -> None:
+    """The landmark tracking's success rates (facespace's and the thesis's tracker) and the
+    per-landmark table."""
+    n_th = len(thesis_scores)
+    print(f"\nlandmarks (tracking): median error {np.median([x[0] for x in lm_scores]):.2f} mm, "
+          "success "
+          f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames, "
+          f"(all seen landmarks within 5 mm) {100 * np.mean([x[2] for x in lm_scores]):.1f} %\n")
+    if thesis_scores:
+        print(f"landmarks (tracking, --preset thesis: the thesis's method, first {n_th} "
+              f"sequences): median error {np.median([x[0] for x in thesis_scores]):.2f} mm, "
+              f"success {100 * np.mean([x[1] for x in thesis_scores]):.1f} % of frames "
+              f"(facespace's on the same sequences: "
+              f"{100 * np.mean([x[1] for x in lm_scores[:n_th]]):.1f} %)\n")
+    print("| landmark | median mm | p90 mm | within 5 mm | seen | within 5 mm where seen |\n"
+          "|---|---:|---:|---:|---:|---:|")
+    for k, v in per_landmark.items():
+        e = np.array([x for x, _ in v])
+        seen = np.array([y for _, y in v])
+        fin = e[np.isfinite(e)]
+        print(f"| {k} | {np.median(fin):.2f} | {np.percentile(fin, 90):.2f} | "
+              f"{100 * np.mean(e <= 5):.1f} % | {100 * seen.mean():.1f} % | "
+              f"{100 * np.mean(e[seen] <= 5):.1f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sequences", type=int, default=30)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
+    ap.add_argument("--only", choices=["tracking"], default=None,
+                    help="tracking: the landmark tracking rows alone (no registrations)")
     a = ap.parse_args()
     model = load_model("default")
     n_ids = int(np.ceil(a.sequences / len(EXPRESSIONS)))
@@ -175,6 +203,12 @@ def main() -> None:
         **tracking_options("thesis")), seqs[k]) for k in range(n_th)]
     print("landmarks", np.median([x[0] for x in lm_scores]), np.mean([x[1] for x in lm_scores]),
           flush=True)
+    if a.only == "tracking":
+        print(f"\nfacespace landmark tracking: {a.sequences} di3d test sequences × {a.frames} "
+              f"frames; {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+        print(f"landmark tracking, {a.frames} frames: median {np.median(lm_times):.1f} s")
+        print_tracking(lm_scores, thesis_scores, per_landmark)
+        return
 
 
     global _JOB
@@ -286,25 +320,7 @@ def main() -> None:
         e = np.array([x for k in range(len(seqs))
                       for x, _ in results[(k, "default", "combined")]["per_landmark"][name]])
         print(f"| {name} | {np.median(e):.2f} | {100 * np.mean(e <= 5):.1f} % |")
-    print(f"\nlandmarks (tracking): median error {np.median([x[0] for x in lm_scores]):.2f} mm, "
-          "success "
-          f"(all within 5 mm) {100 * np.mean([x[1] for x in lm_scores]):.1f} % of frames, "
-          f"(all seen landmarks within 5 mm) {100 * np.mean([x[2] for x in lm_scores]):.1f} %\n")
-    if thesis_scores:
-        print(f"landmarks (tracking, --preset thesis: the thesis's method, first {n_th} "
-              f"sequences): median error {np.median([x[0] for x in thesis_scores]):.2f} mm, "
-              f"success {100 * np.mean([x[1] for x in thesis_scores]):.1f} % of frames "
-              f"(facespace's on the same sequences: "
-              f"{100 * np.mean([x[1] for x in lm_scores[:n_th]]):.1f} %)\n")
-    print("| landmark | median mm | p90 mm | within 5 mm | seen | within 5 mm where seen |\n"
-          "|---|---:|---:|---:|---:|---:|")
-    for k, v in per_landmark.items():
-        e = np.array([x for x, _ in v])
-        seen = np.array([y for _, y in v])
-        fin = e[np.isfinite(e)]
-        print(f"| {k} | {np.median(fin):.2f} | {np.percentile(fin, 90):.2f} | "
-              f"{100 * np.mean(e <= 5):.1f} % | {100 * seen.mean():.1f} % | "
-              f"{100 * np.mean(e[seen] <= 5):.1f} % |")
+    print_tracking(lm_scores, thesis_scores, per_landmark)
     print(f"\nper-frame template fitting (NICP), {len(sub)} frames: movement < 1 mm "
           f"{100 * (nicp_move < 1).mean():.1f} % (ours {100 * (ours_move < 1).mean():.1f} %)")
     print("\n| variant (Table 4.3) | registered |\n|---|---:|")

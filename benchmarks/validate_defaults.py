@@ -255,8 +255,9 @@ def _landmark_job(job):
                      for p, f in zip(pred, s.scans)])
 
 
-def landmarks(count: int, frames: int, processes: int = 2) -> None:
-    """The landmark tracker's settings, ranked by success rate on validation sequences."""
+def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all") -> None:
+    """The landmark tracker's settings, ranked by success rate on validation sequences
+    (``grid_name`` "short": the default and the shape prior's balance alone)."""
     lmk, seqs = validation_sequences(count, frames)
     global _JOB
     _JOB = (lmk, seqs)
@@ -266,6 +267,9 @@ def landmarks(count: int, frames: int, processes: int = 2) -> None:
         (("pdm_noise_mm", w),) for w in (0.5, 1.0, 1.5, 2.5, 3.0, 4.0)] + [
         (("prior_sigma_mm", 0.5),), (("prior_sigma_mm", 2.0),), (("pdm_iterations", 10),),
         (("extrapolate_mm", float("inf")),), (("conditional_edges", False),)]
+    if grid_name == "short":
+        grid = [(), (("pdm_noise_mm", 1.5),), (("pdm_noise_mm", 4.0),),
+                (("prior_sigma_mm", 0.5),), (("prior_sigma_mm", 2.0),)]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -369,13 +373,14 @@ def main() -> None:
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
-                                       "predicted-landmarks", "init-landmarks"],
+                                       "predicted-landmarks", "init-landmarks", "short"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
                     "and given landmarks in the optimisation and the pose updates), or the "
                     "landmark weight with predicted landmarks alone, or the predicted landmarks' "
-                    "weight in the per-frame initial fits")
+                    "weight in the per-frame initial fits; for landmarks: all, or short (the "
+                    "default and the shape prior's balance)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
@@ -383,7 +388,7 @@ def main() -> None:
     if a.what in ("sequence", "all"):
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     if a.what == "landmarks":
-        landmarks(a.sequences, a.frames, a.processes)
+        landmarks(a.sequences, a.frames, a.processes, a.grid)
     if a.what == "alignment":
         alignment(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
