@@ -257,7 +257,8 @@ def _landmark_job(job):
 
 def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all") -> None:
     """The landmark tracker's settings, ranked by success rate on validation sequences
-    (``grid_name`` "short": the default and the shape prior's balance alone)."""
+    (``grid_name`` "short": the default and the shape prior's balance alone; "trim": the
+    PDM fit's trimming of its matches)."""
     lmk, seqs = validation_sequences(count, frames)
     global _JOB
     _JOB = (lmk, seqs)
@@ -270,6 +271,8 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
     if grid_name == "short":
         grid = [(), (("pdm_noise_mm", 1.5),), (("pdm_noise_mm", 4.0),),
                 (("prior_sigma_mm", 0.5),), (("prior_sigma_mm", 2.0),)]
+    elif grid_name == "trim":                # the PDM fit's trimming of its matches
+        grid = [(), (("pdm_trim", 0.95),), (("pdm_trim", 1.0),)]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -283,8 +286,11 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                           for k, v in st) or "default")
         rows.append((-float(ok.mean()), float(np.median(err)), name,
                      float(np.min(per_seq)), float(np.percentile(err, 90))))
-        print(f"  {name}: success {100 * ok.mean():.1f} %, median {np.median(err):.2f} mm",
-              flush=True)
+        within = (err <= 5.0).mean(axis=0)
+        worst3 = ", ".join(f"{lmk.names[j]} {100 * within[j]:.0f} %"
+                           for j in np.argsort(within)[:3])
+        print(f"  {name}: success {100 * ok.mean():.1f} %, median {np.median(err):.2f} mm; "
+              f"least often within 5 mm: {worst3}", flush=True)
     print(f"\nLandmark tracking, validation ({count} sequences × {frames} frames, seed {SEED}; "
           "success: all 18 landmarks within 5 mm):")
     print("| setting | success | median error mm | p90 error mm | worst sequence |")
@@ -373,14 +379,15 @@ def main() -> None:
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
-                                       "predicted-landmarks", "init-landmarks", "short"],
+                                       "predicted-landmarks", "init-landmarks", "short",
+                                       "trim"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
                     "and given landmarks in the optimisation and the pose updates), or the "
                     "landmark weight with predicted landmarks alone, or the predicted landmarks' "
-                    "weight in the per-frame initial fits; for landmarks: all, or short (the "
-                    "default and the shape prior's balance)")
+                    "weight in the per-frame initial fits; for landmarks: all, short (the "
+                    "default and the shape prior's balance) or trim (the PDM fit's trimming)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

@@ -321,6 +321,8 @@ def test_tracking_presets(lmk_model, sequence):
     s = sequence[0]
     with pytest.raises(FacespaceError, match="pdm_noise_mm"):
         predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_noise_mm=0.0)
+    with pytest.raises(FacespaceError, match="pdm_trim"):
+        predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_trim=0.0)
     with pytest.raises(FacespaceError, match="restarts and hypotheses"):
         predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model,
                                    alignment_restarts=0)

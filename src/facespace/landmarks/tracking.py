@@ -189,6 +189,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
                              max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 5,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
+                             pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
                              progress: Callable[[int, int], None] | None = None
@@ -266,6 +267,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm; chosen on
         validation sequences (``benchmarks/validate_defaults.py landmarks``: 2.5 mm gave 88 %
         of the frames with every landmark within 5 mm, 1 mm 71 %, 0.5 mm 61 %, 4 mm 84 %).
+    pdm_trim : float
+        Fraction of the PDM fit's closest matches kept per iteration (the rest are taken for
+        outliers: holes, hair, the crop boundary).
     pdm_points : int
         Most PDM vertices (landmarks plus an even subsample) used by the fit.
     conditional_edges : bool
@@ -289,6 +293,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("radius_mm and search_radius_mm must be positive lengths")
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
+    if not 0 < pdm_trim <= 1:
+        raise FacespaceError(f"pdm_trim must be in (0, 1], got {pdm_trim}")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:
         raise FacespaceError("label set sizes must be at least 1")
     if alignment_restarts < 1 or alignment_hypotheses < 1:
@@ -345,7 +351,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             prior = fit_shape_prior(model, ModelFrameTree(tree, pos_model, to_scan),
                              to_model.apply_vectors(normals), pdm_state,
                              pdm_first_iterations if f == 0 else pdm_iterations, pdm_noise_mm,
-                             pdm_points)
+                             pdm_points, trim=pdm_trim)
             priors.append(to_scan.apply(prior))
             prior_gap[f] = tree.query(priors[-1])[0]
             secs["shape_prior"] = secs.get("shape_prior", 0.0) + time.perf_counter() - tp
