@@ -258,7 +258,7 @@ def _landmark_job(job):
 def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all") -> None:
     """The landmark tracker's settings, ranked by success rate on validation sequences
     (``grid_name`` "short": the default and the shape prior's balance alone; "trim": the
-    PDM fit's trimming of its matches)."""
+    PDM fit's trimming of its matches; "prior-only": weak landmarks at the PDM's position)."""
     lmk, seqs = validation_sequences(count, frames)
     global _JOB
     _JOB = (lmk, seqs)
@@ -273,6 +273,9 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                 (("prior_sigma_mm", 0.5),), (("prior_sigma_mm", 2.0),)]
     elif grid_name == "trim":                # the PDM fit's trimming of its matches
         grid = [(), (("pdm_trim", 0.95),), (("pdm_trim", 1.0),)]
+    elif grid_name == "prior-only":          # weak landmarks at the fitted PDM's position
+        grid = [(), (("prior_only", ("chin",)),),
+                (("prior_only", ("chin", "right_brow_outer", "left_brow_outer")),)]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -282,8 +285,8 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
         ok = (err <= 5.0).all(axis=1)
         per_seq = [float((res[(k, st)] <= 5.0).all(axis=1).mean()) for k in range(len(seqs))]
         name = ("thesis method (--preset thesis)" if st == thesis else
-                ", ".join(f"{k} {v:g}" if not isinstance(v, bool) else f"{k} {v}"
-                          for k, v in st) or "default")
+                ", ".join(f"{k} {v:g}" if isinstance(v, float) and not isinstance(v, bool)
+                          else f"{k} {v}" for k, v in st) or "default")
         rows.append((-float(ok.mean()), float(np.median(err)), name,
                      float(np.min(per_seq)), float(np.percentile(err, 90))))
         within = (err <= 5.0).mean(axis=0)
@@ -380,14 +383,15 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
-                                       "trim"],
+                                       "trim", "prior-only"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
                     "and given landmarks in the optimisation and the pose updates), or the "
                     "landmark weight with predicted landmarks alone, or the predicted landmarks' "
                     "weight in the per-frame initial fits; for landmarks: all, short (the "
-                    "default and the shape prior's balance) or trim (the PDM fit's trimming)")
+                    "default and the shape prior's balance), trim (the PDM fit's trimming) "
+                    "or prior-only (weak landmarks at the PDM's position)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

@@ -307,6 +307,15 @@ def test_first_frame_alignment_rejects_an_upside_down_hypothesis(sequence, lmk_m
     assert error(right) < 6.0
 
 
+def test_prior_only_landmarks_are_the_fitted_pdm_positions(lmk_model, sequence):
+    frames = [(s.vertices, s.triangles) for s in sequence[:2]]
+    track = track_sequence_landmarks(frames, lmk_model, prior_only=("chin",), temporal=False)
+    j = lmk_model.names.index("chin")
+    assert track.extrapolated[:, j].all()
+    for lm, prior in zip(track.landmarks, track.prior_landmarks):
+        assert np.allclose(lm["chin"], prior["chin"])
+
+
 def test_tracking_presets(lmk_model, sequence):
     from facespace.landmarks.tracking import TRACKING_PRESETS, tracking_options
 
@@ -321,6 +330,9 @@ def test_tracking_presets(lmk_model, sequence):
     s = sequence[0]
     with pytest.raises(FacespaceError, match="pdm_noise_mm"):
         predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_noise_mm=0.0)
+    with pytest.raises(FacespaceError, match="prior_only names landmarks .* pogonion"):
+        predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model,
+                                   prior_only=("chin", "pogonion"))
     with pytest.raises(FacespaceError, match="pdm_trim"):
         predict_sequence_landmarks([(s.vertices, s.triangles)], lmk_model, pdm_trim=0.0)
     with pytest.raises(FacespaceError, match="restarts and hypotheses"):

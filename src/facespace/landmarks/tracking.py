@@ -192,6 +192,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
+                             prior_only: Sequence[str] = (),
                              progress: Callable[[int, int], None] | None = None
                              ) -> LandmarkTrack:
     """Predict landmarks for every frame of a motion sequence (thesis §4.1.2).
@@ -280,6 +281,10 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         With the shape prior: where the fitted PDM landmark is farther than this from every scan
         vertex (the landmark lies in a hole or beyond the scan's crop), the PDM landmark is
         returned instead of a scan vertex (``LandmarkTrack.extrapolated``); ``inf`` disables.
+    prior_only : sequence of str
+        With the shape prior: landmarks always returned at the fitted PDM's position (marked
+        extrapolated), for landmarks whose curvature descriptor is too weak to pick a better
+        scan vertex.
     progress : callable(done, total), optional
         Called after each frame (and once more after the sequence-wide propagation).
 
@@ -293,6 +298,10 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("radius_mm and search_radius_mm must be positive lengths")
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
+    unknown = sorted(set(prior_only) - set(model.names))
+    if unknown:
+        raise FacespaceError(f"prior_only names landmarks the model does not have: "
+                             f"{', '.join(unknown)}")
     if not 0 < pdm_trim <= 1:
         raise FacespaceError(f"pdm_trim must be in (0, 1], got {pdm_trim}")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:
@@ -415,6 +424,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             progress(f + 1, n_frames + (1 if temporal and n_frames > 1 else 0))
 
     extrapolated = prior_gap > extrapolate_mm if use_pdm else np.zeros((n_frames, n_lm), bool)
+    if use_pdm:
+        extrapolated[:, [model.names.index(n) for n in prior_only]] = True
 
     def as_dicts(choice: np.ndarray) -> list[dict[str, np.ndarray]]:
         return [{name: (priors[f][j] if extrapolated[f, j] else scan_pos[f][j][choice[f, j]]
