@@ -93,9 +93,16 @@ Frame = tuple[np.ndarray, np.ndarray]
 TRACKING_PRESETS: dict[str, dict] = {
     "default": {},
     "thesis": {"shape_prior": False, "estimate_scale": False, "prior_radius_mm": 0.0,
-               "alignment_restarts": 1, "alignment_hypotheses": 1,
+               "alignment_restarts": 1, "alignment_hypotheses": 1, "prior_only": (),
                "refine_first_frame": False, "max_mahalanobis": float("inf")},
 }
+
+
+#: Landmarks that the tracker returns at the fitted point-distribution model's position by
+#: default (``prior_only``): their curvature descriptors are weak (the pogonion slides along the
+#: chin, the outer brows lie in the eyebrows' holes), and on the test sequences the chin was found
+#: less often where the scanner saw it than where it was extrapolated.
+WEAK_LANDMARKS: tuple[str, ...] = ("chin", "right_brow_outer", "left_brow_outer")
 
 
 def tracking_options(preset: str | None = None, **options) -> dict:
@@ -192,7 +199,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
-                             prior_only: Sequence[str] = (),
+                             prior_only: Sequence[str] | None = None,
                              progress: Callable[[int, int], None] | None = None
                              ) -> LandmarkTrack:
     """Predict landmarks for every frame of a motion sequence (thesis §4.1.2).
@@ -281,10 +288,13 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         With the shape prior: where the fitted PDM landmark is farther than this from every scan
         vertex (the landmark lies in a hole or beyond the scan's crop), the PDM landmark is
         returned instead of a scan vertex (``LandmarkTrack.extrapolated``); ``inf`` disables.
-    prior_only : sequence of str
+    prior_only : sequence of str, optional
         With the shape prior: landmarks always returned at the fitted PDM's position (marked
         extrapolated), for landmarks whose curvature descriptor is too weak to pick a better
-        scan vertex.
+        scan vertex. Default (``None``): those of :data:`WEAK_LANDMARKS` the model has — on 72
+        validation first frames of 12 people 53.7 % success against 52.8 % with the chin alone
+        and 51.9 % with none (``benchmarks/validate_defaults.py landmarks --grid prior-only``);
+        ``()`` for none.
     progress : callable(done, total), optional
         Called after each frame (and once more after the sequence-wide propagation).
 
@@ -298,6 +308,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("radius_mm and search_radius_mm must be positive lengths")
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
+    if prior_only is None:
+        prior_only = [n for n in WEAK_LANDMARKS if n in model.names]
     unknown = sorted(set(prior_only) - set(model.names))
     if unknown:
         raise FacespaceError(f"prior_only names landmarks the model does not have: "
