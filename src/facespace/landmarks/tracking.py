@@ -47,7 +47,8 @@ the previous frame, so it follows fast expression changes), and
 * selects the first frame's candidates around ``p_j`` instead of the aligned mean landmark, and
   every later frame's label set from spheres around both the previous prediction and ``p_j``;
 * returns ``p_j`` itself where the scan has no surface within ``extrapolate_mm`` of it (holes,
-  the crop boundary under the chin).
+  the crop boundary under the chin), and always for the landmarks whose descriptors are weak
+  (``prior_only``, by default :data:`WEAK_LANDMARKS`: the chin and the outer brows).
 
 The graph, the potentials' form and the (loopy, exact on trees) max-product propagation are
 unchanged (measurements: BENCHMARKS.md, faces in motion).
