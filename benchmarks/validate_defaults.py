@@ -57,7 +57,7 @@ from facespace.fitting.evaluation import oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
 from facespace.geometry.mesh import vertex_normals  # noqa: E402
-from facespace.landmarks.alignment import align_first_frame  # noqa: E402
+from facespace.landmarks.alignment import align_first_frame, mean_face_points  # noqa: E402
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
@@ -338,7 +338,7 @@ def _alignment_job(job):
     t0 = time.perf_counter()
     to_scan = align_first_frame(              # as track_sequence_landmarks calls it
         v, t, vertex_normals(v, t), cKDTree(v), lmk,
-        lmk.mean_face[::max(1, len(lmk.mean_face) // 1500)], None, 0, 30, False, **dict(opts))
+        mean_face_points(lmk, 1500), None, 0, 30, False, **dict(opts))
     sec = time.perf_counter() - t0
     pred = to_scan.apply(lmk.mean_landmarks)
     return float(np.median([np.linalg.norm(pred[j] - f.true_landmarks[n])

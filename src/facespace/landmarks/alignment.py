@@ -11,6 +11,12 @@ from ..geometry.spin_images import spin_image_alignments
 from .model import LandmarkModel
 
 
+def mean_face_points(model: LandmarkModel, count: int) -> np.ndarray:
+    """An even subsample of about ``count`` points of the model's mean face (k, 3), mm: what the
+    first frame's ICP moves onto the scan."""
+    return model.mean_face[::max(1, len(model.mean_face) // max(count, 1))]
+
+
 def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: cKDTree,
                       model: LandmarkModel, face_src: np.ndarray,
                       initial_pose: RigidTransform | None, seed: int, icp_iterations: int,

@@ -72,7 +72,7 @@ from .._threads import single_threaded
 from ..errors import FacespaceError
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import RigidTransform, icp_point_to_plane
-from .alignment import align_first_frame
+from .alignment import align_first_frame, mean_face_points
 from .bp import BPResult, max_product_bp
 from .labels import (
     first_frame_labels,
@@ -326,7 +326,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     secs = {"alignment": 0.0, "labels": 0.0, "frame_bp": 0.0, "sequence_bp": 0.0}
     rng = np.random.default_rng(seed)
     n_frames, n_lm = len(frames), model.n_landmarks
-    face_src = model.mean_face[::max(1, len(model.mean_face) // max(icp_points, 1))]
+    face_src = mean_face_points(model, icp_points)
     rigid_tree = cKDTree(model.mean_face[model.alignment_vertices])
 
     labels_all: list[list[np.ndarray]] = []       # per frame, per landmark: vertex ids
