@@ -4,19 +4,16 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from pathlib import Path
 
 from rich.table import Table
 
 from ..data.database import FaceDatabase
 from ..io.tensor_files import AUTHOR_DIGITS
 from ..models import load_model
-from ..models.build import build_model, describe_model, evaluate_model
+from ..models.build import build_model, describe_model
 from ..models.exchange import EXPORT_FORMATS, UNITS, export_model, import_model
-from ..models.variations import variations
-from ..viz.plots import plot_pca_quality, plot_quality
-from ..viz.variations import render_variations
-from ._common import console, out, progress_bar, write_json
+from ..reports.models import write_model_evaluation, write_variation_pictures
+from ._common import console, out, progress_bar
 
 
 def add_parser(sub) -> None:
@@ -150,27 +147,15 @@ def run_export(a: argparse.Namespace) -> int:
     return 0
 
 
-def evaluate(model_path, db_path, json_path, plots=None, specificity_samples=10000,
-             curve_samples=1000, curve_points=12, candidates=8, seed=0, workers=1) -> dict:
-    """Evaluate a model file on a database file; write JSON (and plots); return the report."""
-    model = load_model(model_path)
-    db = FaceDatabase.load(db_path)
-    with progress_bar() as update:
-        report = evaluate_model(model, db, specificity_samples=specificity_samples,
-                                curve_samples=curve_samples, curve_points=curve_points,
-                                candidates=candidates or None, seed=seed, progress=update,
-                                workers=workers)
-    report["model_file"], report["database_file"] = str(model_path), str(db_path)
-    if plots:
-        plot = plot_quality if "identity" in report else plot_pca_quality
-        report["plots"] = [str(plot(report, Path(plots) / "quality.png"))]
-    write_json(json_path, report)
-    return report
-
-
 def run_evaluate(a: argparse.Namespace) -> int:
-    r = evaluate(a.model, a.database, a.json, a.plots, a.specificity_samples, a.curve_samples,
-                 a.curve_points, a.candidates, a.seed, a.workers)
+    with progress_bar() as update:
+        r = write_model_evaluation(load_model(a.model), FaceDatabase.load(a.database), a.json,
+                                   a.plots, model_file=str(a.model),
+                                   database_file=str(a.database),
+                                   specificity_samples=a.specificity_samples,
+                                   curve_samples=a.curve_samples, curve_points=a.curve_points,
+                                   candidates=a.candidates or None, seed=a.seed, progress=update,
+                                   workers=a.workers)
     print_quality(r)
     console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else ""))
     return 0
@@ -200,17 +185,6 @@ def print_quality(r: dict) -> None:
 
 
 def run_show(a: argparse.Namespace) -> int:
-    for p in show_model(load_model(a.model), a.out, a.components, a.sigma):
+    for p in write_variation_pictures(load_model(a.model), a.out, a.components, a.sigma):
         console.print(f"wrote {p}")
     return 0
-
-
-def show_model(m, out_dir, components: int = 3, sigma: float = 3.0) -> list:
-    """``identity_modes.png`` and ``expression_modes.png`` (multilinear) or ``pca_modes.png``:
-    ±kσ along the components with the largest variation."""
-    out_dir = Path(out_dir)
-    titles = {"identity": "identity mode variations", "expression": "expression mode variations",
-              "pca": "principal components"}
-    return [render_variations(out_dir / f"{name}_modes.png", base, rows, m.template.triangles,
-                              f"{titles[name]} (±{sigma:g}σ)")
-            for name, (base, rows) in variations(m, components, sigma).items()]

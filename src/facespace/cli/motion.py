@@ -5,33 +5,26 @@ A registered sequence is a folder written by ``facespace register-sequence`` hol
 ``registration.npz`` (``identity`` (m2,), ``expression`` (F, m3), ``scan_to_model``
 (F, 4, 4), ``frames`` (F,), ``expression_label``, ``subject``; format in
 :mod:`facespace.io.sequences`); the same multilinear model must be given on the command line.
-Reading and selecting sequences and the recognition live in :mod:`facespace.motion`; this
-module only parses arguments, calls the library and writes the outputs.
+Reading and selecting sequences live in :mod:`facespace.motion`, the analyses' folders of
+files in :mod:`facespace.reports.motion`; this module only parses arguments, calls the
+library and prints what it wrote.
 """
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
-import numpy as np
 
 from ..errors import FacespaceError
-from ..fitting.engine import landmarks_for, prepare_scan
 from ..fitting.static import FitOptions
 from ..models import load_model
-from ..motion import (
-    animate_scan,
-    expression_name,
-    frame_coefficients,
-    load_registered_sequence,
-    morph_coefficients,
-    recognize_registrations,
-    select_by_expression,
+from ..motion import expression_name, load_registered_sequence, select_by_expression
+from ..reports.motion import (
+    Pictures,
+    write_animation,
+    write_morph,
+    write_recognition,
+    write_synthesis,
 )
-from ..motion.synthesis import synthesize_motion
-from ..viz.animation import write_face_sequence, write_frame_strip
-from ..viz.plots import plot_confusion_matrix
-from ._common import console, out, write_json
+from ._common import console, out
 
 
 def add_parser(sub) -> None:
@@ -150,117 +143,46 @@ def _select(regs, expression):
     return keep
 
 
-# -- outputs -----------------------------------------------------------------------------------
-def _write_sequence(folder: Path, frames: np.ndarray, triangles, display: np.ndarray,
-                    stem: str, a: argparse.Namespace, label: str | None = None,
-                    strip: bool = True) -> dict:
-    """:func:`~facespace.motion.outputs.write_face_sequence` with the command's picture flags."""
-    if a.strip_frames < 1 or a.gif_size < 32:
-        raise FacespaceError("--strip-frames must be at least 1 and --gif-size at least 32")
-    return write_face_sequence(folder, frames, triangles, display, stem, fps=a.fps,
-                               gif_size=a.gif_size, strip_frames=a.strip_frames, label=label,
-                               strip=strip)
+def _pictures(a: argparse.Namespace) -> Pictures:
+    return Pictures(fps=a.fps, strip_frames=a.strip_frames, gif_size=a.gif_size)
 
 
-def _positive_frames(n: int, what: str = "--frames") -> int:
-    if n < 2:
-        raise FacespaceError(f"{what} must be at least 2, got {n}")
-    return n
+def _warn(report: dict) -> None:
+    for w in report.get("warnings", []):
+        console.print(f"[yellow]warning[/yellow]: {w}")
 
 
 # -- commands ----------------------------------------------------------------------------------
 def run_morph(a: argparse.Namespace) -> int:
     model = _load_multilinear(a.model)
-    ra, rb = (load_registered_sequence(a.regdir_a, model),
-              load_registered_sequence(a.regdir_b, model))
-    w3a, fa = frame_coefficients(ra, a.frame_a)
-    w3b, fb = frame_coefficients(rb, a.frame_b)
-    w2, w3 = morph_coefficients(ra.identity, w3a, rb.identity, w3b,
-                                _positive_frames(a.frames))
-    notes = []
-    if ra.subject != rb.subject:
-        notes.append(f"the frames show different subjects ({ra.subject!r}, {rb.subject!r}); "
-                     "the morph uses their mean identity")
-        console.print(f"[yellow]warning[/yellow]: {notes[-1]}")
-    frames = model.reconstruct(w2, w3)
-    outdir = Path(a.out)
-    files = _write_sequence(outdir / "frames", frames, model.template.triangles, frames,
-                            "morph", a, f"{ra.subject} {ra.label} {fa} → {rb.subject} "
-                            f"{rb.label} {fb}")
-    report = {"model": str(a.model),
-              "start": {**ra.describe(), "frame": fa}, "end": {**rb.describe(), "frame": fb},
-              "frames": len(frames), "identity_coefficients": w2,
-              "expression_coefficients": w3, **files, "warnings": notes}
-    write_json(outdir / "morph.json", report)
-    out.print(f"wrote {len(frames)} morph frames, {files['strip']} and {files['gif']}")
+    r = write_morph(model, load_registered_sequence(a.regdir_a, model), a.frame_a,
+                    load_registered_sequence(a.regdir_b, model), a.frame_b, a.out, a.frames,
+                    _pictures(a), str(a.model))
+    _warn(r)
+    out.print(f"wrote {r['frames']} morph frames, {r['strip']} and {r['gif']}")
     return 0
 
 
 def run_synthesize(a: argparse.Namespace) -> int:
     model = _load_multilinear(a.model)
     regs = _select(_read_all(a.regdirs, model), a.expression)
-    syn = synthesize_motion(model, regs, a.mode, a.sigmas, a.component, a.frames)
-    pca, count = syn.pca, syn.frames
-    outdir = Path(a.out)
-    rows, variations = [], []
-    for s, frames in syn.variations:
-        stem = f"{a.mode}_pc{a.component}_{s:+g}sigma"
-        files = _write_sequence(outdir / stem, frames, model.template.triangles, frames, stem,
-                                a, strip=False)
-        rows.append(frames)
-        variations.append({"sigma": s, **files})
-    overview = write_frame_strip(outdir / "synthesis.png", np.stack(rows),
-                                 model.template.triangles, a.strip_frames,
-                                 row_labels=[f"{s:+g}σ" for s in a.sigmas],
-                                 title=f"{a.expression or 'all sequences'}: {a.mode} "
-                                 f"component {a.component} ("
-                                 + ("mean expression curve)" if a.mode == "identity"
-                                    else "mean identity)"))
-    sig = pca.identity_sigmas_ if a.mode == "identity" else pca.curve_sigmas_
-    report = {"model": str(a.model), "expression": a.expression, "mode": a.mode,
-              "component": a.component, "frames": count,
-              "sequences": [r.describe() for r in regs],
-              "identity_sigmas": pca.identity_sigmas_, "curve_sigmas": pca.curve_sigmas_,
-              "explained_variance_ratio": sig ** 2 / (sig ** 2).sum(),
-              "variations": variations, "overview": str(overview)}
-    write_json(outdir / "synthesis.json", report)
-    out.print(f"wrote {len(a.sigmas)} synthesized sequences of {count} frames from "
-              f"{len(regs)} registered sequences; overview {overview}")
+    r = write_synthesis(model, regs, a.out, a.mode, a.sigmas, a.component, a.frames,
+                        _pictures(a), a.expression, str(a.model))
+    out.print(f"wrote {len(a.sigmas)} synthesized sequences of {r['frames']} frames from "
+              f"{len(regs)} registered sequences; overview {r['overview']}")
     return 0
 
 
 def run_animate(a: argparse.Namespace) -> int:
     model = _load_multilinear(a.model)
     regs = _select(_read_all(a.regdirs, model), a.expression)
-    scan = prepare_scan(a.scan)
-    v, t = scan.surface.vertices, scan.surface.triangles
-    lm = landmarks_for(model.template, a.landmarks, scan)
     opts = FitOptions(box_identity=a.box_identity, coarse_iterations=a.coarse_iterations,
                       fine_iterations=a.fine_iterations, max_evaluations=a.max_evaluations)
-    res = animate_scan(model, v, t, lm, [(r.identity, r.expression) for r in regs], opts)
-    best = regs[res.best_index]
-    outdir = Path(a.out)
-    files = _write_sequence(outdir / "frames", res.frames, model.template.triangles,
-                            res.model_frames, "animation", a,
-                            f"{Path(a.scan).stem} as {best.subject} {best.label}")
-    cands = [{**r.describe(), "distance": float(d), "fitted_identity": w,
-              "fit_to_scan_mm": fd}
-             for r, d, w, fd in zip(regs, res.distances, res.fitted_identities,
-                                    res.fit_distance_mm)]
-    report = {"model": str(a.model), "scan": str(a.scan), "best": res.best_index,
-              "best_sequence": {**best.describe(), "distance": float(res.distances[
-                  res.best_index])},
-              "distances": res.distances, "candidates": cands,
-              "identity_coefficients": res.identity, "expression_coefficients": res.expression,
-              "scan_to_model": res.scan_to_model.as_dict(),
-              "model_to_scan": res.scan_to_model.inverse().as_dict(),
-              "distance_definition": "sqrt(sum_k lambda_k (w2_fit - w2_seq)_k^2 / n) mm, "
-                                     "lambda_k the identity-mode eigenvalues, n vertices",
-              **files}
-    write_json(outdir / "animation.json", report)
-    out.print(f"best match {best.subject} ({best.path}), distance "
-              f"{res.distances[res.best_index]:.3g} mm; wrote {len(res.frames)} frames, "
-              f"{files['gif']}")
+    r = write_animation(model, a.scan, a.landmarks, regs, a.out, opts, _pictures(a),
+                        str(a.model))
+    best = r["best_sequence"]
+    out.print(f"best match {best['subject']} ({best['registration']}), distance "
+              f"{best['distance']:.3g} mm; wrote {r['frames']} frames, {r['gif']}")
     return 0
 
 
@@ -275,19 +197,14 @@ def run_recognize(a: argparse.Namespace) -> int:
                 intensities = [int(k) for k in a.intensities]
             except ValueError:
                 raise FacespaceError("--intensities takes integer levels or 'all'") from None
-    res = recognize_registrations(model, a.database, a.regdirs, a.classes, a.landmarks,
-                                  relative_to_neutral=not a.absolute, intensities=intensities,
-                                  pooled_variance=a.pooled_variance, neutral=a.neutral)
-    for note in res.pop("notes"):
+    r = write_recognition(model, a.database, a.regdirs, a.json, a.classes, str(a.model),
+                          landmarks=a.landmarks, relative_to_neutral=not a.absolute,
+                          intensities=intensities, pooled_variance=a.pooled_variance,
+                          neutral=a.neutral)
+    for note in r["notes"]:
         kind, text = note.split(": ", 1)
         console.print(f"[yellow]{kind}[/yellow]: {text}")
-    acc, cm = res["accuracy"], np.array(res["confusion_matrix"], dtype=float)
-    path = Path(a.json)
-    png = plot_confusion_matrix(path.with_name(path.stem + "_confusion.png"), cm, res["classes"],
-                                None if acc is None else f"classification rate {acc:.2f} %")
-    report = {"model": str(a.model), "database": str(a.database), **res,
-              "confusion_png": str(png)}
-    write_json(path, report)
-    out.print(f"classified {len(res['sequences'])} sequences" + ("" if acc is None else
-              f": {acc:.2f} % correct over {res['evaluated']}") + f"; wrote {path}")
+    acc = r["accuracy"]
+    out.print(f"classified {len(r['sequences'])} sequences" + ("" if acc is None else
+              f": {acc:.2f} % correct over {r['evaluated']}") + f"; wrote {a.json}")
     return 0

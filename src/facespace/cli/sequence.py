@@ -3,22 +3,19 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from rich.table import Table
 
 from ..batch.jobs import register_batch
 from ..data.database import FaceDatabase
-from ..data.kit import default_template
 from ..errors import FacespaceError
-from ..evaluation.sequences import evaluate_sequences
+from ..reports.sequences import write_sequence_evaluation
 from ..fitting.registration import register_sequence
 from ..fitting.sequence import SequenceOptions
 from ..models import default_model_path, load_model
-from ..motion.recognition import recognize_registrations
+from ..motion.recognition import recognition_tables
 from ..synth.scans import simulate_sequence
-from ..viz.plots import plot_sequence_evaluation
-from ._common import console, out, progress_bar, simple, write_json
+from ._common import console, out, progress_bar, simple
 from .fit import add_box_prior_options, add_preset_option
 
 
@@ -228,14 +225,12 @@ def run_register_batch(a: argparse.Namespace) -> int:
 def run_evaluate_sequences(a: argparse.Namespace) -> int:
     if a.train_database and not a.model:
         raise FacespaceError("expression recognition needs both --model and --train-database")
-    report = evaluate_sequences(a.registrations, a.ground_truth, a.landmarks, a.success_mm,
-                                model=a.model, oracle_factor=a.oracle_factor)
-    tpl = default_template()
-    report["plots"] = plot_sequence_evaluation(report.pop("_arrays"), Path(a.json).with_suffix(""),
-                                               tpl.vertices, tpl.triangles, len(a.registrations))
-    if a.model and a.train_database:
-        report["recognition"] = _recognition(a.model, a.train_database, a.registrations)
-    write_json(a.json, report)
+    extra = {"recognition": recognition_tables(load_model(a.model), a.train_database,
+                                               a.registrations)} \
+        if a.model and a.train_database else None
+    report = write_sequence_evaluation(a.registrations, a.ground_truth, a.json, a.landmarks,
+                                       a.success_mm, model=a.model,
+                                       oracle_factor=a.oracle_factor, extra=extra)
     s = report["summary"]
     msg = (f"{s['sequences']} sequences: vertex error median {s['vertex_error_mm']['median']:.2f}"
            f" mm ({100 * s['vertex_error_mm']['fraction_below_1mm']:.0f} % < 1 mm)")
@@ -250,12 +245,3 @@ def run_evaluate_sequences(a: argparse.Namespace) -> int:
     out.print(msg)
     console.print(f"wrote {a.json}")
     return 0
-
-
-def _recognition(model_path, db_path, reg_dirs) -> dict:
-    model = load_model(model_path)
-    db = FaceDatabase.load(db_path)
-    out = {}
-    for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
-        out["/".join(classes)] = recognize_registrations(model, db, reg_dirs, classes)
-    return out

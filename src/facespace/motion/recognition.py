@@ -37,7 +37,7 @@ from .synthesis import _check_coefficients, apex_expression
 
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
-           "recognize_registrations", "sequence_apex"]
+           "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES"]
 
 #: The expression subset of thesis Table 4.1.
 DEFAULT_CLASSES = ("anger", "happiness", "surprise")
@@ -490,3 +490,17 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                                  for row in cm],
             "confusion_matrix_rows": "true class (percent)",
             "accuracy": acc, "evaluated": int(used.sum()), "notes": notes}
+
+
+#: The class sets of the thesis's Table 4.1.
+TABLE_4_1_CLASSES = (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise"))
+
+
+def recognition_tables(model: MultilinearModel, db: FaceDatabase | str | os.PathLike,
+                       registrations: Sequence) -> dict:
+    """:func:`recognize_registrations` for both class sets of the thesis's Table 4.1,
+    keyed ``"anger/happiness/surprise"`` and ``"happiness/sadness/surprise"``."""
+    if not isinstance(db, FaceDatabase):
+        db = FaceDatabase.load(db)
+    return {"/".join(c): recognize_registrations(model, db, registrations, c)
+            for c in TABLE_4_1_CLASSES}

@@ -1,0 +1,14 @@
+"""The library's jobs written as folders of files — JSON reports, meshes and pictures (PNG,
+GIF): what each ``facespace`` command writes, one call each.
+
+The only layer below the command line that draws (with :mod:`facespace.viz`); the analyses
+themselves live in the layers below and return values.
+"""
+from .demo import DemoResult, run_demo
+from .models import write_model_evaluation, write_variation_pictures
+from .motion import Pictures, write_animation, write_morph, write_recognition, write_synthesis
+from .sequences import write_sequence_evaluation
+
+__all__ = ["DemoResult", "Pictures", "run_demo", "write_animation", "write_model_evaluation",
+           "write_morph", "write_recognition", "write_sequence_evaluation", "write_synthesis",
+           "write_variation_pictures"]
