@@ -88,7 +88,7 @@ def speed_rows(rows, identities: int, parallel=(1,)):
     db = world(identities, 1.5)
     run = _Run(db, CorrespondenceOptions())
     fun = run.objective(0)
-    z = run.alpha[0][run.free].ravel()
+    z = run.variables(0)
 
     @single_threaded                       # as optimize_correspondence runs it
     def evaluations(k):

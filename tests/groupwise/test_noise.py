@@ -3,12 +3,24 @@ gradients through the surface map."""
 import numpy as np
 import pytest
 
+from facespace.data.database import FaceDatabase
 from facespace.errors import FacespaceError
 from facespace.geometry.parameterization import boundary_loops
 from facespace.geometry.proximity import MeshProximity
 from facespace.groupwise.energy import mean_value_matrix, umbrella_matrix
-from facespace.groupwise.noise import mean_parameter_edge, perturb_parameters
-from facespace.groupwise.optimize import REGULARIZERS, CorrespondenceOptions, _Run, ring
+from facespace.groupwise.noise import (
+    mean_parameter_edge,
+    parameter_noise,
+    perturb_parameters,
+    resample,
+)
+from facespace.groupwise.optimize import (
+    REGULARIZERS,
+    CorrespondenceOptions,
+    _Run,
+    optimize_correspondence,
+    ring,
+)
 from facespace.groupwise.report import correspondence_errors
 from facespace.synth import synthesize_population
 
@@ -68,7 +80,7 @@ def test_the_objective_gradient_for_every_regularizer(clean, regularizer):
     run = _Run(noisy, CorrespondenceOptions(regularizer=regularizer))
     fun = run.objective(1)
     rng = np.random.default_rng(0)
-    z = run.alpha[1][run.free].ravel() + rng.normal(scale=1e-4, size=2 * len(run.free))
+    z = run.variables(1) + rng.normal(scale=1e-4, size=2 * len(run.free)) * run.scale
     d = np.zeros_like(z)                  # a few coordinates: the mesh map is piecewise linear
     d[rng.choice(len(z), 20, replace=False)] = rng.normal(size=20)
     value, grad = fun(z)
@@ -76,3 +88,54 @@ def test_the_objective_gradient_for_every_regularizer(clean, regularizer):
     eps = 1e-6
     numeric = (fun(z + eps * d)[0] - fun(z - eps * d)[0]) / (2 * eps)
     assert numeric == pytest.approx(float(grad @ d), rel=1e-4)
+
+
+def test_noise_in_3d_units_moves_every_vertex_about_as_far(clean):
+    """The thesis's f × the mean 3-D edge: converted per vertex, the compressed parts of the
+    kit's chart (nostrils, eyelids) no longer jump by centimetres."""
+    tpl = clean.template
+    edge_mm = np.linalg.norm(np.diff(np.asarray(tpl.vertices)[tpl.triangles[:, :2]], axis=1),
+                             axis=2).mean()
+    moved = {s: np.linalg.norm(perturb_parameters(clean, 0.75, 1, s).shapes - clean.shapes,
+                               axis=-1) for s in ("3d", "parameter")}
+    assert 0.5 * 0.75 * edge_mm < moved["3d"].mean() < 1.6 * 0.75 * edge_mm
+    assert np.percentile(moved["3d"], 99) < 4.5 * 0.75 * edge_mm
+    assert np.percentile(moved["parameter"], 99) > 1.5 * np.percentile(moved["3d"], 99)
+    with pytest.raises(FacespaceError, match="noise scale"):
+        parameter_noise(clean, 0.25, scale="mm")
+
+
+def test_the_thesis_protocol_removes_injected_noise(clean):
+    """§6.2.3 as the thesis runs it: the start parameters are disturbed while every shape's
+    surface map stays its registration's; scored against the registration (the truth)."""
+    db = FaceDatabase(clean.shapes, clean.present, clean.identity_ids, clean.expression_names,
+                      clean.expression_intensities, clean.template, {"gt_shapes": clean.shapes})
+    a0 = parameter_noise(db, 0.75, seed=3)
+    before = correspondence_errors(resample(db, a0))
+    r = optimize_correspondence(db, iterations=1, initial_parameters=a0,
+                                regularizer="mean-value", runs_per_shape=2,
+                                evaluations_per_run=20)
+    after = correspondence_errors(r.database)
+    assert after.mean() < 0.8 * before.mean()
+    assert np.median(after) < 0.7 * np.median(before)
+    # the start is where the run begins: no iteration gives back the disturbed database
+    r0 = optimize_correspondence(db, iterations=0, initial_parameters=a0)
+    assert np.allclose(r0.database.shapes, resample(db, a0).shapes, atol=1e-4)
+    assert np.array_equal(r0.parameters, a0)
+    for bad, match in ((a0[:1], "must have shape"), (a0 * np.nan, "NaN"),
+                       (a0 + 5.0, "outside the parameter domain")):
+        with pytest.raises(FacespaceError, match=match):
+            optimize_correspondence(db, iterations=0, initial_parameters=bad)
+
+
+def test_scaled_parameters_keep_the_objective_and_its_gradient(clean):
+    """The solver's variables in mm (α × the local mm per UV unit) describe the same energy."""
+    noisy = perturb_parameters(clean, 0.25, seed=2)
+    plain = _Run(noisy, CorrespondenceOptions(scaled_parameters=False))
+    scaled = _Run(noisy, CorrespondenceOptions())
+    assert np.allclose(scaled.variables(1) / scaled.scale, plain.variables(1))
+    vp, gp = plain.objective(1)(plain.variables(1))
+    vs, gs = scaled.objective(1)(scaled.variables(1))
+    assert vs == pytest.approx(vp, rel=1e-12)
+    assert np.allclose(gs * scaled.scale, gp)
+    assert scaled.scale.min() > 0 and scaled.scale.max() > 10 * scaled.scale.min()

@@ -39,12 +39,18 @@ def test_the_schedule_lowers_the_energy_within_the_constraints(drifted):
     assert np.abs(p[:, outer] - uv[outer]).max() <= slack + 1e-12
     moved = np.linalg.norm(p - uv, axis=2)
     assert moved.max() > 0
-    # every optimised shape lies on its registered surface (the mesh mapping), in its frame
+    # every optimised vertex whose parameter lies in the chart is on its registered surface
+    # (the mesh mapping), in its frame; the few beyond the outer boundary or in a hole are
+    # extrapolated by the nearest triangle's plane, close to the surface
+    chart = MeshMapping(uv, tpl.triangles, np.zeros((1, tpl.n_vertices, 3)))
     for q in (0, 7):
         i, j = divmod(q, drifted.n_expressions)
-        d = MeshProximity(drifted.shapes[i, j].astype(float), tpl.triangles).query(
+        d = MeshProximity(drifted.shapes[i, j].astype(float), tpl.triangles, k=32).query(
             r.database.shapes[i, j].astype(float))[0]
-        assert np.percentile(d, 99) < 1e-3
+        lam = chart.locate(r.parameters[i, j])[1]
+        inside = (lam >= -1e-9).all(1) & (lam.sum(1) <= 1 + 1e-9)
+        assert d[inside].max() < 1e-3 and (~inside).mean() < 0.03
+        assert d[~inside].max() < 2.0
     assert r.database.ground_truth["gt_shapes"] is drifted.ground_truth["gt_shapes"]
 
 

@@ -7,6 +7,7 @@ import os
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..data.database import FaceDatabase
+from ..groupwise.noise import SCALES, parameter_noise, resample, with_truth
 from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
 from ..groupwise.report import correspondence_pictures, correspondence_report
@@ -60,11 +61,27 @@ def add_parser(sub) -> None:
                    help="model size of the quality report (default 7 or the data's rank)")
     p.add_argument("--specificity-samples", type=int, default=10000)
     p.add_argument("--seed", type=int, default=_D.seed)
+    p.add_argument("--parameter-noise", type=float, metavar="F",
+                   help="thesis §6.2.3: start from the template's parameters disturbed by "
+                   "Gaussian noise of F × the mean 3-D edge length (0.25, 0.75 in the thesis; "
+                   "the mouth 1-ring kept) within the database's own surfaces; the database as "
+                   "given (or its stored true correspondence) is then the truth the report "
+                   "scores against")
+    p.add_argument("--noise-scale", choices=list(SCALES), default="3d",
+                   help="with --parameter-noise: 3d (F × the mean 3-D edge, converted per "
+                   "vertex; the thesis's) or parameter (F × the mean parameter edge everywhere)")
+    p.add_argument("--noise-seed", type=int, default=0, help="with --parameter-noise")
     p.set_defaults(func=run, incremental=True)
 
 
 def run(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
+    initial, before = None, db
+    if a.parameter_noise is not None:
+        db = FaceDatabase(db.shapes, db.present, db.identity_ids, db.expression_names,
+                          db.expression_intensities, db.template, with_truth(db))
+        initial = parameter_noise(db, a.parameter_noise, a.noise_seed, a.noise_scale)
+        before = resample(db, initial)
     with Progress(TextColumn("{task.description}"), BarColumn(),
                   TextColumn("shape {task.completed}/{task.total}"), TimeElapsedColumn(),
                   console=console, disable=os.environ.get("FACESPACE_QUIET") == "1") as bar:
@@ -81,16 +98,20 @@ def run(a: argparse.Namespace) -> int:
             mapping=a.mapping,
             runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
             parallel_shapes=a.parallel_shapes, scheduler=a.scheduler,
-            seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress)
+            seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress,
+            initial_parameters=initial)
     res.database.save(a.out)
     e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]
     console.print(f"wrote {a.out}: {len(res.iterations) - 1} iterations, E {e0:.4f} → {e1:.4f}")
     if a.json or a.plots:
-        rep = correspondence_report(db, res, a.identity_components, a.expression_components,
+        rep = correspondence_report(before, res, a.identity_components, a.expression_components,
                                     quality=True, specificity_samples=a.specificity_samples)
         rep.update(database=str(a.database), out=str(a.out), plots=[])
+        if a.parameter_noise is not None:
+            rep["parameter_noise"] = {"factor": a.parameter_noise, "scale": a.noise_scale,
+                                      "seed": a.noise_seed}
         if a.plots:
-            rep["plots"] = correspondence_pictures(db, res, rep, a.plots)
+            rep["plots"] = correspondence_pictures(before, res, rep, a.plots)
         if "correspondence_error_mm" in rep:
             c = rep["correspondence_error_mm"]
             console.print(f"true correspondence error median {c['before']['median']:.3f} → "

@@ -1,12 +1,17 @@
 """Correspondence noise in the parameter domain (thesis §6.2.3).
 
 The thesis tests the optimisation from a disturbed start: every vertex's parameter is moved by
-Gaussian noise of standard deviation ``f`` times the mean edge length of the parameter domain
-(f = 0.25 and 0.75; the mouth boundary and its 1-ring stay), and each shape is re-sampled at the
-disturbed parameters within its own surface. A parameter that falls off the template's chart
-(beyond its outer boundary or into a hole) is drawn again, so every vertex stays on its surface. The shapes stay on their surfaces; only which
-surface point each vertex stands for changes, so the database keeps (or gains) its true
-correspondence and the optimisation can be scored against it.
+Gaussian noise of standard deviation ``f`` times the average 3-D edge length (f = 0.25 and
+0.75; the mouth boundary and its 1-ring stay), which on a chart as unevenly stretched as the
+kit's (nostrils and eyelids compressed) is converted to each vertex's parameter units by its
+local edge ratio. A parameter that falls off
+the template's chart (beyond its outer boundary or into a hole) is drawn again, so every vertex
+stays on its surface. :func:`parameter_noise` gives those parameters — the optimisation's start
+(``initial_parameters``) while each shape's surface map stays that of its clean registration, as
+the thesis disturbs "the parameter values of each shape"; :func:`perturb_parameters` re-samples
+each shape there, so the noisy meshes become the registration (a harder test: the maps are then
+built from folded meshes). Only which surface point each vertex stands for changes, so the
+database keeps (or gains) its true correspondence and the optimisation can be scored against it.
 """
 from __future__ import annotations
 
@@ -15,10 +20,13 @@ import numpy as np
 from ..data.database import FaceDatabase
 from ..errors import FacespaceError
 from ..geometry.mesh import edges
-from .optimize import ring
+from .optimize import local_mm_per_uv, ring
 from .parametrization import MeshMapping
 
 _REDRAWS = 20
+
+
+SCALES = ("3d", "parameter")
 
 
 def mean_parameter_edge(template) -> float:
@@ -28,17 +36,86 @@ def mean_parameter_edge(template) -> float:
     return float(np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1).mean())
 
 
-def perturb_parameters(db: FaceDatabase, factor: float, seed: int = 0) -> FaceDatabase:
-    """The database re-sampled at noisy parameters (thesis §6.2.3).
+def parameter_noise(db: FaceDatabase, factor: float, seed: int = 0,
+                    scale: str = "3d") -> np.ndarray:
+    """Disturbed parameters of every shape (thesis §6.2.3).
 
     Parameters
     ----------
     db : FaceDatabase
         Registered shapes (mm); a template with UVs (and a mouth loop, whose 1-ring is kept).
     factor : float
-        ``f``: the noise's standard deviation in mean parameter-edge lengths (thesis: 0.25,
-        0.75).
+        ``f`` (thesis: 0.25, 0.75).
     seed : int
+    scale : {"3d", "parameter"}
+        ``"3d"`` (the thesis's): the standard deviation is ``f`` × the mean 3-D edge length of
+        the template (mm), converted to each vertex's parameter units by its local edge ratio
+        (:func:`~facespace.groupwise.optimize.local_mm_per_uv`), so every vertex moves about
+        as far on its surface wherever the chart is stretched or compressed; ``"parameter"``: ``f`` × the mean
+        parameter edge for every vertex (then vertices in compressed parts of the chart, the
+        nostrils and eyelids of the kit's, move by centimetres).
+
+    Returns
+    -------
+    ndarray, shape (I, E, n, 2)
+        The template's UVs plus Gaussian noise, per shape; a draw off the template's chart is
+        drawn again (up to 20 times, then left at the template's UV). The starting point of
+        :func:`facespace.groupwise.optimize_correspondence` (``initial_parameters``) in the
+        thesis's experiment, where the shapes' surfaces stay and only the parametrisation is
+        disturbed.
+    """
+    if factor < 0 or not np.isfinite(factor):
+        raise FacespaceError(f"the noise factor must be a finite number ≥ 0, got {factor}")
+    tpl = db.template
+    if tpl.uv is None or len(tpl.uv) != tpl.n_vertices:
+        raise FacespaceError("parameter noise needs a template with UV parameters")
+    n = tpl.n_vertices
+    uv = np.asarray(tpl.uv, np.float64)
+    moving = np.ones(n, bool)
+    if "mouth" in tpl.boundary_loops:
+        moving[ring(tpl.triangles, n, tpl.boundary_loops["mouth"])] = False
+    if scale not in SCALES:
+        raise FacespaceError(f"unknown noise scale {scale!r} (known: {', '.join(SCALES)})")
+    if scale == "parameter":
+        sigma = np.full(n, factor * mean_parameter_edge(tpl))
+    else:
+        e = edges(tpl.triangles)
+        edge_mm = np.linalg.norm(tpl.vertices[e[:, 0]] - tpl.vertices[e[:, 1]], axis=1).mean()
+        sigma = factor * edge_mm / local_mm_per_uv(tpl)
+    rng = np.random.default_rng(seed)
+    chart = MeshMapping(uv, tpl.triangles, np.zeros((1, n, 3)))
+    count = db.n_identities * db.n_expressions
+    out = np.tile(uv, (count, 1, 1))
+    for q in range(count):
+        alpha = out[q]
+        todo = np.flatnonzero(moving)
+        for _ in range(_REDRAWS):               # parameters off the chart are drawn again
+            alpha[todo] = uv[todo] + rng.normal(size=(len(todo), 2)) * sigma[todo, None]
+            _, lam = chart.locate(alpha[todo])
+            inside = (lam >= -1e-9).all(1) & (lam.sum(1) <= 1 + 1e-9)
+            todo = todo[~inside]
+            if not len(todo):
+                break
+        alpha[todo] = uv[todo]                  # (rare) still off the chart: left in place
+    return out.reshape(db.n_identities, db.n_expressions, n, 2)
+
+
+def perturb_parameters(db: FaceDatabase, factor: float, seed: int = 0,
+                       scale: str = "3d") -> FaceDatabase:
+    """The database re-sampled at noisy parameters (:func:`parameter_noise`).
+
+    Unlike the thesis's experiment, the noisy vertices become the registration: its meshes
+    (and so every surface map built from them) are the noisy ones.
+
+    Parameters
+    ----------
+    db : FaceDatabase
+        Registered shapes (mm); a template with UVs (and a mouth loop, whose 1-ring is kept).
+    factor : float
+        ``f`` (see :func:`parameter_noise`).
+    seed : int
+    scale : {"3d", "parameter"}
+        See :func:`parameter_noise`.
 
     Returns
     -------
@@ -57,39 +134,33 @@ def perturb_parameters(db: FaceDatabase, factor: float, seed: int = 0) -> FaceDa
     >>> 0.1 < float(d.mean()) < 1.5
     True
     """
-    if factor < 0 or not np.isfinite(factor):
-        raise FacespaceError(f"the noise factor must be a finite number ≥ 0, got {factor}")
+    return resample(db, parameter_noise(db, factor, seed, scale), truth=True)
+
+
+def resample(db: FaceDatabase, parameters: np.ndarray, truth: bool = False) -> FaceDatabase:
+    """Every shape of ``db`` re-sampled within its own registered surface (the piecewise-linear
+    map of its mesh) at ``parameters`` (I, E, n, 2) in the template's UV domain.
+
+    With ``truth``, ``ground_truth["gt_shapes"]`` is ``db``'s true correspondence, or ``db``'s
+    shapes themselves when it has none (:func:`with_truth`).
+    """
     tpl = db.template
-    if tpl.uv is None or len(tpl.uv) != tpl.n_vertices:
-        raise FacespaceError("parameter noise needs a template with UV parameters")
-    n = tpl.n_vertices
     shapes = np.asarray(db.shapes, np.float64)
-    flat = shapes.reshape(-1, n, 3)
-    uv = np.asarray(tpl.uv, np.float64)
-    moving = np.ones(n, bool)
-    if "mouth" in tpl.boundary_loops:
-        moving[ring(tpl.triangles, n, tpl.boundary_loops["mouth"])] = False
-    sigma = factor * mean_parameter_edge(tpl)
-    rng = np.random.default_rng(seed)
-    mapping = MeshMapping(uv, tpl.triangles, flat)
-    out = np.empty_like(flat)
-    for q in range(len(flat)):
-        alpha = uv.copy()
-        todo = np.flatnonzero(moving)
-        for _ in range(_REDRAWS):               # parameters off the chart are drawn again
-            alpha[todo] = uv[todo] + rng.normal(scale=sigma, size=(len(todo), 2))
-            _, lam = mapping.locate(alpha[todo])
-            inside = (lam >= -1e-9).all(1) & (lam.sum(1) <= 1 + 1e-9)
-            todo = todo[~inside]
-            if not len(todo):
-                break
-        alpha[todo] = uv[todo]                  # (rare) still off the chart: left in place
-        out[q] = mapping.points(q, alpha)
-    truth = db.ground_truth.get("gt_shapes")
-    gt = {**db.ground_truth, "gt_shapes": np.asarray(shapes if truth is None else truth,
-                                                     np.float32)}
+    flat = shapes.reshape(-1, tpl.n_vertices, 3)
+    a = np.asarray(parameters, np.float64).reshape(len(flat), tpl.n_vertices, 2)
+    mapping = MeshMapping(np.asarray(tpl.uv, np.float64), tpl.triangles, flat)
+    out = np.stack([mapping.points(q, a[q]) for q in range(len(flat))])
     return FaceDatabase(out.reshape(shapes.shape).astype(np.float32), db.present,
-                        db.identity_ids, db.expression_names, db.expression_intensities, tpl, gt)
+                        db.identity_ids, db.expression_names, db.expression_intensities, tpl,
+                        with_truth(db) if truth else db.ground_truth)
 
 
-__all__ = ["mean_parameter_edge", "perturb_parameters"]
+def with_truth(db: FaceDatabase) -> dict:
+    """``db``'s ground truth with ``gt_shapes``: its own, or the shapes themselves."""
+    truth = db.ground_truth.get("gt_shapes")
+    return {**db.ground_truth, "gt_shapes": np.asarray(db.shapes if truth is None else truth,
+                                                       np.float32)}
+
+
+__all__ = ["SCALES", "mean_parameter_edge", "parameter_noise",
+           "perturb_parameters", "resample", "with_truth"]

@@ -87,6 +87,9 @@ class CorrespondenceOptions:
     pgtol: float = 1e-5
     maxcor: int = 5
     parallel_shapes: int = 1                 # K shapes at once on dask workers (facespace)
+    #: optimise each parameter in millimetres (its UV value × its vertex's local mm per UV
+    #: unit; a diagonal change of variables, facespace) instead of raw UV units (the thesis)
+    scaled_parameters: bool = True
 
     def __post_init__(self) -> None:
         if self.regularizer not in REGULARIZERS:
@@ -148,6 +151,25 @@ def mm_per_uv(template) -> float:
     return float(np.median(d3[ok] / d2[ok]))
 
 
+def local_mm_per_uv(template) -> np.ndarray:
+    """Per vertex, millimetres per parameter unit (n,): the mean over its edges of the 3-D
+    length over the UV length (degenerate UV edges left out; the median ratio where a vertex
+    has none). On the kit's chart it spans 100–5 000 mm per unit (nostrils and eyelids
+    compressed)."""
+    e = edges(template.triangles)
+    uv = np.asarray(template.uv, np.float64)
+    d3 = np.linalg.norm(template.vertices[e[:, 0]] - template.vertices[e[:, 1]], axis=1)
+    d2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
+    ok = d2 > 1e-12
+    ratio = np.where(ok, d3 / np.where(ok, d2, 1.0), 0.0)
+    n = template.n_vertices
+    total = np.bincount(e[:, 0], ratio, n) + np.bincount(e[:, 1], ratio, n)
+    count = np.bincount(e[:, 0], ok, n) + np.bincount(e[:, 1], ok, n)
+    out = np.full(n, float(np.median(ratio[ok])))
+    out[count > 0] = total[count > 0] / count[count > 0]
+    return out
+
+
 def procrustes(shapes: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """Rigid (no scale) generalised Procrustes: rotations (N, 3, 3) and translations (N, 3)
     with ``aligned = shape @ R.T + t``."""
@@ -163,7 +185,8 @@ def procrustes(shapes: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np
 class _Run:
     """The state of one optimisation (what a checkpoint holds)."""
 
-    def __init__(self, db: FaceDatabase, opt: CorrespondenceOptions):
+    def __init__(self, db: FaceDatabase, opt: CorrespondenceOptions,
+                 initial: np.ndarray | None = None):
         if not db.is_complete:
             raise FacespaceError("correspondence optimisation needs a complete database "
                                  "(every identity in every expression)")
@@ -193,18 +216,42 @@ class _Run:
         lo_b[outer] = np.maximum(lo_b[outer], uv[outer] - slack)
         hi_b[outer] = np.minimum(hi_b[outer], uv[outer] + slack)
         self.bounds = Bounds(lo_b[self.free].ravel(), hi_b[self.free].ravel())
+        # the solver's variables: z = α × scale (mm-like units where scaled_parameters)
+        self.scale = np.repeat(local_mm_per_uv(tpl)[self.free], 2) if opt.scaled_parameters \
+            else np.ones(2 * len(self.free))
+        self.solver_bounds = Bounds(self.bounds.lb * self.scale, self.bounds.ub * self.scale)
         self.regulariser = BiLaplacianEnergy(
             tpl.triangles, self.n, uv=uv if opt.regularizer == "mean-value" else None)
-        self.alpha = np.tile(uv, (self.count, 1, 1))
-        self.rot, self.trans = procrustes(self.shapes, opt.procrustes_iterations)
-        aligned = self.shapes @ self.rot.transpose(0, 2, 1) + self.trans[:, None]
+        self.initial = None if initial is None else self._initial(initial)
+        self.alpha = np.tile(uv, (self.count, 1, 1)) if initial is None else self.initial.copy()
+        start = self.shapes if initial is None else np.stack(
+            [self.mapping.points(q, self.alpha[q]) for q in range(self.count)])
+        self.rot, self.trans = procrustes(start, opt.procrustes_iterations)
+        aligned = start @ self.rot.transpose(0, 2, 1) + self.trans[:, None]
         d2, d3 = db.n_identities, db.n_expressions
         cube = aligned.reshape(d2, d3, self.n, 3)
         self.energy = CompactnessEnergy(cube, (opt.delta, opt.delta)) if opt.method == \
             "multilinear" else CompactnessEnergy.pca(cube, opt.delta)
-        self.reg = np.array([self._reg(q, self.shapes[q])[0] for q in range(self.count)])
+        self.reg = np.array([self._reg(q, start[q])[0] for q in range(self.count)])
         self.iteration, self.position, self.log = 1, 0, []
         self.order = self.permutation(1)
+
+    def _initial(self, initial: np.ndarray) -> np.ndarray:
+        """Validated starting parameters (N, n, 2) within the bounds."""
+        a = np.asarray(initial, np.float64)
+        shape = (self.db.n_identities, self.db.n_expressions, self.n, 2)
+        if a.shape not in (shape, (self.count, self.n, 2)):
+            raise FacespaceError(f"initial parameters must have shape {shape}, got {a.shape}")
+        a = a.reshape(self.count, self.n, 2)
+        if not np.isfinite(a).all():
+            raise FacespaceError("the initial parameters contain NaN or infinite values")
+        lo = self.bounds.lb.reshape(-1, 2)
+        hi = self.bounds.ub.reshape(-1, 2)
+        free = a[:, self.free]
+        if (free < lo - 1e-12).any() or (free > hi + 1e-12).any():
+            raise FacespaceError("initial parameters lie outside the parameter domain's box "
+                                 "(or beyond the outer boundary's slack)")
+        return a
 
     def permutation(self, iteration: int) -> np.ndarray:
         return np.random.default_rng([self.opt.seed, iteration]).permutation(self.count)
@@ -236,36 +283,45 @@ class _Run:
         return x @ r.T + self.trans[q], np.einsum("ij,njk->nik", r, jac)
 
     def objective(self, q: int):
+        """E and ∇E of shape ``q`` as a function of the solver's variables
+        (:meth:`variables`), the other shapes fixed."""
         w_r, w_c = self.opt.regularization_weight, self.opt.compactness_weight
         base = self.alpha[q].copy()
         free = self.free
 
         r, t = self.rot[q], self.trans[q]
 
+        scale = self.scale
+
         def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
             a = base.copy()
-            a[free] = z.reshape(-1, 2)
+            a[free] = (z / scale).reshape(-1, 2)
             local, jac = self.mapping.points_and_jacobian(q, a)
             vc, gc = self.energy.value_and_gradient(q, local @ r.T + t)
             vr, gr = self._reg(q, local)
             g = w_c * (gc @ r) + w_r * gr                # ∂E/∂x in the shape's own frame
             ga = np.einsum("nij,ni->nj", jac, g)         # J_vᵀ ∂E/∂x_v (eq. A.1)
-            return w_c * vc + w_r * (vr + self.reg.sum() - self.reg[q]), ga[free].ravel()
+            return (w_c * vc + w_r * (vr + self.reg.sum() - self.reg[q]),
+                    ga[free].ravel() / scale)
 
         return fun
+
+    def variables(self, q: int) -> np.ndarray:
+        """Shape ``q``'s free parameters as the solver's variables (2·free,): α × scale."""
+        return self.alpha[q][self.free].ravel() * self.scale
 
     def optimise_shape(self, q: int) -> None:
         opt = self.opt
         eps = np.finfo(float).eps
         for _ in range(opt.runs_per_shape):
             fun = self.objective(q)
-            z0 = self.alpha[q][self.free].ravel()
+            z0 = self.variables(q)
             f0 = fun(z0)[0]
-            res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.bounds,
+            res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.solver_bounds,
                            options={"maxfun": opt.evaluations_per_run, "maxcor": opt.maxcor,
                                     "ftol": opt.factr * eps, "gtol": opt.pgtol})
             if res.success or res.fun < f0:
-                self.alpha[q][self.free] = res.x.reshape(-1, 2)
+                self.alpha[q][self.free] = (res.x / self.scale).reshape(-1, 2)
             # rigid re-alignment (no scale) of the shape to the mean of the others
             x, _ = self.aligned(q, self.alpha[q])
             r, t, _ = kabsch(x, self.others_mean(q))
@@ -299,6 +355,8 @@ class _Run:
     def fingerprint(self) -> str:
         h = hashlib.sha256(np.ascontiguousarray(self.shapes, np.float64).tobytes())
         h.update(json.dumps(asdict(self.opt), sort_keys=True).encode())
+        if self.initial is not None:
+            h.update(np.ascontiguousarray(self.initial).tobytes())
         return h.hexdigest()
 
     def state(self) -> dict[str, np.ndarray]:
@@ -343,6 +401,7 @@ class _Run:
 def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | None = None, *,
                             checkpoint: str | Path | None = None, resume: bool = False,
                             progress: Progress = None, scheduler: str | None = None,
+                            initial_parameters: np.ndarray | None = None,
                             **overrides) -> CorrespondenceResult:
     """Optimise the correspondence of a complete registered database (thesis chapter 6).
 
@@ -360,6 +419,12 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
     scheduler : str, optional
         With ``parallel_shapes`` K > 1: the address of a dask scheduler to use instead of a
         local cluster of K single-threaded worker processes.
+    initial_parameters : ndarray, shape (I, E, n, 2), optional
+        Where every vertex starts in the template's UV domain (default: the template's UVs,
+        i.e. the registration as given). The surfaces stay those of ``db``: this is the
+        thesis's §6.2.3 protocol, a disturbed parametrisation of the same registered surfaces
+        (:func:`facespace.groupwise.noise.parameter_noise`). The mouth 1-ring keeps its
+        starting parameters.
 
     Returns
     -------
@@ -377,7 +442,7 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
     """
     base = options or CorrespondenceOptions()
     opt = CorrespondenceOptions(**{**asdict(base), **overrides})
-    run = _Run(db, opt)
+    run = _Run(db, opt, initial_parameters)
     state = Path(checkpoint) / "state.npz" if checkpoint else None
     if resume:
         if state is None or not state.exists():
@@ -430,5 +495,5 @@ def _schedule(run: _Run, opt: CorrespondenceOptions, pool: ShapePool | None,
                 break
 
 
-__all__ = ["METHODS", "CorrespondenceOptions", "CorrespondenceResult",
+__all__ = ["METHODS", "CorrespondenceOptions", "CorrespondenceResult", "local_mm_per_uv",
            "optimize_correspondence", "procrustes"]

@@ -18,11 +18,11 @@ from ..errors import FacespaceError
 
 
 class ShapeWorker:
-    """A replica of a run on one dask worker (a dask actor): ``make(db, options)`` builds the
-    run, which then takes over ``state`` (the run's ``state()``)."""
+    """A replica of a run on one dask worker (a dask actor): ``make(db, options, initial)``
+    builds the run, which then takes over ``state`` (the run's ``state()``)."""
 
-    def __init__(self, make: Callable, db, options, state: dict):
-        self.run = make(db, options)
+    def __init__(self, make: Callable, db, options, state: dict, initial=None):
+        self.run = make(db, options, initial)
         self.run.load_state(state)
 
     def optimised(self, q: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -77,7 +77,7 @@ class ShapePool:
             state, = self.client.scatter([{k: np.array(v) for k, v in run.state().items()}],
                                          broadcast=True)
             futures = [self.client.submit(ShapeWorker, type(run), db, run.opt, state,
-                                          actor=True, workers=[a], pure=False)
+                                          run.initial, actor=True, workers=[a], pure=False)
                        for a in addresses]
             self.actors = [f.result() for f in futures]
         except BaseException:
