@@ -20,9 +20,12 @@ Prints tables. Sections (``--only``):
     Thesis §6.2.2 on the drift world: E_C only, E_R only, both; E_C, E_R, correspondence error,
     edge-length CV and flipped UV triangles.
 ``noise``
-    Thesis §6.2.3: parameter-domain noise f × the mean parameter edge (``--noise-factors``) on a
-    drift-free world of ``--noise-identities`` × 7, then ``--iterations`` iterations per variant
-    (``--variants``); the share of the injected correspondence error removed (target ≥ 50 %).
+    Thesis §6.2.3: the start parameters disturbed by Gaussian noise of f × the mean 3-D edge
+    (``--noise-factors``; converted to each vertex's parameter units) on a drift-free world of
+    ``--noise-identities`` × 7 whose surfaces stay, then ``--iterations`` iterations per
+    variant (``--variants``); the share of the injected correspondence error removed (target
+    ≥ 50 %) and the change of the model's mean compactness, generalisation and specificity
+    (both modes' curves; the thesis's Fig. 6.6 numbers).
 
 ``--seed`` picks the world (21: the test seed the tables report; tune on others).
 Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|memory|drift|regularization|
@@ -43,10 +46,12 @@ from facespace.data.kit import default_template
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
-from facespace.groupwise.noise import perturb_parameters
+from facespace.data.database import FaceDatabase
+from facespace.groupwise.noise import parameter_noise, resample, with_truth
 from facespace.groupwise.optimize import CorrespondenceOptions, _Run
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
 from facespace.groupwise.report import correspondence_errors, mesh_regularity
+from facespace.models.build import build_model, evaluate_model
 from facespace.synth import synthesize_population
 
 
@@ -111,7 +116,8 @@ def speed_rows(rows, identities: int, parallel=(1,)):
 
 
 def memory_rows(rows, identities: int, shapes: int = 5):
-    """Peak resident memory of a run over ``identities`` × 7 shapes (issue #14: ≤ 4 GB at 50 × 7)."""
+    """Peak resident memory of a run over ``identities`` × 7 shapes (issue #14: ≤ 4 GB at
+    50 × 7)."""
     db = world(identities, 1.5)
     t0 = time.perf_counter()
     run = _Run(db, CorrespondenceOptions())
@@ -142,28 +148,60 @@ def drift_rows(rows, identities: int, drift: float, iterations: int):
                      f"{np.median(after):.3f} mm, mean {before.mean():.3f} → {after.mean():.3f}"))
 
 
+def quality_means(db) -> dict:
+    """Mean over both modes' curves of compactness (fraction), generalisation and
+    specificity (mm) of a multilinear model of the data's rank (at most 30 × 7)."""
+    m2, m3 = min(30, db.n_identities - 1), min(7, db.n_expressions - 1)
+    r = evaluate_model(build_model(db, "multilinear", m2, m3), db, specificity_samples=2000,
+                       curve_samples=300, curve_points=6, seed=0)
+    modes = ("identity", "expression")
+    return {"compactness": np.mean([np.mean(r[m]["compactness"][:-1]) for m in modes]),
+            "generalization": np.mean([np.mean(r[m]["generalization_curve_mm"]["mean"])
+                                       for m in modes]),
+            "specificity": np.mean([np.mean(r[m]["specificity_curve_mm"]["mean"])
+                                    for m in modes])}
+
+
 def noise_rows(rows, identities: int, factors, iterations: int, seed: int, variants):
-    """Thesis §6.2.3: parameter noise f × the mean parameter edge on a drift-free world."""
+    """Thesis §6.2.3: the start parameters disturbed by f × the mean 3-D edge (converted per
+    vertex) while every shape's surface map stays its clean registration's; scored against
+    the registration (the truth)."""
     clean = world(identities, 0.0, seed)
+    clean = FaceDatabase(clean.shapes, clean.present, clean.identity_ids,
+                         clean.expression_names, clean.expression_intensities, clean.template,
+                         with_truth(clean))
+    q_clean = quality_means(clean)
     for f in factors:
-        db = perturb_parameters(clean, f, seed=seed)
-        before = correspondence_errors(db)
-        rows.append((f"noise f = {f}: {db.n_identities} × {db.n_expressions} shapes (seed {seed})",
-                     0.0, f"injected mean 3D displacement {before.mean():.3f} mm (thesis "
-                     f"{ {0.25: 1.11, 0.75: 2.50}.get(f, float('nan')) } mm), median "
-                     f"{np.median(before):.3f} mm"))
+        a0 = parameter_noise(clean, f, seed=seed)
+        start = resample(clean, a0)
+        before = correspondence_errors(start)
+        q0 = quality_means(start)
+        rows.append((f"noise f = {f}: {clean.n_identities} × {clean.n_expressions} shapes (seed "
+                     f"{seed})", 0.0, f"injected mean 3D displacement {before.mean():.3f} mm "
+                     f"(thesis { {0.25: 1.11, 0.75: 2.50}.get(f, float('nan')) } mm), median "
+                     f"{np.median(before):.3f} mm; model quality (mean of both modes' curves) "
+                     f"compactness {100 * q0['compactness']:.1f} % (clean "
+                     f"{100 * q_clean['compactness']:.1f} %), generalisation "
+                     f"{q0['generalization']:.3f} mm ({q_clean['generalization']:.3f}), "
+                     f"specificity {q0['specificity']:.3f} mm ({q_clean['specificity']:.3f})"))
         for label, kw in variants:
             t0 = time.perf_counter()
-            r = optimize_correspondence(db, iterations=iterations, **kw)
+            r = optimize_correspondence(clean, iterations=iterations, initial_parameters=a0,
+                                        **kw)
+            secs = time.perf_counter() - t0
             after = correspondence_errors(r.database)
+            q1 = quality_means(r.database)
             it = r.iterations
             removed = 1 - after.mean() / before.mean()
-            rows.append((f"  {label}, {iterations} iterations", time.perf_counter() - t0,
+            rows.append((f"  {label}, {iterations} iterations", secs,
                          f"E_C {it[0]['compactness_energy']:.3f} → "
                          f"{it[-1]['compactness_energy']:.3f}; correspondence error mean "
                          f"{before.mean():.3f} → {after.mean():.3f} mm (removed "
                          f"{100 * removed:.1f} %; target ≥ 50 %), median {np.median(before):.3f}"
-                         f" → {np.median(after):.3f}"))
+                         f" → {np.median(after):.3f}; compactness "
+                         f"{100 * (q1['compactness'] - q0['compactness']):+.1f} %, "
+                         f"generalisation {q1['generalization'] - q0['generalization']:+.3f} mm, "
+                         f"specificity {q1['specificity'] - q0['specificity']:+.3f} mm"))
 
 
 def regularization_rows(rows, identities: int, drift: float, iterations: int, seed: int):
@@ -192,11 +230,12 @@ def regularization_rows(rows, identities: int, drift: float, iterations: int, se
 
 
 NOISE_VARIANTS = {
-    "thesis": ("MM-MDL, thesis E_R (uniform), w_R = 0.5", {"regularizer": "bilaplacian"}),
-    "mean-value": ("MM-MDL, mean-value E_R, w_R = 0.5", {"regularizer": "mean-value"}),
-    "mean-shape": ("MM-MDL, E_R of the difference from the mean shape, w_R = 0.5",
-                   {"regularizer": "mean-shape"}),
-    "pca": ("PCA-MDL, thesis E_R, w_R = 0.5", {"method": "pca", "regularizer": "bilaplacian"}),
+    "thesis": ("MM-MDL, the thesis's energy and variables (E_R uniform, w_R = 0.5, raw UV; "
+               "mesh map)",
+               {"regularizer": "bilaplacian", "scaled_parameters": False}),
+    "default": ("MM-MDL, facespace defaults (variables in mm)", {}),
+    "mean-value": ("MM-MDL, mean-value E_R, variables in mm", {"regularizer": "mean-value"}),
+    "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
 }
 
 

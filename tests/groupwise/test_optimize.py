@@ -182,3 +182,27 @@ def test_surface_maps_and_their_jacobians(rng):
     grid = GridMapping(uv, xyz, (np.zeros(2), np.ones(2)), resolution=200, tps=tps)
     gx, gj = grid.points_and_jacobian(0, alpha)
     assert np.abs(gx - x).max() < 1e-3 and np.abs(gj - j).max() < 0.5
+
+
+def test_command_thesis_preset_and_parameter_noise(drifted, tmp_path):
+    """``--preset thesis`` gives the thesis's energy and variables (an explicit flag still
+    wins); ``--parameter-noise`` runs §6.2.3 and scores against the database as given."""
+    assert CorrespondenceOptions.thesis().mapping == "tps"
+    drifted.save(tmp_path / "db.npz")
+    assert main(["optimize-correspondence", str(tmp_path / "db.npz"), "--iterations", "1",
+                 "--preset", "thesis", "--mapping", "mesh", "--runs-per-shape", "1",
+                 "--evaluations-per-run", "4", "--out", str(tmp_path / "t.npz"),
+                 "--json", str(tmp_path / "t.json"), "--specificity-samples", "50"]) == 0
+    opts = json.loads((tmp_path / "t.json").read_text())["options"]
+    assert (opts["mapping"], opts["regularizer"], opts["scaled_parameters"]) == \
+        ("mesh", "bilaplacian", False)
+    assert main(["optimize-correspondence", str(tmp_path / "db.npz"), "--iterations", "1",
+                 "--parameter-noise", "0.75", "--noise-seed", "2", "--runs-per-shape", "2",
+                 "--evaluations-per-run", "20", "--out", str(tmp_path / "n.npz"),
+                 "--json", str(tmp_path / "n.json"), "--specificity-samples", "50"]) == 0
+    rep = json.loads((tmp_path / "n.json").read_text())
+    assert rep["options"]["regularizer"] == "mean-value" and rep["options"]["scaled_parameters"]
+    assert rep["parameter_noise"] == {"factor": 0.75, "scale": "3d", "seed": 2}
+    c = rep["correspondence_error_mm"]             # the drifted database's own truth
+    assert c["after"]["mean"] < 0.9 * c["before"]["mean"]
+    assert c["before"]["median"] > 1.0             # drift and noise together

@@ -32,16 +32,22 @@ def add_parser(sub) -> None:
                    help=f"w_R (default {_D.regularization_weight}, the thesis's)")
     p.add_argument("--compactness-weight", type=float, default=_D.compactness_weight,
                    help="w_C (default 1; 0: E_R alone, the thesis's §6.2.2 ablation)")
-    p.add_argument("--regularizer", choices=list(REGULARIZERS), default=_D.regularizer,
+    p.add_argument("--preset", choices=["facespace", "thesis"], default="facespace",
+                   help="thesis: the thesis's exact TPS map, uniform bi-Laplacian and raw UV "
+                   "variables (flags given explicitly still win)")
+    p.add_argument("--regularizer", choices=list(REGULARIZERS),
                    help="E_R: bi-Laplacian of the shape with uniform weights (bilaplacian, the "
                    "thesis's: uniform sampling is regular) or the template's mean-value weights "
-                   "(mean-value: the template's sampling is regular), of its difference from "
+                   "(mean-value, the default: the template's sampling is regular), of its "
+                   "difference from "
                    "the mean of the others (mean-shape) or of its move from the registration "
                    "(displacement: smooth re-parametrisations)")
-    p.add_argument("--mapping", choices=list(MAPPINGS), default=_D.mapping,
+    p.add_argument("--mapping", choices=list(MAPPINGS),
                    help="surface map of the parameters: mesh (default: the registered mesh, "
                    "piecewise linear), tps (the thesis's exact thin-plate spline), grid (the TPS "
                    "sampled on a grid, bicubic)")
+    p.add_argument("--unscaled-parameters", action="store_true",
+                   help="the solver's variables in raw UV units (the thesis) instead of mm")
     p.add_argument("--runs-per-shape", type=int, default=_D.runs_per_shape)
     p.add_argument("--evaluations-per-run", type=int, default=_D.evaluations_per_run)
     p.add_argument("--parallel-shapes", type=int, default=_D.parallel_shapes, metavar="K",
@@ -91,11 +97,15 @@ def run(a: argparse.Namespace) -> int:
             bar.update(task, description=f"iteration {it}/{its}  E = {energy:.4f}",
                        completed=shape, total=shapes)
 
+        base = CorrespondenceOptions.thesis() if a.preset == "thesis" else _D
+        given = {k: v for k, v in (("regularizer", a.regularizer), ("mapping", a.mapping))
+                 if v is not None}
+        if a.unscaled_parameters:
+            given["scaled_parameters"] = False
         res = optimize_correspondence(
-            db, iterations=a.iterations, method=a.method,
-            regularization_weight=a.regularization_weight, regularizer=a.regularizer,
-            compactness_weight=a.compactness_weight,
-            mapping=a.mapping,
+            db, base, iterations=a.iterations, method=a.method,
+            regularization_weight=a.regularization_weight,
+            compactness_weight=a.compactness_weight, **given,
             runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
             parallel_shapes=a.parallel_shapes, scheduler=a.scheduler,
             seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress,

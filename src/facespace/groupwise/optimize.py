@@ -23,7 +23,11 @@ Beyond the thesis: the mapping (``"mesh"`` by default, see
 :mod:`facespace.groupwise.parametrization`), the PCA-MDL baseline (``method="pca"``, Davies et
 al. 2002: the log-eigenvalue sum of all shapes as one mode), the true correspondence error
 where the database knows it (issue #14), further regularisers (:data:`REGULARIZERS`; the
-thesis's uniform bi-Laplacian stays the default), a compactness weight ``w_C`` (0: E_R alone,
+mean-value bi-Laplacian by default: the template's own sampling is regular — on validation it
+removes more of the injected correspondence noise than the thesis's uniform one, which pulls
+the kit's irregular mesh towards uniform sampling, away from the truth), the solver's
+variables in millimetres (``scaled_parameters``: each vertex's UV × its local mm per UV unit,
+a diagonal preconditioning of a chart whose scale varies 50-fold), a compactness weight ``w_C`` (0: E_R alone,
 the §6.2.2 ablation) and ``parallel_shapes`` K > 1: the order taken K shapes at a time, each
 optimised against the same snapshot of the others on its own dask.distributed worker
 (:mod:`facespace.groupwise.parallel`), a checkpoint after every K shapes.
@@ -73,7 +77,7 @@ class CorrespondenceOptions:
     method: str = "multilinear"
     regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
     compactness_weight: float = 1.0          # w_C: 0 for E_R alone (the §6.2.2 ablation)
-    regularizer: str = "bilaplacian"         # E_R (REGULARIZERS; the thesis's by default)
+    regularizer: str = "mean-value"          # E_R (REGULARIZERS; the thesis's: "bilaplacian")
     mapping: str = "mesh"                    # facespace default (the thesis: "tps")
     delta: float = THESIS_DELTA              # δ2 = δ3
     runs_per_shape: int = 5                  # the author's schedule: 5 runs …
@@ -90,6 +94,13 @@ class CorrespondenceOptions:
     #: optimise each parameter in millimetres (its UV value × its vertex's local mm per UV
     #: unit; a diagonal change of variables, facespace) instead of raw UV units (the thesis)
     scaled_parameters: bool = True
+
+    @classmethod
+    def thesis(cls, **overrides) -> "CorrespondenceOptions":
+        """The thesis's method: its exact thin-plate spline map, the uniform bi-Laplacian and
+        raw UV variables (the other fields are the thesis's values already)."""
+        return cls(**{"mapping": "tps", "regularizer": "bilaplacian",
+                      "scaled_parameters": False, **overrides})
 
     def __post_init__(self) -> None:
         if self.regularizer not in REGULARIZERS:
@@ -314,9 +325,15 @@ class _Run:
         opt = self.opt
         eps = np.finfo(float).eps
         for _ in range(opt.runs_per_shape):
-            fun = self.objective(q)
+            objective = self.objective(q)
             z0 = self.variables(q)
-            f0 = fun(z0)[0]
+            start = objective(z0)
+            f0 = start[0]
+
+            def fun(z, objective=objective, z0=z0, start=start):
+                # the solver's first call is at z0: the value above, not a second evaluation
+                return (start[0], start[1].copy()) if np.array_equal(z, z0) else objective(z)
+
             res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.solver_bounds,
                            options={"maxfun": opt.evaluations_per_run, "maxcor": opt.maxcor,
                                     "ftol": opt.factr * eps, "gtol": opt.pgtol})
