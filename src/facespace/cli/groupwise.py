@@ -10,8 +10,8 @@ from ..data.database import FaceDatabase
 from ..groupwise.noise import SCALES, parameter_noise, resample, with_truth
 from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
-from ..groupwise.report import correspondence_pictures, correspondence_report
-from ._common import console, write_json
+from ..reports.groupwise import write_correspondence_report
+from ._common import console
 
 _D = CorrespondenceOptions()
 
@@ -114,19 +114,19 @@ def run(a: argparse.Namespace) -> int:
     e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]
     console.print(f"wrote {a.out}: {len(res.iterations) - 1} iterations, E {e0:.4f} → {e1:.4f}")
     if a.json or a.plots:
-        rep = correspondence_report(before, res, a.identity_components, a.expression_components,
-                                    quality=True, specificity_samples=a.specificity_samples)
-        rep.update(database=str(a.database), out=str(a.out), plots=[])
+        extra = {"database": str(a.database), "out": str(a.out)}
         if a.parameter_noise is not None:
-            rep["parameter_noise"] = {"factor": a.parameter_noise, "scale": a.noise_scale,
-                                      "seed": a.noise_seed}
-        if a.plots:
-            rep["plots"] = correspondence_pictures(before, res, rep, a.plots)
+            extra["parameter_noise"] = {"factor": a.parameter_noise, "scale": a.noise_scale,
+                                        "seed": a.noise_seed}
+        rep = write_correspondence_report(before, res, a.json, a.plots,
+                                          identity_components=a.identity_components,
+                                          expression_components=a.expression_components,
+                                          extra=extra,
+                                          specificity_samples=a.specificity_samples)
         if "correspondence_error_mm" in rep:
             c = rep["correspondence_error_mm"]
             console.print(f"true correspondence error median {c['before']['median']:.3f} → "
                           f"{c['after']['median']:.3f} mm")
         if a.json:
-            write_json(a.json, rep)
             console.print(f"wrote {a.json}")
     return 0

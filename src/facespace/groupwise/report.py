@@ -3,19 +3,11 @@ database knows it) the true correspondence error, before and after (issue #14's 
 from __future__ import annotations
 
 from dataclasses import asdict
-from pathlib import Path
-
 import numpy as np
 
 from ..data.database import FaceDatabase
 from ..geometry.mesh import edges
 from ..models.build import build_model, evaluate_model
-from ..viz.groupwise import (
-    plot_correspondence_error,
-    plot_energy,
-    plot_parameter_lines,
-    plot_quality_comparison,
-)
 from .optimize import CorrespondenceResult
 
 
@@ -88,25 +80,4 @@ def correspondence_report(before: FaceDatabase, result: CorrespondenceResult,
     return rep
 
 
-def correspondence_pictures(before: FaceDatabase, result: CorrespondenceResult, report: dict,
-                            folder) -> list[str]:
-    """The PNGs of a run in ``folder``: quality before/after (Figs. 6.6/6.8; needs
-    ``report["quality"]``), energy per iteration, the first shape's parameter mesh (Fig. 6.3)
-    and, with a true correspondence, a face coloured by its mean error before/after."""
-    out = Path(folder)
-    tpl = before.template
-    q = report["quality"]
-    paths = [plot_quality_comparison(q["before"], q["after"], out / "quality.png"),
-             plot_energy(result.iterations, out / "energy.png"),
-             plot_parameter_lines(tpl.uv, result.parameters[0, 0], tpl.triangles,
-                                  out / "parameters.png")]
-    eb, ea = correspondence_errors(before), correspondence_errors(result.database)
-    if eb is not None:
-        paths.append(plot_correspondence_error(tpl.vertices, tpl.triangles, eb.mean((0, 1)),
-                                               ea.mean((0, 1)),
-                                               out / "correspondence_error.png"))
-    return [str(p) for p in paths]
-
-
-__all__ = ["correspondence_errors", "correspondence_pictures", "correspondence_report",
-           "mesh_regularity"]
+__all__ = ["correspondence_errors", "correspondence_report", "mesh_regularity"]

@@ -14,9 +14,10 @@ def write_sequence_evaluation(registrations, ground_truths, json_path, landmarks
                               success_mm: float = SUCCESS_MM, *, model=None,
                               oracle_factor: float = ORACLE_FACTOR, template=None,
                               extra: dict | None = None) -> dict:
-    """:func:`~facespace.evaluation.sequences.evaluate_sequences`, written: the report as JSON at ``json_path`` and its
-    pictures beside it (``<json stem>/``: cumulative vertex errors, per-vertex error
-    heatmap, consecutive-frame movement; :func:`facespace.viz.plots.plot_sequence_evaluation`).
+    """:func:`~facespace.evaluation.sequences.evaluate_sequences`, written: the report as JSON
+    at ``json_path`` and its pictures beside it (``<json stem>/``: cumulative vertex errors,
+    per-vertex error heatmap, consecutive-frame movement;
+    :func:`facespace.viz.plots.plot_sequence_evaluation`).
 
     Parameters
     ----------
