@@ -27,6 +27,16 @@ Prints tables. Sections (``--only``):
     ≥ 50 %) and the change of the model's mean compactness, generalisation and specificity
     (both modes' curves; the thesis's Fig. 6.6 numbers).
 
+``nicp``
+    Thesis §6.2.4: a ``--drift-identities`` × 7 database registered by our NICP from simulated
+    3dMD scans, then PCA-MDL, MM-MDL (defaults) and MM-MDL with the thesis's energy and
+    variables: true correspondence error and the model's mean compactness, generalisation and
+    specificity, before / after.
+``decomposition``
+    Thesis §6.2.1: HOSVD vs HOOI models of the registered (drift) and of the optimised data,
+    each fitted to unseen people, 10-fold by identity (least-squares projections of the held-out
+    true faces); vertex error to the truth.
+
 ``--seed`` picks the world (21: the test seed the tables report; tune on others).
 Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|memory|drift|regularization|
 noise] [--identities 50]``.
@@ -42,17 +52,21 @@ import time
 import numpy as np
 
 from facespace._threads import single_threaded
+from facespace.batch.population import registered_population
+from facespace.data.database import FaceDatabase
 from facespace.data.kit import default_template
+from facespace.fitting.evaluation import oracle_projections
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
-from facespace.data.database import FaceDatabase
 from facespace.groupwise.noise import parameter_noise, resample, with_truth
 from facespace.groupwise.optimize import CorrespondenceOptions, _Run
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
 from facespace.groupwise.report import correspondence_errors, mesh_regularity
 from facespace.models.build import build_model, evaluate_model
 from facespace.synth import synthesize_population
+
+from _cache import cached  # noqa: E402
 
 
 def mapping_rows(rows, points: int = 2000):
@@ -229,6 +243,75 @@ def regularization_rows(rows, identities: int, drift: float, iterations: int, se
                      f"triangles {reg['flipped_triangles']}"))
 
 
+def nicp_world(identities: int, seed: int):
+    """``identities`` × 7 shapes registered by our NICP from simulated 3dMD scans (cached)."""
+    return cached(f"groupwise_nicp_{identities}_{seed}",
+                  lambda: registered_population(identities, 1, seed))
+
+
+def nicp_rows(rows, identities: int, iterations: int, seed: int):
+    """Thesis §6.2.4 on a database registered by template fitting (NICP of simulated 3dMD
+    scans): the registration vs PCA-MDL vs MM-MDL — model quality and true correspondence."""
+    t0 = time.perf_counter()
+    db = nicp_world(identities, seed)
+    before = correspondence_errors(db)
+    q0 = quality_means(db)
+    rows.append((f"NICP-registered world {db.n_identities} × {db.n_expressions} (3dMD scans, "
+                 f"seed {seed}; seconds: registration or cache)", time.perf_counter() - t0,
+                 f"true correspondence error mean {before.mean():.3f} mm, median "
+                 f"{np.median(before):.3f}; compactness {100 * q0['compactness']:.1f} %, "
+                 f"generalisation {q0['generalization']:.3f} mm, specificity "
+                 f"{q0['specificity']:.3f} mm"))
+    for label, kw in (("PCA-MDL, facespace defaults", {"method": "pca"}),
+                      ("MM-MDL, facespace defaults", {}),
+                      ("MM-MDL, the thesis's energy and variables (mesh map)",
+                       {"regularizer": "bilaplacian", "scaled_parameters": False})):
+        t0 = time.perf_counter()
+        r = optimize_correspondence(db, iterations=iterations, **kw)
+        secs = time.perf_counter() - t0
+        after = correspondence_errors(r.database)
+        q1 = quality_means(r.database)
+        rows.append((f"  {label}, {iterations} iterations", secs,
+                     f"correspondence error mean {before.mean():.3f} → {after.mean():.3f} mm, "
+                     f"median {np.median(before):.3f} → {np.median(after):.3f}; compactness "
+                     f"{100 * (q1['compactness'] - q0['compactness']):+.1f} %, generalisation "
+                     f"{q1['generalization'] - q0['generalization']:+.3f} mm, specificity "
+                     f"{q1['specificity'] - q0['specificity']:+.3f} mm"))
+
+
+def decomposition_rows(rows, identities: int, drift: float, iterations: int, seed: int,
+                       folds: int = 10):
+    """Thesis §6.2.1: HOSVD vs HOOI models of the registered and of the optimised data,
+    fitted to unseen people (``folds``-fold by identity): every held-out true face (in the
+    true correspondence) projected onto a model of the others (least squares, pose included);
+    vertex error to the truth."""
+    db = world(identities, drift, seed)
+    t0 = time.perf_counter()
+    opt = optimize_correspondence(db, iterations=iterations).database
+    secs = time.perf_counter() - t0
+    truth = np.asarray(db.ground_truth["gt_shapes"], np.float64)
+    split = np.array_split(np.random.default_rng(seed).permutation(db.n_identities), folds)
+    m3 = min(7, db.n_expressions - 2)
+    for name, data in (("as registered (drift)", db), (f"MM-MDL, {iterations} iterations", opt)):
+        for method in ("hosvd", "hooi"):
+            t1 = time.perf_counter()
+            err = []
+            for held in split:
+                train = np.setdiff1d(np.arange(db.n_identities), held)
+                m2 = min(30, len(train) - 1)
+                model = build_model(data.subset(train, range(db.n_expressions)), "multilinear",
+                                    m2, m3, method=method)
+                target = truth[held].reshape(-1, db.n_vertices, 3)
+                proj = oracle_projections(model, target)[0]
+                err.append(np.linalg.norm(proj - target, axis=-1).ravel())
+            e = np.concatenate(err)
+            rows.append((f"  {name}: {method.upper()} model ({folds}-fold by identity, m3 = "
+                         f"{m3})", time.perf_counter() - t1 + (secs if method == "hosvd" and
+                                                               data is opt else 0.0),
+                         f"unseen true faces: vertex error median {np.median(e):.3f} mm, mean "
+                         f"{e.mean():.3f} mm, < 1 mm {100 * (e < 1).mean():.1f} %"))
+
+
 NOISE_VARIANTS = {
     "thesis": ("MM-MDL, the thesis's energy and variables (E_R uniform, w_R = 0.5, raw UV; "
                "mesh map)",
@@ -242,7 +325,7 @@ NOISE_VARIANTS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=["mapping", "speed", "memory", "drift", "noise",
-                                       "regularization"])
+                                       "regularization", "nicp", "decomposition"])
     ap.add_argument("--parallel-shapes", type=int, nargs="+", default=[1, 2],
                     help="speed: one iteration with each K")
     ap.add_argument("--noise-identities", type=int, default=50)
@@ -266,6 +349,10 @@ def main() -> None:
         drift_rows(rows, a.drift_identities, a.drift_mm, a.iterations)
     if a.only in (None, "regularization"):
         regularization_rows(rows, a.drift_identities, a.drift_mm, a.iterations, a.seed)
+    if a.only in (None, "nicp"):
+        nicp_rows(rows, a.drift_identities, a.iterations, a.seed)
+    if a.only in (None, "decomposition"):
+        decomposition_rows(rows, a.drift_identities, a.drift_mm, a.iterations, a.seed)
     if a.only in (None, "noise"):
         noise_rows(rows, a.noise_identities, a.noise_factors, a.iterations, a.seed,
                    [NOISE_VARIANTS[v] for v in a.variants])
