@@ -98,6 +98,10 @@ def mapping_rows(rows, points: int = 2000):
                      f"{err.max():.4f} mm (rule: ≤ 0.01 mm)"))
 
 
+#: the thesis's E_R and solver variables (its exact TPS map stays off: see the mapping rows)
+THESIS_ENERGY = {"regularizer": "bilaplacian", "scaled_parameters": False}
+
+
 def world(identities: int, drift: float, seed: int = 21):
     db = synthesize_population(identities, 1, seed=seed, drift_mm=drift)
     return db.subset(range(identities), range(db.n_expressions))
@@ -149,9 +153,11 @@ def drift_rows(rows, identities: int, drift: float, iterations: int):
     rows.append((f"drift world {db.n_identities} × {db.n_expressions}, drift {drift} mm (seed 21)",
                  0.0, f"true correspondence error median {np.median(before):.3f} mm, mean "
                  f"{before.mean():.3f} mm"))
-    for label, kw in (("MM-MDL w_R = 0.5 (thesis)", {}),
+    for label, kw in (("MM-MDL, facespace defaults (mean-value E_R, w_R = 0.5, mm variables)",
+                       {}),
+                      ("MM-MDL, the thesis's energy and variables (mesh map)", THESIS_ENERGY),
                       ("MM-MDL w_R = 0", {"regularization_weight": 0.0}),
-                      ("PCA-MDL w_R = 0.5", {"method": "pca"})):
+                      ("PCA-MDL, facespace defaults", {"method": "pca"})):
         t0 = time.perf_counter()
         r = optimize_correspondence(db, iterations=iterations, **kw)
         after = correspondence_errors(r.database)
@@ -227,8 +233,10 @@ def regularization_rows(rows, identities: int, drift: float, iterations: int, se
                  f"{seed})", 0.0, f"correspondence error mean {before.mean():.3f} mm; edge-length"
                  f" CV {reg0['edge_length_cv']:.4f}"))
     for label, kw in (("E_C only (w_R = 0)", {"regularization_weight": 0.0}),
-                      ("E_R only (w_C = 0, w_R = 0.5)", {"compactness_weight": 0.0}),
-                      ("E_C + 0.5 E_R (thesis)", {})):
+                      ("E_R only (w_C = 0, w_R = 0.5; mean-value)", {"compactness_weight": 0.0}),
+                      ("E_C + 0.5 E_R (mean-value, the default)", {}),
+                      ("E_C + 0.5 E_R (the thesis's uniform E_R and raw UV variables)",
+                       THESIS_ENERGY)):
         t0 = time.perf_counter()
         r = optimize_correspondence(db, iterations=iterations, **kw)
         after = correspondence_errors(r.database)
@@ -264,8 +272,7 @@ def nicp_rows(rows, identities: int, iterations: int, seed: int):
                  f"{q0['specificity']:.3f} mm"))
     for label, kw in (("PCA-MDL, facespace defaults", {"method": "pca"}),
                       ("MM-MDL, facespace defaults", {}),
-                      ("MM-MDL, the thesis's energy and variables (mesh map)",
-                       {"regularizer": "bilaplacian", "scaled_parameters": False})):
+                      ("MM-MDL, the thesis's energy and variables (mesh map)", THESIS_ENERGY)):
         t0 = time.perf_counter()
         r = optimize_correspondence(db, iterations=iterations, **kw)
         secs = time.perf_counter() - t0
@@ -314,8 +321,7 @@ def decomposition_rows(rows, identities: int, drift: float, iterations: int, see
 
 NOISE_VARIANTS = {
     "thesis": ("MM-MDL, the thesis's energy and variables (E_R uniform, w_R = 0.5, raw UV; "
-               "mesh map)",
-               {"regularizer": "bilaplacian", "scaled_parameters": False}),
+               "mesh map)", THESIS_ENERGY),
     "default": ("MM-MDL, facespace defaults (variables in mm)", {}),
     "mean-value": ("MM-MDL, mean-value E_R, variables in mm", {"regularizer": "mean-value"}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
