@@ -51,9 +51,9 @@ def parameter_noise(db: FaceDatabase, factor: float, seed: int = 0,
         ``"3d"`` (the thesis's): the standard deviation is ``f`` × the mean 3-D edge length of
         the template (mm), converted to each vertex's parameter units by its local edge ratio
         (:func:`~facespace.groupwise.optimize.local_mm_per_uv`), so every vertex moves about
-        as far on its surface wherever the chart is stretched or compressed; ``"parameter"``: ``f`` × the mean
-        parameter edge for every vertex (then vertices in compressed parts of the chart, the
-        nostrils and eyelids of the kit's, move by centimetres).
+        as far on its surface wherever the chart is stretched or compressed; ``"parameter"``:
+        ``f`` × the mean parameter edge for every vertex (then vertices in compressed parts of
+        the chart, the nostrils and eyelids of the kit's, move by centimetres).
 
     Returns
     -------

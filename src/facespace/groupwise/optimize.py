@@ -27,10 +27,11 @@ mean-value bi-Laplacian by default: the template's own sampling is regular — o
 removes more of the injected correspondence noise than the thesis's uniform one, which pulls
 the kit's irregular mesh towards uniform sampling, away from the truth), the solver's
 variables in millimetres (``scaled_parameters``: each vertex's UV × its local mm per UV unit,
-a diagonal preconditioning of a chart whose scale varies 50-fold), a compactness weight ``w_C`` (0: E_R alone,
-the §6.2.2 ablation) and ``parallel_shapes`` K > 1: the order taken K shapes at a time, each
-optimised against the same snapshot of the others on its own dask.distributed worker
-(:mod:`facespace.groupwise.parallel`), a checkpoint after every K shapes.
+a diagonal preconditioning of a chart whose scale varies 50-fold), a compactness weight
+``w_C`` (0: E_R alone, the §6.2.2 ablation) and ``parallel_shapes`` K > 1: the order taken
+K shapes at a time, each optimised against the same snapshot of the others on its own
+dask.distributed worker (:mod:`facespace.groupwise.parallel`), a checkpoint after every K
+shapes.
 """
 from __future__ import annotations
 
