@@ -323,7 +323,8 @@ NOISE_VARIANTS = {
     "thesis": ("MM-MDL, the thesis's energy and variables (E_R uniform, w_R = 0.5, raw UV; "
                "mesh map)", THESIS_ENERGY),
     "default": ("MM-MDL, facespace defaults (variables in mm)", {}),
-    "mean-value": ("MM-MDL, mean-value E_R, variables in mm", {"regularizer": "mean-value"}),
+    "uniform-mm": ("MM-MDL, the thesis's uniform E_R, variables in mm",
+                   {"regularizer": "bilaplacian"}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
 }
 
