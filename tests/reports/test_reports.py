@@ -1,10 +1,12 @@
 """The reports layer: each command's files from one library call."""
+import doctest
 import json
 
 import numpy as np
 import pytest
 
 import facespace as fs
+import facespace.reports as reports
 from facespace.errors import FacespaceError
 from facespace.reports import Pictures, write_model_evaluation, write_variation_pictures
 
@@ -35,3 +37,14 @@ def test_variation_pictures_and_picture_settings(small, tmp_path):
     assert all(p.stat().st_size > 1000 for p in paths)
     with pytest.raises(FacespaceError, match="gif-size"):
         Pictures(gif_size=8)
+
+
+@pytest.mark.parametrize("name", ["write_model_evaluation", "write_variation_pictures"])
+def test_docstring_examples_run(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    tests = [t for t in doctest.DocTestFinder().find(getattr(reports, name), name) if t.examples]
+    assert tests, f"{name} has no Examples section"
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    for t in tests:
+        runner.run(t)
+    assert runner.failures == 0

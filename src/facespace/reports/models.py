@@ -40,6 +40,17 @@ def write_model_evaluation(model, database: FaceDatabase, json_path: str | os.Pa
     dict
         The report, with ``model_file`` and ``database_file`` and, with ``plots``, ``plots``
         (the PNGs' paths).
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> from facespace.reports import write_model_evaluation
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
+    >>> m = fs.build_model(db, identity_components=3, expression_components=3)
+    >>> r = write_model_evaluation(m, db, "quality.json", "plots", specificity_samples=50,
+    ...                            curve_samples=20, curve_points=2)
+    >>> r["plots"]
+    ['plots/quality.png']
     """
     report = evaluate_model(model, database, **options)
     report["model_file"], report["database_file"] = model_file, database_file
@@ -60,6 +71,15 @@ def write_variation_pictures(model, out_dir: str | os.PathLike, components: int 
     -------
     list of Path
         The PNGs written.
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> from facespace.reports import write_variation_pictures
+    >>> db = fs.synthesize_population(identities=4, intensities=1, seed=0)
+    >>> m = fs.build_model(db, identity_components=3, expression_components=3)
+    >>> [p.name for p in write_variation_pictures(m, "modes", components=2)]
+    ['identity_modes.png', 'expression_modes.png']
     """
     out_dir = Path(out_dir)
     return [render_variations(out_dir / f"{name}_modes.png", base, rows, model.template.triangles,
