@@ -1,17 +1,17 @@
 """Correspondence noise in the parameter domain (thesis §6.2.3).
 
 The thesis tests the optimisation from a disturbed start: every vertex's parameter is moved by
-Gaussian noise of standard deviation ``f`` times the average 3-D edge length (f = 0.25 and
-0.75; the mouth boundary and its 1-ring stay), which on a chart as unevenly stretched as the
-kit's (nostrils and eyelids compressed) is converted to each vertex's parameter units by its
-local edge ratio. A parameter that falls off
-the template's chart (beyond its outer boundary or into a hole) is drawn again, so every vertex
-stays on its surface. :func:`parameter_noise` gives those parameters — the optimisation's start
-(``initial_parameters``) while each shape's surface map stays that of its clean registration, as
-the thesis disturbs "the parameter values of each shape"; :func:`perturb_parameters` re-samples
-each shape there, so the noisy meshes become the registration (a harder test: the maps are then
-built from folded meshes). Only which surface point each vertex stands for changes, so the
-database keeps (or gains) its true correspondence and the optimisation can be scored against it.
+Gaussian noise of standard deviation ``f`` times the average 3-D edge length (f = 0.25 and 0.75;
+the mouth boundary and its 1-ring stay), which on a chart as unevenly stretched as the kit's
+(nostrils and eyelids compressed) is converted to each vertex's parameter units by its local
+edge ratio. A parameter that falls off the template's chart (beyond its outer boundary or into a
+hole) is drawn again, so every vertex stays on its surface. :func:`parameter_noise` gives those
+parameters — the optimisation's start (``initial_parameters``) while each shape's surface map
+stays that of its clean registration, as the thesis disturbs "the parameter values of each
+shape"; :func:`perturb_parameters` re-samples each shape there, so the noisy meshes become the
+registration (a harder test: the maps are then built from folded meshes). Only which surface
+point each vertex stands for changes, so the database keeps (or gains) its true correspondence
+and the optimisation can be scored against it.
 """
 from __future__ import annotations
 
