@@ -37,6 +37,11 @@ Prints tables. Sections (``--only``):
     each fitted to unseen people, 10-fold by identity (least-squares projections of the held-out
     true faces); vertex error to the truth.
 
+``scale`` (only when asked)
+    One iteration over ``--scale-identities`` × (1 + 6 × ``--scale-intensities``) shapes (41 ×
+    25 = 1 025 by default; the thesis's Bosphorus 39 × 26) with each ``--parallel-shapes`` K
+    (target: ≤ 30 min with K = 2).
+
 ``--seed`` picks the world (21: the test seed the tables report; tune on others).
 Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|memory|drift|regularization|
 noise] [--identities 50]``.
@@ -47,6 +52,7 @@ import argparse
 import os
 import platform
 import resource
+import sys
 import time
 
 import numpy as np
@@ -131,6 +137,29 @@ def speed_rows(rows, identities: int, parallel=(1,)):
                      time.perf_counter() - t0,
                      f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
                      "target ≤ 300 s at 50 × 7"))
+
+
+def scale_rows(rows, identities: int, intensities: int, parallel=(1,)):
+    """One iteration over a database of more than 1 000 shapes (the thesis's Bosphorus is 39 ×
+    26; here ``identities`` × (1 + 6 × ``intensities``)); progress every 50 shapes on stderr."""
+    t0 = time.perf_counter()
+    db = synthesize_population(identities, intensities, seed=21, drift_mm=1.5)
+    rows.append((f"scale world {db.n_identities} × {db.n_expressions} = "
+                 f"{db.n_identities * db.n_expressions} shapes (synthesis)",
+                 time.perf_counter() - t0, "drift 1.5 mm, test seed 21"))
+    for k in parallel:
+        t0 = time.perf_counter()
+
+        def progress(it, its, shape, shapes, energy):
+            if shape % 50 == 0:
+                print(f"  K = {k}: shape {shape}/{shapes}, {time.perf_counter() - t0:.0f} s, "
+                      f"E {energy:.3f}", file=sys.stderr, flush=True)
+
+        r = optimize_correspondence(db, iterations=1, parallel_shapes=k, progress=progress)
+        rows.append((f"one iteration over {db.n_identities * db.n_expressions} shapes, "
+                     f"--parallel-shapes {k}", time.perf_counter() - t0,
+                     f"E {r.iterations[0]['energy']:.3f} → {r.iterations[1]['energy']:.3f}; "
+                     "target ≤ 30 min with --parallel-shapes 2"))
 
 
 def memory_rows(rows, identities: int, shapes: int = 5):
@@ -332,10 +361,13 @@ NOISE_VARIANTS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=["mapping", "speed", "memory", "drift", "noise",
-                                       "regularization", "nicp", "decomposition"])
+                                       "regularization", "nicp", "decomposition", "scale"])
     ap.add_argument("--parallel-shapes", type=int, nargs="+", default=[1, 2],
                     help="speed: one iteration with each K")
     ap.add_argument("--noise-identities", type=int, default=50)
+    ap.add_argument("--scale-identities", type=int, default=41,
+                    help="scale: people (41 × 25 = 1 025 shapes)")
+    ap.add_argument("--scale-intensities", type=int, default=4)
     ap.add_argument("--noise-factors", type=float, nargs="+", default=[0.25, 0.75])
     ap.add_argument("--seed", type=int, default=21, help="world seed (21: test; tune on others)")
     ap.add_argument("--variants", nargs="+", default=list(NOISE_VARIANTS),
@@ -350,6 +382,8 @@ def main() -> None:
         mapping_rows(rows)
     if a.only in (None, "speed"):
         speed_rows(rows, a.identities, a.parallel_shapes)
+    if a.only == "scale":                  # only when asked: one iteration takes ~40 min
+        scale_rows(rows, a.scale_identities, a.scale_intensities, a.parallel_shapes)
     if a.only == "memory":                 # its own process: the peak is the process's
         memory_rows(rows, a.identities)
     if a.only in (None, "drift"):
