@@ -154,13 +154,21 @@ def ring(triangles: np.ndarray, n: int, vertices: np.ndarray) -> np.ndarray:
     return np.flatnonzero(hit)
 
 
+def _edge_ratios(template, tiny: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The template's edges (m, 2), their 3-D over UV lengths (m,; 0 where the UV edge is
+    ``≤ tiny``) and which UV edges are longer than ``tiny``."""
+    e = edges(template.triangles)
+    uv = np.asarray(template.uv, np.float64)
+    d3 = np.linalg.norm(template.vertices[e[:, 0]] - template.vertices[e[:, 1]], axis=1)
+    d2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
+    ok = d2 > tiny
+    return e, np.where(ok, d3 / np.where(ok, d2, 1.0), 0.0), ok
+
+
 def mm_per_uv(template) -> float:
     """Millimetres per unit of the template's parameter domain (median edge ratio)."""
-    e = edges(template.triangles)
-    d3 = np.linalg.norm(template.vertices[e[:, 0]] - template.vertices[e[:, 1]], axis=1)
-    d2 = np.linalg.norm(template.uv[e[:, 0]] - template.uv[e[:, 1]], axis=1)
-    ok = d2 > 0
-    return float(np.median(d3[ok] / d2[ok]))
+    _, ratio, ok = _edge_ratios(template, 0.0)
+    return float(np.median(ratio[ok]))
 
 
 def local_mm_per_uv(template) -> np.ndarray:
@@ -168,12 +176,7 @@ def local_mm_per_uv(template) -> np.ndarray:
     length over the UV length (degenerate UV edges left out; the median ratio where a vertex
     has none). On the kit's chart it spans 100–5 000 mm per unit (nostrils and eyelids
     compressed)."""
-    e = edges(template.triangles)
-    uv = np.asarray(template.uv, np.float64)
-    d3 = np.linalg.norm(template.vertices[e[:, 0]] - template.vertices[e[:, 1]], axis=1)
-    d2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
-    ok = d2 > 1e-12
-    ratio = np.where(ok, d3 / np.where(ok, d2, 1.0), 0.0)
+    e, ratio, ok = _edge_ratios(template, 1e-12)
     n = template.n_vertices
     total = np.bincount(e[:, 0], ratio, n) + np.bincount(e[:, 1], ratio, n)
     count = np.bincount(e[:, 0], ok, n) + np.bincount(e[:, 1], ok, n)
