@@ -7,9 +7,9 @@ import argparse
 from rich.table import Table
 
 from ..data.database import FaceDatabase
-from ..evaluation.population import THESIS_COMPACTNESS, population_stats
-from ..viz.plots import plot_population_stats
-from ._common import console, out, progress_bar, write_json
+from ..evaluation.population import THESIS_COMPACTNESS
+from ..reports.population import write_population_stats
+from ._common import console, out, progress_bar
 
 
 def add_parser(sub) -> None:
@@ -34,25 +34,6 @@ def add_parser(sub) -> None:
     p.add_argument("--identity", default="0",
                    help="identity (row or id) of the expression strip (default row 0)")
     p.set_defaults(func=run_stats)
-
-
-def stats(db_path, json_path, plots=None, identity_components: int = 30,
-          expression_components: int = 7, folds: int = 5, compare: bool = True,
-          identity: str = "0") -> dict:
-    """Compute the statistics of a database file, write the JSON (and plots); return it."""
-    db = FaceDatabase.load(db_path)
-    row = db.identity_index(int(identity) if str(identity).isdigit() else identity)
-    with progress_bar() as update:
-        report = population_stats(db, identity_components=identity_components,
-                                  expression_components=expression_components, folds=folds,
-                                  compare=compare, progress=update)
-    report["database_file"] = str(db_path)
-    if plots:
-        report["plots"] = [str(p) for p in plot_population_stats(
-            report, db.shapes[row], db.template.triangles, db.expression_labels,
-            db.identity_ids[row], plots)]
-    write_json(json_path, report)
-    return report
 
 
 def print_stats(r: dict) -> None:
@@ -83,8 +64,12 @@ def print_stats(r: dict) -> None:
 
 
 def run_stats(a: argparse.Namespace) -> int:
-    r = stats(a.database, a.json, a.plots, a.identity_components, a.expression_components,
-              a.folds, not a.no_comparison, a.identity)
+    with progress_bar() as update:
+        r = write_population_stats(FaceDatabase.load(a.database), a.json, a.plots,
+                                   identity=a.identity, database_file=str(a.database),
+                                   progress=update, identity_components=a.identity_components,
+                                   expression_components=a.expression_components,
+                                   folds=a.folds, compare=not a.no_comparison)
     print_stats(r)
     console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else "")
                   + f" ({r['seconds']:.1f} s)")

@@ -8,9 +8,10 @@ from .demo import DemoResult, run_demo
 from .groupwise import correspondence_pictures, write_correspondence_report
 from .models import write_model_evaluation, write_variation_pictures
 from .motion import Pictures, write_animation, write_morph, write_recognition, write_synthesis
+from .population import write_population_stats
 from .sequences import write_sequence_evaluation
 
 __all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "write_animation",
            "write_correspondence_report", "write_model_evaluation", "write_morph",
-           "write_recognition", "write_sequence_evaluation", "write_synthesis",
-           "write_variation_pictures"]
+           "write_population_stats", "write_recognition", "write_sequence_evaluation",
+           "write_synthesis", "write_variation_pictures"]
