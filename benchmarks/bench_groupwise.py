@@ -104,8 +104,9 @@ def mapping_rows(rows, points: int = 2000):
                      f"{err.max():.4f} mm (rule: ≤ 0.01 mm)"))
 
 
-#: the thesis's E_R and solver variables (its exact TPS map stays off: see the mapping rows)
-THESIS_ENERGY = {"regularizer": "bilaplacian", "scaled_parameters": False}
+#: the thesis's E_R, solver variables and always-bounded runs (its exact TPS map stays off: see
+#: the mapping rows)
+THESIS_ENERGY = {"regularizer": "bilaplacian", "scaled_parameters": False, "lazy_bounds": False}
 
 
 def world(identities: int, drift: float, seed: int = 21):
@@ -352,6 +353,8 @@ NOISE_VARIANTS = {
     "thesis": ("MM-MDL, the thesis's energy and variables (E_R uniform, w_R = 0.5, raw UV; "
                "mesh map)", THESIS_ENERGY),
     "default": ("MM-MDL, facespace defaults (variables in mm)", {}),
+    "bounded": ("MM-MDL, facespace defaults, every run within its box (no lazy bounds)",
+                {"lazy_bounds": False}),
     "uniform-mm": ("MM-MDL, the thesis's uniform E_R, variables in mm",
                    {"regularizer": "bilaplacian"}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),

@@ -194,15 +194,33 @@ def test_command_thesis_preset_and_parameter_noise(drifted, tmp_path):
                  "--evaluations-per-run", "4", "--out", str(tmp_path / "t.npz"),
                  "--json", str(tmp_path / "t.json"), "--specificity-samples", "50"]) == 0
     opts = json.loads((tmp_path / "t.json").read_text())["options"]
-    assert (opts["mapping"], opts["regularizer"], opts["scaled_parameters"]) == \
-        ("mesh", "bilaplacian", False)
+    assert (opts["mapping"], opts["regularizer"], opts["scaled_parameters"],
+            opts["lazy_bounds"]) == ("mesh", "bilaplacian", False, False)
     assert main(["optimize-correspondence", str(tmp_path / "db.npz"), "--iterations", "1",
                  "--parameter-noise", "0.75", "--noise-seed", "2", "--runs-per-shape", "2",
                  "--evaluations-per-run", "20", "--out", str(tmp_path / "n.npz"),
                  "--json", str(tmp_path / "n.json"), "--specificity-samples", "50"]) == 0
     rep = json.loads((tmp_path / "n.json").read_text())
     assert rep["options"]["regularizer"] == "mean-value" and rep["options"]["scaled_parameters"]
+    assert rep["options"]["lazy_bounds"]
     assert rep["parameter_noise"] == {"factor": 0.75, "scale": "3d", "seed": 2}
     c = rep["correspondence_error_mm"]             # the drifted database's own truth
     assert c["after"]["mean"] < 0.9 * c["before"]["mean"]
     assert c["before"]["median"] > 1.0             # drift and noise together
+
+
+@pytest.mark.parametrize("lazy", [True, False])
+def test_a_tight_box_holds_with_and_without_lazy_bounds(drifted, lazy):
+    """With 0.05 mm of outer slack the unconstrained run leaves the box: the lazy solver must
+    then redo the run within it (some outer vertex ends on its bound, none beyond)."""
+    r = optimize_correspondence(drifted, iterations=1, outer_boundary_mm=0.05,
+                                lazy_bounds=lazy, **FAST)
+    tpl = drifted.template
+    uv = np.asarray(tpl.uv, float)
+    p = r.parameters.reshape(-1, tpl.n_vertices, 2)
+    outer = ring(tpl.triangles, tpl.n_vertices, tpl.boundary_loops["outer"])
+    moved = np.abs(p[:, outer] - uv[outer])
+    slack = 0.05 / mm_per_uv(tpl)
+    assert moved.max() <= slack * (1 + 1e-9)
+    assert (moved >= slack * (1 - 1e-6)).sum() > 10
+    assert r.iterations[1]["energy"] < r.iterations[0]["energy"]

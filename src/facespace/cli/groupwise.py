@@ -48,6 +48,9 @@ def add_parser(sub) -> None:
                    "sampled on a grid, bicubic)")
     p.add_argument("--unscaled-parameters", action="store_true",
                    help="the solver's variables in raw UV units (the thesis) instead of mm")
+    p.add_argument("--always-bounded", action="store_true",
+                   help="every L-BFGS-B run within its box (the thesis); by default a run goes "
+                   "without it first and is repeated within it only where it left the box")
     p.add_argument("--runs-per-shape", type=int, default=_D.runs_per_shape)
     p.add_argument("--evaluations-per-run", type=int, default=_D.evaluations_per_run)
     p.add_argument("--parallel-shapes", type=int, default=_D.parallel_shapes, metavar="K",
@@ -102,6 +105,8 @@ def run(a: argparse.Namespace) -> int:
                  if v is not None}
         if a.unscaled_parameters:
             given["scaled_parameters"] = False
+        if a.always_bounded:
+            given["lazy_bounds"] = False
         res = optimize_correspondence(
             db, base, iterations=a.iterations, method=a.method,
             regularization_weight=a.regularization_weight,

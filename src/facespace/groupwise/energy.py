@@ -152,34 +152,34 @@ class CompactnessEnergy:
         nn = self.n_shapes
         mean = total / nn
         i, e = divmod(q, self.d3)
-        grad = np.zeros_like(xq)
-        # rows of the candidate data, centred: x̃_s,e (identity s, expression e) etc.
+        change = xq - self.x[q]
+        # Every term is a weighted sum of stored rows (one matrix-vector product each, no
+        # (d, p) temporaries): Σ_s c_s x̃_s = Σ_s c_s x_s − (Σ_s c_s) x̄ + c_q (x_q' − x_q).
         xs = self.x.reshape(self.d2, self.d3, -1)
-
-        def centred(rows: np.ndarray, which: np.ndarray) -> np.ndarray:
-            out = rows - mean
-            hit = which == q
-            if hit.any():
-                out[hit] = xq - mean
-            return out
-
+        grad = np.zeros_like(xq)
+        c_mean = 0.0                                    # the coefficient of x̄
+        c_change = 0.0                                  # the coefficient of x_q' − x_q
         if self.weights[0]:
             m2 = 2.0 / self.d3 * (e2 * w2) @ e2.T                          # (d2, d2)
-            idx = np.arange(self.d2) * self.d3 + e
-            col = centred(xs[:, e], idx)                                   # x̃_se (d2, p)
-            grad += m2[i] @ col
-            # centring: −(1/N) Σ_s (Σ_r m2[r, s]) Σ_l x̃_sl
-            sums = self.identity_sums - self.d3 * mean                     # Σ_l x̃_sl (d2, p)
-            sums[i] += xq - self.x[q]
-            grad -= (m2.sum(0) @ sums) / nn
+            grad += m2[i] @ xs[:, e]                                       # Σ_s m2[i,s] x̃_se
+            c_mean -= m2[i].sum()
+            c_change += m2[i, i]
+            # centring: −(1/N) Σ_s (Σ_r m2[r, s]) Σ_l x̃_sl, Σ_l x̃_sl = Σ_l x_sl − d3 x̄
+            s2 = m2.sum(0) / nn
+            grad -= s2 @ self.identity_sums
+            c_mean += self.d3 * s2.sum()
+            c_change -= s2[i]
         if self.weights[1]:
             m3 = 2.0 / self.d2 * (e3 * w3) @ e3.T                          # (d3, d3)
-            idx = i * self.d3 + np.arange(self.d3)
-            row = centred(xs[i], idx)                                      # x̃_ij (d3, p)
-            grad += m3[e] @ row
-            sums = self.expression_sums - self.d2 * mean                   # Σ_m x̃_mj (d3, p)
-            sums[e] += xq - self.x[q]
-            grad -= (m3.sum(0) @ sums) / nn
+            grad += m3[e] @ xs[i]                                          # Σ_j m3[e,j] x̃_ij
+            c_mean -= m3[e].sum()
+            c_change += m3[e, e]
+            s3 = m3.sum(0) / nn
+            grad -= s3 @ self.expression_sums                              # Σ_m x̃_mj, mode 3
+            c_mean += self.d2 * s3.sum()
+            c_change -= s3[e]
+        grad += c_mean * mean
+        grad += c_change * change
         return v2 + v3, grad.reshape(-1, 3)
 
     def update(self, q: int, x: np.ndarray) -> None:

@@ -27,7 +27,11 @@ mean-value bi-Laplacian by default: the template's own sampling is regular — o
 removes more of the injected correspondence noise than the thesis's uniform one, which pulls
 the kit's irregular mesh towards uniform sampling, away from the truth), the solver's
 variables in millimetres (``scaled_parameters``: each vertex's UV × its local mm per UV unit,
-a diagonal preconditioning of a chart whose scale varies 50-fold), a compactness weight
+a diagonal preconditioning of a chart whose scale varies 50-fold), lazy bounds
+(``lazy_bounds``: each run first unconstrained, repeated within its box only where it left it —
+scipy's L-BFGS-B converts every one of the 13 000 bounds in Python on each call, a third of a
+shape's time, and the box is rarely reached in ten evaluations; on validation the unconstrained
+first step also removes a little more noise), a compactness weight
 ``w_C`` (0: E_R alone, the §6.2.2 ablation) and ``parallel_shapes`` K > 1: the order taken
 K shapes at a time, each optimised against the same snapshot of the others on its own
 dask.distributed worker (:mod:`facespace.groupwise.parallel`), a checkpoint after every K
@@ -95,13 +99,18 @@ class CorrespondenceOptions:
     #: optimise each parameter in millimetres (its UV value × its vertex's local mm per UV
     #: unit; a diagonal change of variables, facespace) instead of raw UV units (the thesis)
     scaled_parameters: bool = True
+    #: each run first without its box (scipy's L-BFGS-B spends ~70 ms of Python per call
+    #: converting 13 000 bounds, a third of a shape's time; the box is rarely reached in ten
+    #: evaluations) and again within it where the result leaves the box (facespace); False:
+    #: always within the box (the thesis)
+    lazy_bounds: bool = True
 
     @classmethod
     def thesis(cls, **overrides) -> "CorrespondenceOptions":
         """The thesis's method: its exact thin-plate spline map, the uniform bi-Laplacian and
         raw UV variables (the other fields are the thesis's values already)."""
         return cls(**{"mapping": "tps", "regularizer": "bilaplacian",
-                      "scaled_parameters": False, **overrides})
+                      "scaled_parameters": False, "lazy_bounds": False, **overrides})
 
     def __post_init__(self) -> None:
         if self.regularizer not in REGULARIZERS:
@@ -327,7 +336,6 @@ class _Run:
 
     def optimise_shape(self, q: int) -> None:
         opt = self.opt
-        eps = np.finfo(float).eps
         for _ in range(opt.runs_per_shape):
             objective = self.objective(q)
             z0 = self.variables(q)
@@ -338,15 +346,28 @@ class _Run:
                 # the solver's first call is at z0: the value above, not a second evaluation
                 return (start[0], start[1].copy()) if np.array_equal(z, z0) else objective(z)
 
-            res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.solver_bounds,
-                           options={"maxfun": opt.evaluations_per_run, "maxcor": opt.maxcor,
-                                    "ftol": opt.factr * eps, "gtol": opt.pgtol})
+            res = self._minimize(fun, z0)
             if res.success or res.fun < f0:
                 self.alpha[q][self.free] = (res.x / self.scale).reshape(-1, 2)
             # rigid re-alignment (no scale) of the shape to the mean of the others
             x, _ = self.aligned(q, self.alpha[q])
             r, t, _ = kabsch(x, self.others_mean(q))
             self.commit(q, self.alpha[q], r @ self.rot[q], r @ self.trans[q] + t)
+
+    def _minimize(self, fun, z0: np.ndarray):
+        """One L-BFGS-B run of at most ``evaluations_per_run`` evaluations from ``z0`` within
+        the box (``lazy_bounds``: first without it; within it only where that result leaves
+        the box)."""
+        opt = self.opt
+        options = {"maxfun": opt.evaluations_per_run, "maxcor": opt.maxcor,
+                   "ftol": opt.factr * np.finfo(float).eps, "gtol": opt.pgtol}
+        lb, ub = self.solver_bounds.lb, self.solver_bounds.ub
+        if opt.lazy_bounds:
+            res = minimize(fun, z0, jac=True, method="L-BFGS-B", options=options)
+            if (res.x >= lb).all() and (res.x <= ub).all():
+                return res
+        return minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=self.solver_bounds,
+                        options=options)
 
     def commit(self, q: int, alpha: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> None:
         """Set shape ``q``'s parameters (n, 2) and rigid alignment; update the energies."""
