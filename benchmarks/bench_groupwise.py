@@ -236,8 +236,14 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
                      f"specificity {q0['specificity']:.3f} mm ({q_clean['specificity']:.3f})"))
         for label, kw in variants:
             t0 = time.perf_counter()
+
+            def progress(it, its, shape, shapes, energy, label=label, t0=t0):
+                if shape == shapes:                  # an iteration done (on stderr)
+                    print(f"  f = {f}, {label}: iteration {it}/{its}, E {energy:.3f}, "
+                          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
             r = optimize_correspondence(clean, iterations=iterations, initial_parameters=a0,
-                                        **kw)
+                                        progress=progress, **kw)
             secs = time.perf_counter() - t0
             after = correspondence_errors(r.database)
             q1 = quality_means(r.database)

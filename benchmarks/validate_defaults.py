@@ -244,13 +244,21 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
         print(f"| {name} | {-100 * neg_ok:.0f} % | {m:.3f} | {100 * mv:.1f} % | {sec:.1f} |")
 
 
+_MODELS: dict = {}                 # landmark models by PDM size (grid "pdm")
+
+
 def _landmark_job(job):
-    """Worker (forked): per-frame landmark errors (F, 18) of sequence k tracked with ``opts``."""
+    """Worker (forked): per-frame landmark errors (F, 18) of sequence k tracked with ``opts``
+    (a ``pdm_components`` entry picks the landmark model trained with that many PDM
+    components)."""
     k, opts = job
     lmk, seqs = _JOB
+    opts = dict(opts)
+    if "pdm_components" in opts:
+        lmk = _MODELS[opts.pop("pdm_components")]
     s = seqs[k]
     pred = predict_sequence_landmarks([(f.vertices, f.triangles) for f in s.scans], lmk,
-                                      **dict(opts))
+                                      **opts)
     return np.array([[np.linalg.norm(p[n] - f.true_landmarks[n]) for n in lmk.names]
                      for p, f in zip(pred, s.scans)])
 
@@ -276,6 +284,14 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
     elif grid_name == "prior-only":          # weak landmarks at the fitted PDM's position
         grid = [(), (("prior_only", ("chin",)),),
                 (("prior_only", ("chin", "right_brow_outer", "left_brow_outer")),)]
+    elif grid_name == "pdm":                 # the point-distribution model's size
+        train_db = cached("train_pop_100.pkl",
+                          lambda: fs.synthesize_population(100, 4, seed=2016))
+        for c in (120, 250):
+            _MODELS[c] = cached(f"lmk_model_pdm{c}.pkl",
+                                lambda c=c: LandmarkModel.train(train_db, pdm_components=c))
+        grid = [(), (("pdm_components", 120),), (("pdm_components", 250),),
+                (("pdm_components", 250), ("pdm_noise_mm", 1.5))]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -383,7 +399,7 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
-                                       "trim", "prior-only"],
+                                       "trim", "prior-only", "pdm"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -391,7 +407,7 @@ def main() -> None:
                     "landmark weight with predicted landmarks alone, or the predicted landmarks' "
                     "weight in the per-frame initial fits; for landmarks: all, short (the "
                     "default and the shape prior's balance), trim (the PDM fit's trimming) "
-                    "or prior-only (weak landmarks at the PDM's position)")
+                    "or prior-only (weak landmarks at the PDM's position), pdm (its size)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
