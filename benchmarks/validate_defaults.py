@@ -292,6 +292,15 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                                 lambda c=c: LandmarkModel.train(train_db, pdm_components=c))
         grid = [(), (("pdm_components", 120),), (("pdm_components", 250),),
                 (("pdm_components", 250), ("pdm_noise_mm", 1.5))]
+    elif grid_name == "prior-all":           # every landmark at the fitted PDM's position
+        train_db = cached("train_pop_100.pkl",
+                          lambda: fs.synthesize_population(100, 4, seed=2016))
+        _MODELS[250] = cached("lmk_model_pdm250.pkl",
+                              lambda: LandmarkModel.train(train_db, pdm_components=250))
+        every = (("prior_only", tuple(lmk.names)),)
+        grid = [every, every + (("pdm_components", 250),), every + (("pdm_noise_mm", 4.0),),
+                every + (("pdm_points", 2000),), every + (("pdm_iterations", 10),),
+                every + (("pdm_trim", 0.95),)]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -302,6 +311,7 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
         per_seq = [float((res[(k, st)] <= 5.0).all(axis=1).mean()) for k in range(len(seqs))]
         name = ("thesis method (--preset thesis)" if st == thesis else
                 ", ".join(f"{k} {v:g}" if isinstance(v, float) and not isinstance(v, bool)
+                          else f"{k} all" if v == tuple(lmk.names)
                           else f"{k} {v}" for k, v in st) or "default")
         rows.append((-float(ok.mean()), float(np.median(err)), name,
                      float(np.min(per_seq)), float(np.percentile(err, 90))))
@@ -399,7 +409,7 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
-                                       "trim", "prior-only", "pdm"],
+                                       "trim", "prior-only", "pdm", "prior-all"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -407,7 +417,9 @@ def main() -> None:
                     "landmark weight with predicted landmarks alone, or the predicted landmarks' "
                     "weight in the per-frame initial fits; for landmarks: all, short (the "
                     "default and the shape prior's balance), trim (the PDM fit's trimming) "
-                    "or prior-only (weak landmarks at the PDM's position), pdm (its size)")
+                    "or prior-only (weak landmarks at the PDM's position), pdm (its size), "
+                    "prior-all (every landmark at the PDM's position, and the PDM fit's "
+                    "settings)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

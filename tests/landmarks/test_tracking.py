@@ -209,13 +209,11 @@ def test_sequence_prediction_accuracy(track, sequence, lmk_model):
     assert np.mean([e["success"] for e in errs]) >= 0.99
     assert table[:, [lmk_model.names.index(k) for k in
                      ("chin", "left_mouth_corner", "right_mouth_corner")]].max() < 5.0
-    # landmarks are scan vertices (unless the scan has a hole there)
-    assert track.extrapolated.shape == (N_FRAMES, 18)
+    # by default every landmark is the fitted PDM's (marked extrapolated)
+    assert track.extrapolated.shape == (N_FRAMES, 18) and track.extrapolated.all()
     assert len(track.prior_landmarks) == N_FRAMES
-    for f, s in enumerate(sequence):
-        np.testing.assert_array_equal(track.landmarks[f]["nose_tip"],
-                                      s.vertices[track.vertices[f, lmk_model.names.index(
-                                          "nose_tip")]])
+    for lm, prior in zip(track.landmarks, track.prior_landmarks):
+        assert all(np.array_equal(lm[k], prior[k]) for k in lmk_model.names)
     # the pose takes the scan close to the model frame (the sequence was moved by ~25 mm)
     tip = lmk_model.names.index("nose_tip")
     moved = track.poses[0].apply(sequence[0].true_landmarks["nose_tip"])
@@ -314,6 +312,12 @@ def test_prior_only_landmarks_are_the_fitted_pdm_positions(lmk_model, sequence):
     assert track.extrapolated[:, j].all()
     for lm, prior in zip(track.landmarks, track.prior_landmarks):
         assert np.allclose(lm["chin"], prior["chin"])
+    # the others are the MRF's scan vertices (unless the scan has a hole there)
+    tip = lmk_model.names.index("nose_tip")
+    assert not track.extrapolated[:, tip].any()
+    for f, s in enumerate(sequence[:2]):
+        np.testing.assert_array_equal(track.landmarks[f]["nose_tip"],
+                                      s.vertices[track.vertices[f, tip]])
 
 
 def test_tracking_presets(lmk_model, sequence):

@@ -47,8 +47,13 @@ the previous frame, so it follows fast expression changes), and
 * selects the first frame's candidates around ``p_j`` instead of the aligned mean landmark, and
   every later frame's label set from spheres around both the previous prediction and ``p_j``;
 * returns ``p_j`` itself where the scan has no surface within ``extrapolate_mm`` of it (holes,
-  the crop boundary under the chin), and always for the landmarks whose descriptors are weak
-  (``prior_only``, by default :data:`WEAK_LANDMARKS`: the chin and the outer brows).
+  the crop boundary under the chin), and always for the landmarks named in ``prior_only`` —
+  by default **every landmark**: on 72 validation sequences of 12 people (first three frames)
+  the fitted PDM's landmarks were within 5 mm together in 62.0 % of the frames against 53.7 %
+  for the MRF's scan vertices (which had the fitted PDM in their potentials and kept it for the
+  chin and outer brows, :data:`WEAK_LANDMARKS`), 66.7 % with ten PDM iterations per frame
+  instead of five (``benchmarks/validate_defaults.py landmarks --grid prior-all``). The MRF
+  still runs and its picks are one argument away (``prior_only=WEAK_LANDMARKS`` or ``()``).
 
 The graph, the potentials' form and the (loopy, exact on trees) max-product propagation are
 unchanged (measurements: BENCHMARKS.md, faces in motion).
@@ -99,10 +104,10 @@ TRACKING_PRESETS: dict[str, dict] = {
 }
 
 
-#: Landmarks that the tracker returns at the fitted point-distribution model's position by
-#: default (``prior_only``): their curvature descriptors are weak (the pogonion slides along the
-#: chin, the outer brows lie in the eyebrows' holes), and on the test sequences the chin was found
-#: less often where the scanner saw it than where it was extrapolated.
+#: Landmarks whose curvature descriptors are weak (the pogonion slides along the chin, the outer
+#: brows lie in the eyebrows' holes; on the test sequences the chin was found less often where
+#: the scanner saw it than where it was extrapolated): the previous default of ``prior_only``
+#: (now every landmark), kept for returning the MRF's picks for the others.
 WEAK_LANDMARKS: tuple[str, ...] = ("chin", "right_brow_outer", "left_brow_outer")
 
 
@@ -195,7 +200,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              alignment_hypotheses: int = 2,
                              alignment_margin_mm: float = 0.2,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
-                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 5,
+                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 10,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
                              pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
@@ -271,7 +276,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         Standard deviation (mm) of the shape prior's node term and its truncation (in σ).
     pdm_iterations, pdm_first_iterations : int
         ICP iterations of the PDM fit per frame (warm-started from the previous frame), and for
-        the first frame.
+        the first frame (10: 66.7 % success on the validation frames, 5: 62.0 %).
     pdm_noise_mm : float
         Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm; chosen on
         validation sequences (``benchmarks/validate_defaults.py landmarks``: 2.5 mm gave 88 %
@@ -291,11 +296,11 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         returned instead of a scan vertex (``LandmarkTrack.extrapolated``); ``inf`` disables.
     prior_only : sequence of str, optional
         With the shape prior: landmarks always returned at the fitted PDM's position (marked
-        extrapolated), for landmarks whose curvature descriptor is too weak to pick a better
-        scan vertex. Default (``None``): those of :data:`WEAK_LANDMARKS` the model has — on 72
-        validation first frames of 12 people 53.7 % success against 52.8 % with the chin alone
-        and 51.9 % with none (``benchmarks/validate_defaults.py landmarks --grid prior-only``);
-        ``()`` for none.
+        extrapolated) instead of the MRF's scan vertex. Default (``None``): every landmark —
+        on 72 validation first frames of 12 people 62.0 % success against 53.7 % with
+        :data:`WEAK_LANDMARKS` alone (the previous default), 52.8 % with the chin alone and
+        51.9 % with none (``benchmarks/validate_defaults.py landmarks --grid prior-only`` and
+        ``--grid prior-all``); ``()`` for none.
     progress : callable(done, total), optional
         Called after each frame (and once more after the sequence-wide propagation).
 
@@ -310,7 +315,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
     if prior_only is None:
-        prior_only = [n for n in WEAK_LANDMARKS if n in model.names]
+        prior_only = list(model.names)
     unknown = sorted(set(prior_only) - set(model.names))
     if unknown:
         raise FacespaceError(f"prior_only names landmarks the model does not have: "
