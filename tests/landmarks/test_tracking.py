@@ -450,3 +450,21 @@ def test_cli_usage_errors(tmp_path, capsys):
     helptext = capsys.readouterr().out
     assert "landmarks train DB --out LMKMODEL" in helptext
     assert "landmarks SEQDIR --model LMKMODEL --out DIR" in helptext
+
+
+def test_cli_tracker_flags_reach_the_tracker():
+    """``--prior-only`` and ``--pdm-iterations`` become the tracker's keywords (unset: the
+    library's defaults, every landmark at the fitted PDM's position)."""
+    from facespace.cli.landmarks import _tracker_flags
+    from facespace.cli.main import build_parser
+    from facespace.landmarks.tracking import WEAK_LANDMARKS
+
+    def flags(*extra):
+        return _tracker_flags(build_parser().parse_args(
+            ["landmarks", "seq", "--model", "m.npz", "--out", "o", *extra]))
+
+    assert flags() == {}
+    assert flags("--prior-only", "weak", "--pdm-iterations", "3") == {
+        "prior_only": WEAK_LANDMARKS, "pdm_iterations": 3}
+    assert flags("--prior-only", "none") == {"prior_only": ()}
+    assert flags("--prior-only", "all") == {}

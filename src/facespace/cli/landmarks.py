@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from ..landmarks.prediction import predict_landmarks_folder, train_landmark_model
+from ..landmarks.tracking import WEAK_LANDMARKS
 from ._common import console, out, progress_bar, simple
 
 USAGE = ("facespace landmarks train DB --out LMKMODEL [training options]\n"
@@ -75,6 +76,13 @@ def add_parser(sub) -> None:
     s.add_argument("--pdm-noise", type=float, default=None,
                    help="noise level of the shape prior's fit, mm (default 2.5; larger trusts "
                    "the PCA prior more)")
+    s.add_argument("--pdm-iterations", type=int, default=None,
+                   help="the shape prior's fit iterations per frame after the first (default "
+                   "10)")
+    s.add_argument("--prior-only", choices=("all", "weak", "none"), default=None,
+                   help="landmarks returned at the fitted shape prior's position: all (default, "
+                   "best on validation), weak (the chin and outer brows; the MRF's scan vertices "
+                   "for the rest) or none (the MRF's everywhere)")
     s.add_argument("--estimate-scale", action="store_true",
                    help="let the first frame's alignment estimate a uniform scale")
     s.add_argument("--alignment-restarts", type=int, default=None,
@@ -122,6 +130,12 @@ def _tracker_flags(a: argparse.Namespace) -> dict:
         out["shape_prior"] = False
     if a.pdm_noise is not None:
         out["pdm_noise_mm"] = a.pdm_noise
+    if a.pdm_iterations is not None:
+        out["pdm_iterations"] = a.pdm_iterations
+    if a.prior_only == "weak":
+        out["prior_only"] = WEAK_LANDMARKS
+    elif a.prior_only == "none":
+        out["prior_only"] = ()
     if a.estimate_scale:
         out["estimate_scale"] = True
     if a.alignment_restarts is not None:
