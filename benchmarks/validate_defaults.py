@@ -292,7 +292,7 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                                 lambda c=c: LandmarkModel.train(train_db, pdm_components=c))
         grid = [(), (("pdm_components", 120),), (("pdm_components", 250),),
                 (("pdm_components", 250), ("pdm_noise_mm", 1.5))]
-    elif grid_name == "prior-all":           # every landmark at the fitted PDM's position
+    elif grid_name in ("prior-all", "prior-more"):   # every landmark at the PDM's position
         train_db = cached("train_pop_100.pkl",
                           lambda: fs.synthesize_population(100, 4, seed=2016))
         _MODELS[250] = cached("lmk_model_pdm250.pkl",
@@ -301,6 +301,8 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
         grid = [every, every + (("pdm_components", 250),), every + (("pdm_noise_mm", 4.0),),
                 every + (("pdm_points", 2000),), every + (("pdm_iterations", 10),),
                 every + (("pdm_trim", 0.95),)]
+        if grid_name == "prior-more":        # around the new default (every landmark, 10 its)
+            grid = [(), (("pdm_iterations", 20),), (("pdm_components", 250),)]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -409,7 +411,8 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
-                                       "trim", "prior-only", "pdm", "prior-all"],
+                                       "trim", "prior-only", "pdm", "prior-all",
+                                       "prior-more"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -419,7 +422,7 @@ def main() -> None:
                     "default and the shape prior's balance), trim (the PDM fit's trimming) "
                     "or prior-only (weak landmarks at the PDM's position), pdm (its size), "
                     "prior-all (every landmark at the PDM's position, and the PDM fit's "
-                    "settings)")
+                    "settings), prior-more (around the new default)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
