@@ -78,7 +78,7 @@ def add_parser(sub) -> None:
                    "the PCA prior more)")
     s.add_argument("--pdm-iterations", type=int, default=None,
                    help="the shape prior's fit iterations per frame after the first (default "
-                   "10)")
+                   "20)")
     s.add_argument("--prior-only", choices=("all", "weak", "none"), default=None,
                    help="landmarks returned at the fitted shape prior's position: all (default, "
                    "best on validation), weak (the chin and outer brows; the MRF's scan vertices "

@@ -52,7 +52,8 @@ the previous frame, so it follows fast expression changes), and
   the fitted PDM's landmarks were within 5 mm together in 62.0 % of the frames against 53.7 %
   for the MRF's scan vertices (which had the fitted PDM in their potentials and kept it for the
   chin and outer brows, :data:`WEAK_LANDMARKS`), 66.7 % with ten PDM iterations per frame
-  instead of five (``benchmarks/validate_defaults.py landmarks --grid prior-all``). The MRF
+  instead of five, 68.5 % with twenty (``benchmarks/validate_defaults.py landmarks --grid
+  prior-all`` and ``--grid prior-more``). The MRF
   still runs and its picks are one argument away (``prior_only=WEAK_LANDMARKS`` or ``()``).
 
 The graph, the potentials' form and the (loopy, exact on trees) max-product propagation are
@@ -200,7 +201,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              alignment_hypotheses: int = 2,
                              alignment_margin_mm: float = 0.2,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
-                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 10,
+                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 20,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
                              pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
@@ -276,7 +277,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         Standard deviation (mm) of the shape prior's node term and its truncation (in σ).
     pdm_iterations, pdm_first_iterations : int
         ICP iterations of the PDM fit per frame (warm-started from the previous frame), and for
-        the first frame (10: 66.7 % success on the validation frames, 5: 62.0 %).
+        the first frame (20: 68.5 % success on the validation frames, 10: 66.7 %, 5: 62.0 %;
+        ``--grid prior-all`` and ``--grid prior-more``).
     pdm_noise_mm : float
         Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm; chosen on
         validation sequences (``benchmarks/validate_defaults.py landmarks``: 2.5 mm gave 88 %
