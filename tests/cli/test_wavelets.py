@@ -90,6 +90,13 @@ def test_wavelet_bad_input(wav, tmp_path, capsys):
                  str(tmp_path / "none.lmk.txt"), "--out", str(tmp_path / "f.ply")]) == 2
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err
+    # a global model's option given to a wavelet model's fit: an error naming it, no output
+    assert main(["fit", str(d / "mwm.npz"), str(d / "scan.ply"), "--landmarks",
+                 str(d / "scan.lmk.txt"), "--box-identity", "3", "--out",
+                 str(tmp_path / "g.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "box_identity" in err and "WaveletFitOptions" in err and "Traceback" not in err
+    assert not (tmp_path / "g.ply").exists()
     assert main(["model", "build", str(d / "db.npz"), "--kind", "wavelet-multilinear",
                  "--wavelet-levels", "-1", "--out", str(tmp_path / "m.npz")]) == 2
     assert not (tmp_path / "m.npz").exists()

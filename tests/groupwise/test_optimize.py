@@ -209,6 +209,21 @@ def test_command_thesis_preset_and_parameter_noise(drifted, tmp_path):
     assert c["before"]["median"] > 1.0             # drift and noise together
 
 
+def test_options_from_a_preset():
+    """Named presets with single fields on top, as the command builds them; bad names are
+    errors naming the known ones."""
+    assert CorrespondenceOptions.from_preset() == CorrespondenceOptions()
+    assert CorrespondenceOptions.from_preset("facespace", iterations=2) == \
+        CorrespondenceOptions(iterations=2)
+    t = CorrespondenceOptions.from_preset("thesis", mapping="mesh")
+    assert (t.mapping, t.regularizer, t.scaled_parameters, t.lazy_bounds) == \
+        ("mesh", "bilaplacian", False, False)
+    with pytest.raises(FacespaceError, match="unknown preset 'fast'.*thesis"):
+        CorrespondenceOptions.from_preset("fast")
+    with pytest.raises(FacespaceError, match="unknown option 'weight'.*regularization_weight"):
+        CorrespondenceOptions.from_preset("thesis", weight=1.0)
+
+
 @pytest.mark.parametrize("lazy", [True, False])
 def test_a_tight_box_holds_with_and_without_lazy_bounds(drifted, lazy):
     """With 0.05 mm of outer slack the unconstrained run leaves the box: the lazy solver must

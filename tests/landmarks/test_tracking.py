@@ -454,17 +454,29 @@ def test_cli_usage_errors(tmp_path, capsys):
 
 def test_cli_tracker_flags_reach_the_tracker():
     """``--prior-only`` and ``--pdm-iterations`` become the tracker's keywords (unset: the
-    library's defaults, every landmark at the fitted PDM's position)."""
-    from facespace.cli.landmarks import _tracker_flags
+    library's defaults, every landmark at the fitted PDM's position); the set names resolve
+    in the library."""
+    from facespace.cli._common import given
+    from facespace.cli.landmarks import TRACKER_FLAGS
     from facespace.cli.main import build_parser
-    from facespace.landmarks.tracking import WEAK_LANDMARKS
+    from facespace.landmarks.tracking import WEAK_LANDMARKS, prior_only_names
 
     def flags(*extra):
-        return _tracker_flags(build_parser().parse_args(
-            ["landmarks", "seq", "--model", "m.npz", "--out", "o", *extra]))
+        return given(build_parser().parse_args(
+            ["landmarks", "seq", "--model", "m.npz", "--out", "o", *extra]), TRACKER_FLAGS)
 
+    names = ("chin", "right_brow_outer", "left_brow_outer", "nose_tip")
     assert flags() == {}
     assert flags("--prior-only", "weak", "--pdm-iterations", "3") == {
-        "prior_only": WEAK_LANDMARKS, "pdm_iterations": 3}
-    assert flags("--prior-only", "none") == {"prior_only": ()}
-    assert flags("--prior-only", "all") == {}
+        "prior_only": "weak", "pdm_iterations": 3}
+    assert prior_only_names("weak", names) == list(WEAK_LANDMARKS)
+    assert flags("--prior-only", "none") == {"prior_only": "none"}
+    assert prior_only_names("none", names) == []
+    assert prior_only_names(flags("--prior-only", "all")["prior_only"], names) == list(names)
+    assert prior_only_names(None, names) == list(names)
+    assert flags("--no-shape-prior", "--pdm-noise", "4") == {"shape_prior": False,
+                                                              "pdm_noise_mm": 4.0}
+    with pytest.raises(FacespaceError, match="unknown prior_only set"):
+        prior_only_names("most", names)
+    with pytest.raises(FacespaceError, match="does not have: jaw"):
+        prior_only_names(("jaw",), names)

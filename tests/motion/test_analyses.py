@@ -251,6 +251,17 @@ def test_recognizer_on_held_out_identities(train_db, held_out, model):
         clf.predict(x)
     with pytest.raises(FacespaceError, match="not in the database"):
         LandmarkExpressionClassifier.fit(train_db, ("anger", "contempt"))
+    # training levels as a command line gives them ("all", decimal strings) or as ints
+    assert LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=["1"]).intensities \
+        == clf.intensities
+    assert LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=["all"]
+                                            ).intensities == clf.intensities
+    with pytest.raises(FacespaceError, match="integer levels or 'all', got one"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=["one"])
+    with pytest.raises(FacespaceError, match="integer levels or 'all', got 1.5"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[1.5])
+    with pytest.raises(FacespaceError, match="no 'anger' faces at intensity \\[3\\]"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[3])
 
 
 def test_confusion_matrix_rows():

@@ -1,9 +1,10 @@
-"""Shared CLI helpers: progress bars, console output, JSON writing."""
+"""Shared CLI helpers: progress bars, console output, JSON writing, given options."""
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -12,6 +13,16 @@ from ..io.atomic import write_json  # noqa: F401  (re-exported for the commands)
 
 console = Console(stderr=True, highlight=False)
 out = Console(highlight=False)
+
+#: Default of an option that overrides a library setting: absent from the parsed namespace
+#: unless given, so the library's preset keeps its value (even where that value is ``None``).
+UNSET = argparse.SUPPRESS
+
+
+def given(a: argparse.Namespace, names: Iterable[str]) -> dict:
+    """The options among ``names`` given on the command line (declared with
+    ``default=UNSET`` and ``dest`` = the library's keyword), as keywords for the library."""
+    return {k: getattr(a, k) for k in names if hasattr(a, k)}
 
 
 @contextlib.contextmanager

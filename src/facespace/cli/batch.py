@@ -11,10 +11,9 @@ from ..data.template import Template
 from ..errors import FacespaceError
 from ..fitting.engine import register_template, registration_start
 from ..io import write_mesh
-from ..models import load_model
 from ..viz.plots import plot_batch_errors
-from ._common import console, out, progress_bar, simple
-from .fit import STATIC_FLAGS, WAVELET_FLAGS, add_preset_option, fit_overrides
+from ._common import console, given, out, progress_bar, simple
+from .fit import FIT_FLAGS, add_fit_options, add_preset_option
 
 
 def add_parser(sub) -> None:
@@ -30,11 +29,7 @@ def add_parser(sub) -> None:
     b.add_argument("--workers", type=int, help="local worker processes (default: cores)")
     b.add_argument("--scheduler", help="address of an existing dask scheduler")
     add_preset_option(b)
-    for flag in sorted(set(STATIC_FLAGS) | set(WAVELET_FLAGS)):
-        typ = str if flag in ("wavelet_init", "expression_group") else (
-            int if flag.endswith("iterations") else float)
-        b.add_argument("--" + flag.replace("_", "-"), type=typ, help="as for `fit`")
-    b.add_argument("--point-to-point", action="store_true", help="as for `fit`")
+    add_fit_options(b)
     b.set_defaults(func=run_fit_batch, incremental=True)
 
     r = sub.add_parser("register", help="template fitting (non-rigid ICP) of scans",
@@ -70,11 +65,10 @@ def print_records(recs: list[dict], title: str) -> None:
 
 
 def run_fit_batch(a: argparse.Namespace) -> int:
-    model = load_model(a.model)
     with progress_bar() as update:
         s = fit_batch(a.model, a.manifest, a.out, workers=a.workers, scheduler=a.scheduler,
                       preset=a.preset, progress=simple(update, "fitting scans"),
-                      **fit_overrides(a, model))
+                      **given(a, FIT_FLAGS))
     print_records(s["records"], "fit-batch")
     if s["median_vertex_error"] is not None:
         pngs = plot_batch_errors(s["median_vertex_error"], s["vertex_errors"],

@@ -12,21 +12,17 @@ from ..fitting.static import FitOptions
 from ..io import read_mesh, write_mesh
 from ..models import load_model
 from ..viz.plots import plot_fit_evaluation
-from ._common import console, out, write_json
+from ._common import UNSET, console, given, out, write_json
 
-#: ``fit`` flags -> option names; a flag left out keeps the preset's value.
-STATIC_FLAGS = {"box_identity": "box_identity", "box_expression": "box_expression",
-                "landmark_weight": "landmark_weight",
-                "landmark_weight_later": "landmark_weight_later",
-                "tangential_weight": "tangential_weight", "prior_identity": "prior_identity",
-                "prior_expression": "prior_expression",
-                "scan_to_model_weight": "scan_to_model_weight",
-                "coarse_iterations": "coarse_iterations",
-                "fine_iterations": "fine_iterations", "max_distance": "max_distance_mm",
-                "max_angle": "max_angle_deg"}
-WAVELET_FLAGS = {"regularization_weight": "regularization_weight", "wavelet_box": "box",
-                 "wavelet_init": "init", "expression_group": "group",
-                 "max_distance": "max_distance_mm", "max_angle": "max_angle_deg"}
+#: Flags of the coefficient box and Gaussian prior (their ``dest`` names = option fields).
+BOX_PRIOR_FLAGS = ("box_identity", "box_expression", "prior_identity", "prior_expression")
+#: The ``fit`` flags that override the preset's options (``dest`` names = the fields of
+#: :class:`~facespace.fitting.static.FitOptions` or
+#: :class:`~facespace.fitting.wavelet.options.WaveletFitOptions`, whichever the model takes:
+#: a flag the model's fit does not have is an error naming the known ones).
+FIT_FLAGS = (*BOX_PRIOR_FLAGS, "landmark_weight", "landmark_weight_later", "tangential_weight",
+             "scan_to_model_weight", "coarse_iterations", "fine_iterations", "max_distance_mm",
+             "max_angle_deg", "regularization_weight", "box", "init", "group")
 
 
 def add_parser(sub) -> None:
@@ -63,35 +59,7 @@ def add_parser(sub) -> None:
     f.add_argument("--out", required=True, help="fitted mesh (template topology)")
     f.add_argument("--json", help="report: coefficients, pose, iterations, seconds, distances")
     add_preset_option(f)
-    d = FitOptions()
-    add_box_prior_options(f, d)
-    f.add_argument("--landmark-weight", type=float,
-                   help="w_L in the first iteration (default 2, as the author's tool)")
-    f.add_argument("--landmark-weight-later", type=float,
-                   help=f"w_L in later iterations (default {d.landmark_weight_later:g}; "
-                        "thesis 0)")
-    f.add_argument("--tangential-weight", type=float,
-                   help="pull towards the projected targets beside point-to-plane (default "
-                        f"{d.tangential_weight:g})")
-    f.add_argument("--scan-to-model-weight", type=float,
-                   help="weight of the scan-to-model half of a symmetric data term (default "
-                        f"{d.scan_to_model_weight:g}: off; measured worse on validation)")
-    f.add_argument("--point-to-point", action="store_true",
-                   help="the author's projected-target data term instead of point-to-plane")
-    f.add_argument("--coarse-iterations", type=int, help="default 4")
-    f.add_argument("--fine-iterations", type=int, help="default 3")
-    f.add_argument("--max-distance", type=float, help="mm (default 10)")
-    f.add_argument("--max-angle", type=float, help="degrees (default 45)")
-    w = f.add_argument_group("wavelet models (thesis §5.2)")
-    w.add_argument("--regularization-weight", type=float,
-                   help="w_R of the bi-Laplacian term (default 100; thesis 100 or 0)")
-    w.add_argument("--wavelet-box", type=float, help="c2 = c3 of the refinement (default 0.5, "
-                   "thesis)")
-    w.add_argument("--wavelet-init", choices=["global", "landmarks"],
-                   help="global: fit the embedded global model and project it onto the local "
-                   "models (facespace, default); landmarks: the thesis's landmark-only stage")
-    w.add_argument("--expression-group",
-                   help="local multiple PCA: the expression model to use (e.g. happiness)")
+    add_fit_options(f)
     f.set_defaults(func=run_fit)
 
     e = sub.add_parser("evaluate-fit", help="errors of a fit against ground truth",
@@ -114,20 +82,59 @@ def add_parser(sub) -> None:
     e.set_defaults(func=run_evaluate)
 
 
+def add_fit_options(f: argparse.ArgumentParser) -> None:
+    """The options of one fit (:data:`FIT_FLAGS`), for ``fit`` and ``fit-batch``."""
+    d = FitOptions()
+    add_box_prior_options(f, d)
+    f.add_argument("--landmark-weight", type=float, default=UNSET,
+                   help="w_L in the first iteration (default 2, as the author's tool; wavelet "
+                   "models: 0.5 in a level's first pass)")
+    f.add_argument("--landmark-weight-later", type=float, default=UNSET,
+                   help=f"w_L in later iterations (default {d.landmark_weight_later:g}; "
+                        "thesis 0)")
+    data = f.add_mutually_exclusive_group()
+    data.add_argument("--tangential-weight", type=float, default=UNSET,
+                      help="pull towards the projected targets beside point-to-plane (default "
+                           f"{d.tangential_weight:g})")
+    data.add_argument("--point-to-point", dest="tangential_weight", action="store_const",
+                      const=None, default=UNSET,
+                      help="the author's projected-target data term instead of point-to-plane")
+    f.add_argument("--scan-to-model-weight", type=float, default=UNSET,
+                   help="weight of the scan-to-model half of a symmetric data term (default "
+                        f"{d.scan_to_model_weight:g}: off; measured worse on validation)")
+    f.add_argument("--coarse-iterations", type=int, default=UNSET, help="default 4")
+    f.add_argument("--fine-iterations", type=int, default=UNSET, help="default 3")
+    f.add_argument("--max-distance", dest="max_distance_mm", type=float, default=UNSET,
+                   help="mm (default 10)")
+    f.add_argument("--max-angle", dest="max_angle_deg", type=float, default=UNSET,
+                   help="degrees (default 45)")
+    w = f.add_argument_group("wavelet models (thesis §5.2)")
+    w.add_argument("--regularization-weight", type=float, default=UNSET,
+                   help="w_R of the bi-Laplacian term (default 100; thesis 100 or 0)")
+    w.add_argument("--wavelet-box", dest="box", type=float, default=UNSET,
+                   help="c2 = c3 of the refinement (default 0.5, thesis)")
+    w.add_argument("--wavelet-init", dest="init", choices=["global", "landmarks"],
+                   default=UNSET,
+                   help="global: fit the embedded global model and project it onto the local "
+                   "models (facespace, default); landmarks: the thesis's landmark-only stage")
+    w.add_argument("--expression-group", dest="group", default=UNSET,
+                   help="local multiple PCA: the expression model to use (e.g. happiness)")
+
+
 def add_box_prior_options(p: argparse.ArgumentParser, defaults, scope: str = "") -> None:
     """``--box-identity/--box-expression`` (the coefficient box ``w̄ ± c/√d``) and
     ``--prior-identity/--prior-expression`` (Gaussian prior weights), their help showing the
     defaults of the option object ``defaults``; ``scope`` qualifies them (e.g. ", global
     models")."""
     d = defaults
-    p.add_argument("--box-identity", type=float,
+    p.add_argument("--box-identity", type=float, default=UNSET,
                    help=f"c2 of the coefficient box{scope} (default {d.box_identity:g}; thesis 1)")
-    p.add_argument("--box-expression", type=float,
+    p.add_argument("--box-expression", type=float, default=UNSET,
                    help=f"c3{scope} (default {d.box_expression:g}; thesis 1)")
-    p.add_argument("--prior-identity", type=float,
+    p.add_argument("--prior-identity", type=float, default=UNSET,
                    help=f"weight of a Gaussian (Mahalanobis) prior on the identity{scope} "
                         f"(default {d.prior_identity:g}; thesis 0: the box only)")
-    p.add_argument("--prior-expression", type=float,
+    p.add_argument("--prior-expression", type=float, default=UNSET,
                    help=f"the same on the expression{scope} (default "
                         f"{d.prior_expression:g}; thesis 0)")
 
@@ -136,17 +143,6 @@ def add_preset_option(p) -> None:
     p.add_argument("--preset", choices=["default", "thesis"], default="default",
                    help="default: facespace's settings (chosen on validation data); thesis: "
                    "every constant as in the thesis")
-
-
-def fit_overrides(a: argparse.Namespace, model) -> dict:
-    """The ``fit`` options given on the command line (None = keep the preset's)."""
-    wavelet = getattr(model, "kind", "multilinear").startswith("wavelet")
-    flags = WAVELET_FLAGS if wavelet else STATIC_FLAGS
-    opts = {name: getattr(a, flag) for flag, name in flags.items()
-            if getattr(a, flag, None) is not None}
-    if getattr(a, "point_to_point", False) and not wavelet:
-        opts["tangential_weight"] = None
-    return opts
 
 
 def run_align(a: argparse.Namespace) -> int:
@@ -166,7 +162,7 @@ def run_align(a: argparse.Namespace) -> int:
 
 def run_fit(a: argparse.Namespace) -> int:
     model = load_model(a.model)
-    res = fit(model, a.scan, a.landmarks, preset=a.preset, **fit_overrides(a, model))
+    res = fit(model, a.scan, a.landmarks, preset=a.preset, **given(a, FIT_FLAGS))
     write_mesh(a.out, res.vertices, model.template.triangles)
     if a.json:
         write_json(a.json, res.to_json(a.model, a.scan))

@@ -11,9 +11,13 @@ from ..groupwise.noise import SCALES, parameter_noise, resample, with_truth
 from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
 from ..reports.groupwise import write_correspondence_report
-from ._common import console
+from ._common import UNSET, console, given
 
 _D = CorrespondenceOptions()
+#: The flags that override the preset's options (``dest`` names = option fields).
+OPTION_FLAGS = ("iterations", "method", "regularization_weight", "compactness_weight",
+                "regularizer", "mapping", "scaled_parameters", "lazy_bounds", "runs_per_shape",
+                "evaluations_per_run", "parallel_shapes", "seed")
 
 
 def add_parser(sub) -> None:
@@ -26,34 +30,40 @@ def add_parser(sub) -> None:
         "at most 20 mm. Writes the optimised database (same template; true correspondence kept).")
     p.add_argument("database")
     p.add_argument("--out", required=True, help="optimised database (.npz)")
-    p.add_argument("--iterations", type=int, default=_D.iterations)
-    p.add_argument("--method", choices=["multilinear", "pca"], default=_D.method)
-    p.add_argument("--regularization-weight", type=float, default=_D.regularization_weight,
+    p.add_argument("--iterations", type=int, default=UNSET,
+                   help=f"default {_D.iterations}")
+    p.add_argument("--method", choices=["multilinear", "pca"], default=UNSET,
+                   help=f"default {_D.method}")
+    p.add_argument("--regularization-weight", type=float, default=UNSET,
                    help=f"w_R (default {_D.regularization_weight}, the thesis's)")
-    p.add_argument("--compactness-weight", type=float, default=_D.compactness_weight,
+    p.add_argument("--compactness-weight", type=float, default=UNSET,
                    help="w_C (default 1; 0: E_R alone, the thesis's §6.2.2 ablation)")
     p.add_argument("--preset", choices=["facespace", "thesis"], default="facespace",
                    help="thesis: the thesis's exact TPS map, uniform bi-Laplacian and raw UV "
                    "variables (flags given explicitly still win)")
-    p.add_argument("--regularizer", choices=list(REGULARIZERS),
+    p.add_argument("--regularizer", choices=list(REGULARIZERS), default=UNSET,
                    help="E_R: bi-Laplacian of the shape with uniform weights (bilaplacian, the "
                    "thesis's: uniform sampling is regular) or the template's mean-value weights "
                    "(mean-value, the default: the template's sampling is regular), of its "
                    "difference from "
                    "the mean of the others (mean-shape) or of its move from the registration "
                    "(displacement: smooth re-parametrisations)")
-    p.add_argument("--mapping", choices=list(MAPPINGS),
+    p.add_argument("--mapping", choices=list(MAPPINGS), default=UNSET,
                    help="surface map of the parameters: mesh (default: the registered mesh, "
                    "piecewise linear), tps (the thesis's exact thin-plate spline), grid (the TPS "
                    "sampled on a grid, bicubic)")
-    p.add_argument("--unscaled-parameters", action="store_true",
+    p.add_argument("--unscaled-parameters", dest="scaled_parameters", action="store_false",
+                   default=UNSET,
                    help="the solver's variables in raw UV units (the thesis) instead of mm")
-    p.add_argument("--always-bounded", action="store_true",
+    p.add_argument("--always-bounded", dest="lazy_bounds", action="store_false",
+                   default=UNSET,
                    help="every L-BFGS-B run within its box (the thesis); by default a run goes "
                    "without it first and is repeated within it only where it left the box")
-    p.add_argument("--runs-per-shape", type=int, default=_D.runs_per_shape)
-    p.add_argument("--evaluations-per-run", type=int, default=_D.evaluations_per_run)
-    p.add_argument("--parallel-shapes", type=int, default=_D.parallel_shapes, metavar="K",
+    p.add_argument("--runs-per-shape", type=int, default=UNSET,
+                   help=f"L-BFGS-B runs per shape and iteration (default {_D.runs_per_shape})")
+    p.add_argument("--evaluations-per-run", type=int, default=UNSET,
+                   help=f"default {_D.evaluations_per_run}")
+    p.add_argument("--parallel-shapes", type=int, default=UNSET, metavar="K",
                    help="optimise K shapes at once against the same snapshot of the others, on "
                    "K dask.distributed worker processes (a deviation from the thesis's strict "
                    "shape-wise order; the result depends on K and the seed only)")
@@ -69,7 +79,7 @@ def add_parser(sub) -> None:
     p.add_argument("--expression-components", type=int,
                    help="model size of the quality report (default 7 or the data's rank)")
     p.add_argument("--specificity-samples", type=int, default=10000)
-    p.add_argument("--seed", type=int, default=_D.seed)
+    p.add_argument("--seed", type=int, default=UNSET, help=f"default {_D.seed}")
     p.add_argument("--parameter-noise", type=float, metavar="F",
                    help="thesis §6.2.3: start from the template's parameters disturbed by "
                    "Gaussian noise of F × the mean 3-D edge length (0.25, 0.75 in the thesis; "
@@ -100,21 +110,10 @@ def run(a: argparse.Namespace) -> int:
             bar.update(task, description=f"iteration {it}/{its}  E = {energy:.4f}",
                        completed=shape, total=shapes)
 
-        base = CorrespondenceOptions.thesis() if a.preset == "thesis" else _D
-        given = {k: v for k, v in (("regularizer", a.regularizer), ("mapping", a.mapping))
-                 if v is not None}
-        if a.unscaled_parameters:
-            given["scaled_parameters"] = False
-        if a.always_bounded:
-            given["lazy_bounds"] = False
         res = optimize_correspondence(
-            db, base, iterations=a.iterations, method=a.method,
-            regularization_weight=a.regularization_weight,
-            compactness_weight=a.compactness_weight, **given,
-            runs_per_shape=a.runs_per_shape, evaluations_per_run=a.evaluations_per_run,
-            parallel_shapes=a.parallel_shapes, scheduler=a.scheduler,
-            seed=a.seed, checkpoint=a.checkpoint, resume=a.resume, progress=progress,
-            initial_parameters=initial)
+            db, CorrespondenceOptions.from_preset(a.preset, **given(a, OPTION_FLAGS)),
+            scheduler=a.scheduler, checkpoint=a.checkpoint, resume=a.resume,
+            progress=progress, initial_parameters=initial)
     res.database.save(a.out)
     e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]
     console.print(f"wrote {a.out}: {len(res.iterations) - 1} iterations, E {e0:.4f} → {e1:.4f}")

@@ -12,9 +12,11 @@ import time
 from pathlib import Path
 
 from ..landmarks.prediction import predict_landmarks_folder, train_landmark_model
-from ..landmarks.tracking import WEAK_LANDMARKS
-from ._common import console, out, progress_bar, simple
+from ._common import UNSET, console, given, out, progress_bar, simple
 
+#: The prediction flags that override the preset's tracker keywords (their ``dest`` names).
+TRACKER_FLAGS = ("shape_prior", "pdm_noise_mm", "pdm_iterations", "prior_only",
+                 "estimate_scale", "alignment_restarts")
 USAGE = ("facespace landmarks train DB --out LMKMODEL [training options]\n"
          "       facespace landmarks SEQDIR --model LMKMODEL --out DIR [prediction options]")
 
@@ -71,21 +73,21 @@ def add_parser(sub) -> None:
     s.add_argument("--preset", choices=("default", "thesis"), default="default",
                    help="thesis: the thesis's method alone (no shape prior); default: "
                    "facespace's settings, chosen on validation sequences (default)")
-    s.add_argument("--no-shape-prior", action="store_true",
+    s.add_argument("--no-shape-prior", dest="shape_prior", action="store_false", default=UNSET,
                    help="without the point-distribution model's shape prior")
-    s.add_argument("--pdm-noise", type=float, default=None,
+    s.add_argument("--pdm-noise", dest="pdm_noise_mm", type=float, default=UNSET,
                    help="noise level of the shape prior's fit, mm (default 2.5; larger trusts "
                    "the PCA prior more)")
-    s.add_argument("--pdm-iterations", type=int, default=None,
+    s.add_argument("--pdm-iterations", type=int, default=UNSET,
                    help="the shape prior's fit iterations per frame after the first (default "
                    "20)")
-    s.add_argument("--prior-only", choices=("all", "weak", "none"), default=None,
+    s.add_argument("--prior-only", choices=("all", "weak", "none"), default=UNSET,
                    help="landmarks returned at the fitted shape prior's position: all (default, "
                    "best on validation), weak (the chin and outer brows; the MRF's scan vertices "
                    "for the rest) or none (the MRF's everywhere)")
-    s.add_argument("--estimate-scale", action="store_true",
+    s.add_argument("--estimate-scale", action="store_true", default=UNSET,
                    help="let the first frame's alignment estimate a uniform scale")
-    s.add_argument("--alignment-restarts", type=int, default=None,
+    s.add_argument("--alignment-restarts", type=int, default=UNSET,
                    help="first frame: spin-image alignments with this many seeds, the best "
                    "kept (default 3; thesis 1)")
     s.add_argument("--threshold", type=float, default=5.0,
@@ -123,33 +125,13 @@ def run_train(a: argparse.Namespace, db_path: str) -> int:
     return 0
 
 
-def _tracker_flags(a: argparse.Namespace) -> dict:
-    """The tracker keywords set explicitly on the command line (the rest from the preset)."""
-    out: dict = {}
-    if a.no_shape_prior:
-        out["shape_prior"] = False
-    if a.pdm_noise is not None:
-        out["pdm_noise_mm"] = a.pdm_noise
-    if a.pdm_iterations is not None:
-        out["pdm_iterations"] = a.pdm_iterations
-    if a.prior_only == "weak":
-        out["prior_only"] = WEAK_LANDMARKS
-    elif a.prior_only == "none":
-        out["prior_only"] = ()
-    if a.estimate_scale:
-        out["estimate_scale"] = True
-    if a.alignment_restarts is not None:
-        out["alignment_restarts"] = a.alignment_restarts
-    return out
-
-
 def run_predict(a: argparse.Namespace, seq: str) -> int:
     with progress_bar() as update:
         report = predict_landmarks_folder(
             a.model, seq, a.out, threshold_mm=a.threshold, radius_mm=a.radius, seed=a.seed,
             search_radius_mm=a.search_radius, max_labels=a.max_labels,
             temporal=not a.no_temporal, progress=simple(update, "predicting landmarks"),
-            preset=a.preset, **_tracker_flags(a))
+            preset=a.preset, **given(a, TRACKER_FLAGS))
     n, secs = report["n_frames"], report["seconds"]
     line = (f"{n} frames: landmarks in {secs['total']:.2f} s "
             f"({secs['total'] / n:.3f} s/frame, reading {secs['reading']:.2f} s)")

@@ -188,18 +188,9 @@ def run_animate(a: argparse.Namespace) -> int:
 
 def run_recognize(a: argparse.Namespace) -> int:
     model = _load_multilinear(a.model)
-    intensities = None
-    if a.intensities:
-        if a.intensities == ["all"]:
-            intensities = "all"
-        else:
-            try:
-                intensities = [int(k) for k in a.intensities]
-            except ValueError:
-                raise FacespaceError("--intensities takes integer levels or 'all'") from None
     r = write_recognition(model, a.database, a.regdirs, a.json, a.classes, str(a.model),
                           landmarks=a.landmarks, relative_to_neutral=not a.absolute,
-                          intensities=intensities, pooled_variance=a.pooled_variance,
+                          intensities=a.intensities, pooled_variance=a.pooled_variance,
                           neutral=a.neutral)
     for note in r["notes"]:
         kind, text = note.split(": ", 1)

@@ -15,8 +15,8 @@ from ..fitting.sequence import SequenceOptions
 from ..models import default_model_path, load_model
 from ..motion.recognition import recognition_tables
 from ..synth.scans import simulate_sequence
-from ._common import console, out, progress_bar, simple
-from .fit import add_box_prior_options, add_preset_option
+from ._common import UNSET, console, given, out, progress_bar, simple
+from .fit import BOX_PRIOR_FLAGS, add_box_prior_options, add_preset_option
 
 
 def add_synth_parser(synth_sub) -> None:
@@ -118,47 +118,38 @@ def add_parser(sub) -> None:
     e.set_defaults(func=run_evaluate_sequences)
 
 
+#: The registration flags that override the preset's options (their ``dest`` names).
+REGISTRATION_FLAGS = ("variant", "temporal_weight", "landmark_weight", "pose_landmark_weight",
+                      "init_landmark_weight", "neutral_endpoints", "refine_poses",
+                      "coarse_iterations", "fine_iterations", *BOX_PRIOR_FLAGS)
+
+
 def _registration_options(r, variant: bool = True) -> None:
     add_preset_option(r)
     if variant:
         r.add_argument("--variant", choices=["base", "base-multires", "base-lmks", "combined"],
-                       help="Table 4.3 variant (default combined: landmarks + "
+                       default=UNSET, help="Table 4.3 variant (default combined: landmarks + "
                        "multi-resolution)")
-    r.add_argument("--temporal-weight", type=float, default=None,
+    r.add_argument("--temporal-weight", type=float, default=UNSET,
                    help="w_T (default 300, the best on validation sequences; thesis 10 000, "
                    "eq. 4.5; wavelet models: 1, eq. 5.8)")
-    r.add_argument("--landmark-weight", type=float,
+    r.add_argument("--landmark-weight", type=float, default=UNSET,
                    help="w_L during the sequence optimisation; the landmarks then also steer "
                    "each frame's pose update (default 0, the best with predicted landmarks; "
                    "0.1 measures best with accurate, e.g. annotated, landmarks)")
-    r.add_argument("--pose-landmark-weight", type=float,
+    r.add_argument("--pose-landmark-weight", type=float, default=UNSET,
                    help="landmark weight of the pose updates alone, when --landmark-weight "
                    "is 0 (global models; default 0)")
-    r.add_argument("--init-landmark-weight", type=float,
+    r.add_argument("--init-landmark-weight", type=float, default=UNSET,
                    help="w_L of the per-frame initial fits (default 0.2)")
-    r.add_argument("--no-neutral-endpoints", action="store_true",
-                   help="the sequence need not start and end neutral")
-    r.add_argument("--fixed-poses", action="store_true",
+    r.add_argument("--no-neutral-endpoints", dest="neutral_endpoints", action="store_false",
+                   default=UNSET, help="the sequence need not start and end neutral")
+    r.add_argument("--fixed-poses", dest="refine_poses", action="store_false", default=UNSET,
                    help="keep each frame's pose from the initialisation (thesis); default: "
                    "a rigid update per frame and step")
-    r.add_argument("--coarse-iterations", type=int, help="default 6")
-    r.add_argument("--fine-iterations", type=int, help="default 3")
+    r.add_argument("--coarse-iterations", type=int, default=UNSET, help="default 6")
+    r.add_argument("--fine-iterations", type=int, default=UNSET, help="default 3")
     add_box_prior_options(r, SequenceOptions(), ", global models")
-
-
-def registration_overrides(a: argparse.Namespace) -> dict:
-    """The registration options given on the command line (None = keep the preset's)."""
-    opts = {k: getattr(a, k) for k in ("variant", "temporal_weight", "landmark_weight",
-                                       "init_landmark_weight", "coarse_iterations",
-                                       "fine_iterations", "box_identity", "box_expression",
-                                       "prior_identity", "prior_expression",
-                                       "pose_landmark_weight")
-            if getattr(a, k, None) is not None}
-    if a.no_neutral_endpoints:
-        opts["neutral_endpoints"] = False
-    if a.fixed_poses:
-        opts["refine_poses"] = False
-    return opts
 
 
 def run_synth_sequence(a: argparse.Namespace) -> int:
@@ -185,7 +176,7 @@ def run_register_sequence(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         reg = register_sequence(model, a.sequence, a.landmarks, preset=a.preset,
                                 progress=update, model_name=model_file,
-                                **registration_overrides(a))
+                                **given(a, REGISTRATION_FLAGS))
     reg.write(a.out, model.template.triangles, a.json)
     console.print(f"wrote {a.out}: registered ({reg.preset}) in {reg.seconds:.1f} s, scan "
                   f"distance median {reg.distance_median_mm:.2f} mm")
@@ -193,8 +184,7 @@ def run_register_sequence(a: argparse.Namespace) -> int:
 
 
 def run_register_batch(a: argparse.Namespace) -> int:
-    opts = registration_overrides(a)
-    opts.pop("variant", None)
+    opts = given(a, REGISTRATION_FLAGS)
     with progress_bar() as update:
         s = register_batch(a.model, a.manifest, a.out, variants=tuple(a.variants),
                            workers=a.workers, scheduler=a.scheduler, preset=a.preset,

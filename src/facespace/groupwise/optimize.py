@@ -43,7 +43,7 @@ import hashlib
 import json
 import time
 from contextlib import ExitStack
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
@@ -72,6 +72,8 @@ REGULARIZERS = ("bilaplacian", "mean-value", "mean-shape", "displacement")
 CHECKPOINT_FORMAT = "facespace-correspondence-checkpoint"
 CHECKPOINT_VERSION = 1
 Progress = Callable[[int, int, int, int, float], None] | None   # iteration, of, shape, of, E
+#: Names of :meth:`CorrespondenceOptions.from_preset` (``"facespace"`` = ``"default"``).
+CORRESPONDENCE_PRESETS = ("default", "facespace", "thesis")
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,28 @@ class CorrespondenceOptions:
         raw UV variables (the other fields are the thesis's values already)."""
         return cls(**{"mapping": "tps", "regularizer": "bilaplacian",
                       "scaled_parameters": False, "lazy_bounds": False, **overrides})
+
+    @classmethod
+    def from_preset(cls, preset: str = "default", **overrides) -> "CorrespondenceOptions":
+        """The options of a named preset, single fields of ``overrides`` on top.
+
+        Parameters
+        ----------
+        preset : {"default", "facespace", "thesis"}
+            ``"default"`` (also ``"facespace"``): facespace's settings, chosen on validation
+            databases; ``"thesis"``: :meth:`thesis`.
+        **overrides
+            Fields of :class:`CorrespondenceOptions` (unknown names are an error).
+        """
+        if preset not in CORRESPONDENCE_PRESETS:
+            raise FacespaceError(f"unknown preset {preset!r} (known: "
+                                 f"{', '.join(CORRESPONDENCE_PRESETS)})")
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise FacespaceError(f"unknown option {bad[0]!r} for CorrespondenceOptions "
+                                 f"(known: {', '.join(sorted(known))})")
+        return cls.thesis(**overrides) if preset == "thesis" else cls(**overrides)
 
     def __post_init__(self) -> None:
         if self.regularizer not in REGULARIZERS:

@@ -111,6 +111,28 @@ TRACKING_PRESETS: dict[str, dict] = {
 #: (now every landmark), kept for returning the MRF's picks for the others.
 WEAK_LANDMARKS: tuple[str, ...] = ("chin", "right_brow_outer", "left_brow_outer")
 
+#: Names of ``prior_only`` sets (the command's ``--prior-only``): ``"all"`` every landmark
+#: (the default), ``"weak"`` :data:`WEAK_LANDMARKS`, ``"none"`` the MRF's scan vertex for each.
+PRIOR_ONLY_SETS: dict[str, tuple[str, ...] | None] = {"all": None, "weak": WEAK_LANDMARKS,
+                                                       "none": ()}
+
+
+def prior_only_names(prior_only: Sequence[str] | str | None,
+                     names: Sequence[str]) -> list[str]:
+    """The landmarks ``prior_only`` selects among the model's ``names``: a name of
+    :data:`PRIOR_ONLY_SETS`, landmark names, or ``None`` (every landmark)."""
+    if isinstance(prior_only, str):
+        if prior_only not in PRIOR_ONLY_SETS:
+            raise FacespaceError(f"unknown prior_only set {prior_only!r} (choose from "
+                                 f"{', '.join(PRIOR_ONLY_SETS)}, or name landmarks)")
+        prior_only = PRIOR_ONLY_SETS[prior_only]
+    chosen = list(names) if prior_only is None else list(prior_only)
+    unknown = sorted(set(chosen) - set(names))
+    if unknown:
+        raise FacespaceError(f"prior_only names landmarks the model does not have: "
+                             f"{', '.join(unknown)}")
+    return chosen
+
 
 def tracking_options(preset: str | None = None, **options) -> dict:
     """Keywords of :func:`track_sequence_landmarks` for ``preset`` (a name of
@@ -206,7 +228,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              pdm_trim: float = 0.85,
                              pdm_points: int = 1000,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
-                             prior_only: Sequence[str] | None = None,
+                             prior_only: Sequence[str] | str | None = None,
                              progress: Callable[[int, int], None] | None = None
                              ) -> LandmarkTrack:
     """Predict landmarks for every frame of a motion sequence (thesis §4.1.2).
@@ -296,9 +318,11 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         With the shape prior: where the fitted PDM landmark is farther than this from every scan
         vertex (the landmark lies in a hole or beyond the scan's crop), the PDM landmark is
         returned instead of a scan vertex (``LandmarkTrack.extrapolated``); ``inf`` disables.
-    prior_only : sequence of str, optional
+    prior_only : sequence of str, str, optional
         With the shape prior: landmarks always returned at the fitted PDM's position (marked
-        extrapolated) instead of the MRF's scan vertex. Default (``None``): every landmark —
+        extrapolated) instead of the MRF's scan vertex; their names or a set of
+        :data:`PRIOR_ONLY_SETS` (``"all"``, ``"weak"``, ``"none"``). Default (``None``): every
+        landmark —
         on 72 validation first frames of 12 people 62.0 % success against 53.7 % with
         :data:`WEAK_LANDMARKS` alone (the previous default), 52.8 % with the chin alone and
         51.9 % with none (``benchmarks/validate_defaults.py landmarks --grid prior-only`` and
@@ -316,12 +340,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         raise FacespaceError("radius_mm and search_radius_mm must be positive lengths")
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
-    if prior_only is None:
-        prior_only = list(model.names)
-    unknown = sorted(set(prior_only) - set(model.names))
-    if unknown:
-        raise FacespaceError(f"prior_only names landmarks the model does not have: "
-                             f"{', '.join(unknown)}")
+    prior_only = prior_only_names(prior_only, model.names)
     if not 0 < pdm_trim <= 1:
         raise FacespaceError(f"pdm_trim must be in (0, 1], got {pdm_trim}")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:

@@ -66,6 +66,28 @@ def landmarks_from_vertices(template: Template, vertices: np.ndarray,
     return v[..., template.landmark_indices(default_landmarks() if names is None else names), :]
 
 
+def training_levels(intensities: Sequence[int | str] | str | None
+                    ) -> tuple[int, ...] | str | None:
+    """Normalise the classifier's training ``intensities``: ``None`` (each class's highest
+    level), ``"all"`` (also a one-element sequence ``["all"]``, as a command line gives it) or
+    integer levels (ints or their decimal strings)."""
+    if intensities is None:
+        return None
+    if isinstance(intensities, str):
+        intensities = [intensities]
+    values = list(intensities)
+    if values == ["all"]:
+        return "all"
+    try:
+        levels = tuple(int(k) for k in values)
+    except (TypeError, ValueError):
+        levels = None
+    if not levels or any(isinstance(k, float) and k != int(k) for k in values):
+        raise FacespaceError(f"intensities takes integer levels or 'all', got "
+                             f"{' '.join(map(str, values)) or 'nothing'}")
+    return levels
+
+
 def _apply(r: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nkj->nki", r, x) + t[:, None]
 
@@ -137,8 +159,9 @@ class LandmarkExpressionClassifier:
             Use displacements from the subject's neutral face (default; needs a neutral
             expression in ``db``) instead of absolute positions (thesis).
         intensities : sequence of int, 'all' or None
-            Training intensity levels. Default None: only the highest level of each class
-            (the apex expressions, as the apex frame is classified at test time).
+            Training intensity levels (see :func:`training_levels`). Default None: only the
+            highest level of each class (the apex expressions, as the apex frame is
+            classified at test time).
         pooled_variance : bool
             One variance shared by all classes (then the rule is the nearest class mean in
             summed squared landmark distance) instead of one per class.
@@ -172,19 +195,17 @@ class LandmarkExpressionClassifier:
             raise FacespaceError("relative_to_neutral needs a 'neutral' expression in the "
                                  "database")
         names_arr = np.array(db.expression_names)
+        levels = training_levels(intensities)
         levels_used, cols = [], []
         for c in classes:
             js = np.flatnonzero(names_arr == c)
             have = db.expression_intensities[js]
-            if intensities is None:
+            if levels is None:
                 want = {int(have.max())}
-            elif isinstance(intensities, str):
-                if intensities != "all":
-                    raise FacespaceError(f"intensities must be levels or 'all', got "
-                                         f"{intensities!r}")
+            elif levels == "all":
                 want = set(map(int, have))
             else:
-                want = set(map(int, intensities))
+                want = set(levels)
             sel = js[np.isin(have, sorted(want))]
             if len(sel) == 0:
                 raise FacespaceError(f"no {c!r} faces at intensity {sorted(want)} in the "
