@@ -303,6 +303,9 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                 every + (("pdm_trim", 0.95),)]
         if grid_name == "prior-more":        # around the new default (every landmark, 10 its)
             grid = [(), (("pdm_iterations", 20),), (("pdm_components", 250),)]
+    if grid_name == "boundary":              # the PDM fit's matches to the scan's hole rims
+        grid = [(), (("pdm_reject_boundary", True),),
+                (("pdm_reject_boundary", True), ("pdm_trim", 0.95))]
     jobs = [(k, st) for st in grid for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
         res = dict(zip(jobs, ex.map(_landmark_job, jobs)))
@@ -412,7 +415,7 @@ def main() -> None:
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
-                                       "prior-more"],
+                                       "prior-more", "boundary"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -422,7 +425,8 @@ def main() -> None:
                     "default and the shape prior's balance), trim (the PDM fit's trimming) "
                     "or prior-only (weak landmarks at the PDM's position), pdm (its size), "
                     "prior-all (every landmark at the PDM's position, and the PDM fit's "
-                    "settings), prior-more (around the new default)")
+                    "settings), prior-more (around the new default), boundary (the PDM fit's "
+                    "matches to hole rims dropped)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

@@ -7,22 +7,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import FacespaceError
-from ..geometry.mesh import vertex_normals
+from ..geometry.mesh import boundary_vertex_mask, vertex_normals
 from ..geometry.proximity import point_cloud_normals
-
-
-def boundary_vertex_mask(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
-    """Vertices on edges used by exactly one triangle, (n,) bool."""
-    mask = np.zeros(n_vertices, bool)
-    if triangles is None or len(triangles) == 0:
-        return mask
-    t = np.asarray(triangles, np.int64)
-    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    u, c = np.unique(e[:, 0] * n_vertices + e[:, 1], return_counts=True)   # 1-D keys: fast
-    once = u[c == 1]
-    mask[once // n_vertices] = True
-    mask[once % n_vertices] = True
-    return mask
 
 
 @dataclass

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..errors import FacespaceError
-from .mesh import vertex_normals
+from .mesh import boundary_vertex_mask, vertex_normals
 
 __all__ = ["mixed_voronoi_areas", "gaussian_curvature", "mean_curvature", "principal_curvatures",
            "shape_index", "shape_index_from_curvatures", "curvature_descriptors"]
@@ -113,25 +113,13 @@ def _laplacian_of_positions(v: np.ndarray, g: dict[str, np.ndarray], t: np.ndarr
     return _scatter(k, flat, n) - _scatter(j, flat, n)
 
 
-def _boundary_vertices(t: np.ndarray, n: int) -> np.ndarray:
-    """Vertices on an edge used by exactly one triangle, boolean (n,)."""
-    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    key = e[:, 0] * np.int64(n) + e[:, 1]
-    uniq, counts = np.unique(key, return_counts=True)
-    once = uniq[counts == 1]
-    mask = np.zeros(n, bool)
-    mask[once // n] = True
-    mask[once % n] = True
-    return mask
-
-
 def _integrated(vertices: np.ndarray, triangles: np.ndarray) -> dict[str, np.ndarray]:
     """Integrated curvatures per vertex: mixed area, angle defect, mean curvature × area."""
     v, t = _check_mesh(vertices, triangles)
     n = len(v)
     g = _corner_geometry(v, t)
     used = np.bincount(t.ravel(), minlength=n) > 0
-    boundary = _boundary_vertices(t, n)
+    boundary = boundary_vertex_mask(n, t)
     area = _mixed_areas(g, t, n)
     defect = np.where(used, _angle_defect(g, t, n, boundary), 0.0)
     normals = vertex_normals(v, t)

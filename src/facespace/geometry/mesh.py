@@ -77,6 +77,21 @@ def edges(triangles: np.ndarray) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
+def boundary_vertex_mask(n_vertices: int, triangles: np.ndarray | None) -> np.ndarray:
+    """Vertices on an edge used by exactly one triangle (a mesh's border and its holes'),
+    boolean (n,); all False for a point cloud (no triangles)."""
+    mask = np.zeros(n_vertices, bool)
+    if triangles is None or len(triangles) == 0:
+        return mask
+    t = np.asarray(triangles, np.int64)
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    u, c = np.unique(e[:, 0] * np.int64(n_vertices) + e[:, 1], return_counts=True)
+    once = u[c == 1]
+    mask[once // n_vertices] = True
+    mask[once % n_vertices] = True
+    return mask
+
+
 def boundary_loops(triangles: np.ndarray) -> list[np.ndarray]:
     """Ordered boundary loops (edges used by one triangle) of an oriented manifold mesh."""
     t = np.asarray(triangles)

@@ -56,8 +56,8 @@ def _pdm_rows(model: LandmarkModel, max_points: int) -> tuple[np.ndarray, np.nda
 def fit_shape_prior(model: LandmarkModel, tree: "cKDTree | ModelFrameTree", normals: np.ndarray,
              state: PDMState,
              iterations: int, noise_mm: float, max_points: int = 1000,
-             max_distance_mm: float = 6.0, trim: float = 0.85, point_weight: float = 0.3
-             ) -> np.ndarray:
+             max_distance_mm: float = 6.0, trim: float = 0.85, point_weight: float = 0.3,
+             boundary: np.ndarray | None = None) -> np.ndarray:
     """Fit the model's PDM to a scan (in the model frame) and return its landmarks, (L, 3) mm.
 
     Regularised Gauss-Newton ICP over the PCA coefficients ``c`` and a small rigid correction
@@ -80,6 +80,10 @@ def fit_shape_prior(model: LandmarkModel, tree: "cKDTree | ModelFrameTree", norm
     max_points : int
         The fit uses the landmarks and an even subsample of the other PDM vertices, at most
         this many in all.
+    boundary : ndarray of bool, shape (m,), optional
+        Scan vertices on the scan's border or a hole's: a PDM vertex whose closest scan vertex
+        is one of them is not matched (where the scanner lost the surface the closest point
+        lies on the hole's rim, not on the face; Turk & Levoy 1994).
     """
     sd = model.pdm_sdev
     n_c, n_lm = len(sd), model.n_landmarks
@@ -92,6 +96,8 @@ def fit_shape_prior(model: LandmarkModel, tree: "cKDTree | ModelFrameTree", norm
         x = shape @ state.rotation.T + state.translation
         d, idx = tree.query(x, distance_upper_bound=max_distance_mm)
         ok = np.isfinite(d)
+        if boundary is not None:
+            ok[ok] &= ~boundary[idx[ok]]
         if ok.sum() < max(20, n_c):
             break
         ok &= d <= np.quantile(d[ok], trim)

@@ -76,7 +76,7 @@ from scipy.spatial import cKDTree
 
 from .._threads import single_threaded
 from ..errors import FacespaceError
-from ..geometry.mesh import vertex_normals
+from ..geometry.mesh import boundary_vertex_mask, vertex_normals
 from ..geometry.rigid import RigidTransform, icp_point_to_plane
 from .alignment import align_first_frame, mean_face_points
 from .bp import BPResult, max_product_bp
@@ -226,7 +226,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 20,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
                              pdm_trim: float = 0.85,
-                             pdm_points: int = 1000,
+                             pdm_points: int = 1000, pdm_reject_boundary: bool = False,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
                              prior_only: Sequence[str] | str | None = None,
                              progress: Callable[[int, int], None] | None = None
@@ -310,6 +310,11 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         outliers: holes, hair, the crop boundary).
     pdm_points : int
         Most PDM vertices (landmarks plus an even subsample) used by the fit.
+    pdm_reject_boundary : bool
+        Drop the PDM fit's matches to scan vertices on the scan's border or a hole's rim. Off:
+        on 12 validation sequences × 40 frames 52.7 % success with it (the chin, whose matches
+        lie on the crop border below it, 54 %), 94.2 % with it and ``pdm_trim`` 0.95, 99.8 %
+        without (``benchmarks/validate_defaults.py landmarks --grid boundary``).
     conditional_edges : bool
         With the shape prior, centre each edge Gaussian on the fitted PDM's edge vector (this
         person, this expression) instead of the population mean, which pulls weak landmarks
@@ -399,7 +404,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             prior = fit_shape_prior(model, ModelFrameTree(tree, pos_model, to_scan),
                              to_model.apply_vectors(normals), pdm_state,
                              pdm_first_iterations if f == 0 else pdm_iterations, pdm_noise_mm,
-                             pdm_points, trim=pdm_trim)
+                             pdm_points, trim=pdm_trim,
+                             boundary=boundary_vertex_mask(len(v), t) if pdm_reject_boundary
+                             else None)
             priors.append(to_scan.apply(prior))
             prior_gap[f] = tree.query(priors[-1])[0]
             secs["shape_prior"] = secs.get("shape_prior", 0.0) + time.perf_counter() - tp
