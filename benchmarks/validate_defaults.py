@@ -32,9 +32,13 @@ default 30 × 7 model, errors against the ground truth in template topology.
   ``alignment``: the first frame's spin-image alignment (restarts, sequential RANSAC
   hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
   suffices: only frame 0 is used).
+* ``recognition``: the expression classifier's settings (training intensities, pooled
+  variance, absolute positions, the named landmarks, the neutral face) on ``--sequences``
+  validation sequences registered with the defaults from predicted landmarks, for the two
+  triplets of Table 4.1.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|sequence|landmarks|landmark-bias|alignment|all]``.
+[static|sequence|landmarks|landmark-bias|alignment|recognition|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -61,6 +65,7 @@ from facespace.landmarks.alignment import align_first_frame, mean_face_points  #
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
+import facespace.fitting  # noqa: E402
 import facespace.landmarks  # noqa: E402
 from _cache import cached, source_key  # noqa: E402
 
@@ -303,6 +308,9 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
                 every + (("pdm_trim", 0.95),)]
         if grid_name == "prior-more":        # around the new default (every landmark, 10 its)
             grid = [(), (("pdm_iterations", 20),), (("pdm_components", 250),)]
+    if grid_name == "pdm-fit":               # the PDM fit's balance, trimming, iterations
+        grid = [(), (("pdm_noise_mm", 2.0),), (("pdm_noise_mm", 3.0),), (("pdm_trim", 0.9),),
+                (("pdm_iterations", 30), ("pdm_first_iterations", 30))]
     if grid_name == "boundary":              # the PDM fit's matches to the scan's hole rims
         grid = [(), (("pdm_reject_boundary", True),),
                 (("pdm_reject_boundary", True), ("pdm_trim", 0.95))]
@@ -402,11 +410,63 @@ def landmark_bias(count: int, frames: int) -> None:
               f"{100 * ok.all(axis=1).mean():.1f} % |")
 
 
+def _recognition_job(k):
+    """Worker (forked): sequence k registered with the defaults from its predicted landmarks;
+    its identity and expression curve."""
+    model, seqs, predicted = _JOB
+    fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
+          for j, (f, p) in enumerate(zip(seqs[k].scans, predicted[k]))]
+    reg = fs.register_sequence(model, fr).registration
+    return reg.identity, reg.expression
+
+
+def recognition(count: int, frames: int, processes: int = 2) -> None:
+    """The expression classifier's settings (thesis §4.4.4), on validation sequences registered
+    with the defaults from predicted landmarks, classified at the apex of their curves, trained
+    on the default model's training population (as ``bench_sequences.py``)."""
+    from facespace.motion import LandmarkExpressionClassifier, sequence_apex
+    model = fs.default_model()
+    lmk, seqs = validation_sequences(count, frames)
+    predicted = predicted_landmarks(lmk, seqs, frames)
+    global _JOB
+    _JOB = (model, seqs, predicted)
+    key = source_key(facespace.fitting) + source_key(facespace.landmarks)
+    regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", lambda: list(
+        ProcessPoolExecutor(processes, mp_context=get_context("fork")).map(
+            _recognition_job, range(count))))
+    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
+    faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]
+             for nb in ("first-frame", "model")}
+    grid = [("default", {}, "first-frame"), ("intensities all", {"intensities": "all"},
+                                             "first-frame"),
+            ("intensities 3 4", {"intensities": (3, 4)}, "first-frame"),
+            ("pooled variance", {"pooled_variance": True}, "first-frame"),
+            ("absolute positions (thesis)", {"relative_to_neutral": False}, "first-frame"),
+            ("named 18 landmarks", {"landmarks": lmk.names}, "first-frame"),
+            ("the model's neutral", {}, "model")]
+    print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
+          f"{SEED}; registered with the defaults from predicted landmarks):")
+    print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")
+    for name, opts, nb in grid:
+        accs = []
+        for classes in (("anger", "happiness", "surprise"),
+                        ("happiness", "sadness", "surprise")):
+            clf = LandmarkExpressionClassifier.fit(train_db, classes, **opts)
+            pick = [k for k in range(count) if truth[k] in classes]
+            apex = np.stack([faces[nb][k][0] for k in pick])
+            neutral = np.stack([faces[nb][k][1] for k in pick])
+            pred = clf.predict(clf.landmarks_of(model.template, apex),
+                               clf.landmarks_of(model.template, neutral))
+            accs.append(np.mean([p == truth[k] for p, k in zip(pred, pick)]))
+        print(f"| {name} | {100 * accs[0]:.1f} % | {100 * accs[1]:.1f} % |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
                     choices=["static", "sequence", "landmarks", "landmark-bias", "alignment",
-                             "all"])
+                             "recognition", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
@@ -415,7 +475,7 @@ def main() -> None:
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
-                                       "prior-more", "boundary"],
+                                       "prior-more", "boundary", "pdm-fit"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -426,7 +486,7 @@ def main() -> None:
                     "or prior-only (weak landmarks at the PDM's position), pdm (its size), "
                     "prior-all (every landmark at the PDM's position, and the PDM fit's "
                     "settings), prior-more (around the new default), boundary (the PDM fit's "
-                    "matches to hole rims dropped)")
+                    "matches to hole rims dropped), pdm-fit (its balance, trim, iterations)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
@@ -437,6 +497,8 @@ def main() -> None:
         landmarks(a.sequences, a.frames, a.processes, a.grid)
     if a.what == "alignment":
         alignment(a.sequences, a.frames, a.processes)
+    if a.what == "recognition":
+        recognition(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
         landmark_bias(a.sequences, a.frames)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
