@@ -262,8 +262,11 @@ def _landmark_job(job):
     if "pdm_components" in opts:
         lmk = _MODELS[opts.pop("pdm_components")]
     s = seqs[k]
-    pred = predict_sequence_landmarks([(f.vertices, f.triangles) for f in s.scans], lmk,
-                                      **opts)
+    try:
+        pred = predict_sequence_landmarks([(f.vertices, f.triangles) for f in s.scans], lmk,
+                                          **opts)
+    except fs.FacespaceError:                     # no alignment: every frame failed
+        return np.full((len(s.scans), lmk.n_landmarks), np.inf)
     return np.array([[np.linalg.norm(p[n] - f.true_landmarks[n]) for n in lmk.names]
                      for p, f in zip(pred, s.scans)])
 

@@ -220,16 +220,32 @@ def test_sequence_prediction_accuracy(track, sequence, lmk_model):
     assert np.linalg.norm(moved - lmk_model.mean_landmarks[tip]) < 8.0
 
 
-def test_label_sets(track, lmk_model):
+def test_label_sets(track, sequence, lmk_model):
+    """With every landmark the fitted PDM's (the default) the MRF is skipped: the same
+    landmarks as with it, one label (the closest scan vertex) per landmark; ``mrf=True`` runs
+    it (label spheres, the sequence-wide propagation)."""
+    frames = [(s.vertices, s.triangles) for s in sequence]
+    with_mrf = track_sequence_landmarks(frames, lmk_model, mrf=True)
+    for a, b in zip(track.landmarks, with_mrf.landmarks):
+        assert all(np.array_equal(a[k], b[k]) for k in lmk_model.names)
+    assert (track.label_counts == 1).all() and track.sequence_bp["iterations"] == 0
+    assert track.seconds["frame_bp"] == 0.0 < with_mrf.seconds["frame_bp"]
+    for f, s in enumerate(sequence):
+        near = cKDTree(s.vertices).query(np.stack([track.landmarks[f][k]
+                                                   for k in lmk_model.names]))[1]
+        np.testing.assert_array_equal(track.vertices[f], near)
     # later frames: spheres of radius 4 mm around the previous prediction and the shape prior
     # (~1 mm sampling)
     for f in range(1, N_FRAMES):
-        assert 20 <= np.median(track.label_counts[f]) and track.label_counts[f].max() <= 80
+        assert 20 <= np.median(with_mrf.label_counts[f]) and \
+            with_mrf.label_counts[f].max() <= 80
         # a landmark at the scan's crop boundary may have only a few vertices near it
-        assert track.label_counts[f].min() >= 1
-    assert track.sequence_bp["iterations"] > 0
+        assert with_mrf.label_counts[f].min() >= 1
+    assert with_mrf.sequence_bp["iterations"] > 0
     assert set(track.seconds) >= {"alignment", "labels", "frame_bp", "sequence_bp",
                                   "shape_prior", "total"}
+    with pytest.raises(FacespaceError, match="mrf=False needs every landmark"):
+        track_sequence_landmarks(frames[:1], lmk_model, mrf=False, prior_only="weak")
 
 
 def test_shape_prior_improves_on_thesis_method(track, sequence, lmk_model):

@@ -22,7 +22,7 @@ def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: c
                       initial_pose: RigidTransform | None, seed: int, icp_iterations: int,
                       estimate_scale: bool, restarts: int = 1, hypotheses: int = 1,
                       trim: float = 0.8, spin_icp_iterations: int = 10,
-                      margin_mm: float = 0.2) -> RigidTransform:
+                      margin_mm: float = 0.2, fallback_restarts: int = 6) -> RigidTransform:
     """Model → scan pose of the first frame: spin images + RANSAC, then ICP (thesis Fig. 4.3).
 
     ICP moves the whole (subsampled) mean face onto the scan, trimmed (``trim``); the rigid
@@ -36,13 +36,19 @@ def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: c
     another shape than the mean's fits every nearby pose about equally well, and the small
     differences then say nothing).
     ``spin_icp_iterations`` bounds the ICP inside each spin-image alignment (scan samples onto
-    the mean face), before the mean face's own ICP.
+    the mean face), before the mean face's own ICP. Where every seed fails (RANSAC finds no
+    consistent subset, or ICP no overlap), up to ``fallback_restarts`` further seeds are tried,
+    one at a time until one succeeds (facespace; one validation first frame in 72 failed all
+    three seeds and aligned with the fourth).
     """
     if initial_pose is not None:
         starts = [initial_pose]
     else:
         starts, problem = [], ""
-        for k in range(max(1, int(restarts))):
+        n_seeds = max(1, int(restarts))
+        for k in range(n_seeds + max(0, int(fallback_restarts))):
+            if k >= n_seeds and starts:
+                break
             try:
                 starts += [h for h, _ in spin_image_alignments(
                     v, t, model.mean_face, model.triangles, seed=seed + k,

@@ -101,6 +101,7 @@ TRACKING_PRESETS: dict[str, dict] = {
     "default": {},
     "thesis": {"shape_prior": False, "estimate_scale": False, "prior_radius_mm": 0.0,
                "alignment_restarts": 1, "alignment_hypotheses": 1, "prior_only": (),
+               "alignment_fallback_restarts": 0,
                "refine_first_frame": False, "max_mahalanobis": float("inf")},
 }
 
@@ -222,6 +223,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              estimate_scale: bool = False, alignment_restarts: int = 3,
                              alignment_hypotheses: int = 2,
                              alignment_margin_mm: float = 0.2,
+                             alignment_fallback_restarts: int = 6,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
                              max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 20,
                              pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
@@ -229,6 +231,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              pdm_points: int = 1000, pdm_reject_boundary: bool = False,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
                              prior_only: Sequence[str] | str | None = None,
+                             mrf: bool | None = None,
                              progress: Callable[[int, int], None] | None = None
                              ) -> LandmarkTrack:
     """Predict landmarks for every frame of a motion sequence (thesis §4.1.2).
@@ -288,6 +291,9 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         ``alignment_margin_mm`` (mm) over the first seed's best (facespace; the thesis takes
         RANSAC's single best, ``1`` and ``1``). A single run matched a face upside down in
         some sequences (:func:`~facespace.landmarks.alignment.align_first_frame`).
+    alignment_fallback_restarts : int
+        Further seeds tried, one at a time, where all ``alignment_restarts`` fail (thesis: 0,
+        the sequence then has no landmarks).
     alignment_margin_mm : float
         0.0 and 0.2 tie on validation (no failure in 72 first frames); with 0 a face of
         another size than the mean's took a pose 7 mm off whose residual was 0.08 mm lower.
@@ -332,6 +338,13 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         :data:`WEAK_LANDMARKS` alone (the previous default), 52.8 % with the chin alone and
         51.9 % with none (``benchmarks/validate_defaults.py landmarks --grid prior-only`` and
         ``--grid prior-all``); ``()`` for none.
+    mrf : bool, optional
+        Run the MRF (label sets, descriptors, the per-frame and sequence-wide propagation).
+        Default (``None``): only where some landmark is returned from it, i.e. not when the
+        shape prior returns every landmark (``prior_only`` all, the default) — the landmarks are
+        the same, in a fraction of the time; ``True`` runs it anyway (``label_sets``,
+        ``frame_landmarks`` and ``vertices`` then hold its picks). Without it each frame's
+        label set is the scan vertex closest to the fitted PDM landmark.
     progress : callable(done, total), optional
         Called after each frame (and once more after the sequence-wide propagation).
 
@@ -346,6 +359,12 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     if not pdm_noise_mm > 0 or not prior_sigma_mm > 0:
         raise FacespaceError("pdm_noise_mm and prior_sigma_mm must be positive lengths")
     prior_only = prior_only_names(prior_only, model.names)
+    use_pdm = bool(shape_prior and model.has_pdm)
+    all_prior = use_pdm and set(prior_only) == set(model.names)
+    run_mrf = (not all_prior) if mrf is None else bool(mrf)
+    if not run_mrf and not all_prior:
+        raise FacespaceError("mrf=False needs every landmark from the shape prior "
+                             "(shape_prior on, a model with a PDM, prior_only all)")
     if not 0 < pdm_trim <= 1:
         raise FacespaceError(f"pdm_trim must be in (0, 1], got {pdm_trim}")
     if min_labels < 1 or max_labels < 1 or max_labels_per_frame < 1:
@@ -370,7 +389,6 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     to_scan = None                                 # model -> scan of the previous frame
     prev_model = None                              # previous prediction, model frame
     reference = None                               # frame 0's rigid part, model frame
-    use_pdm = bool(shape_prior and model.has_pdm)
     pdm_state = PDMState(np.zeros(len(model.pdm_sdev))) if use_pdm else None
     priors: list[np.ndarray] = []                  # fitted PDM landmarks, scan frame
     prior_gap = np.zeros((n_frames, n_lm))         # their distance to the scan, mm
@@ -385,7 +403,8 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                                              initial_pose, seed, icp_iterations,
                                              estimate_scale, alignment_restarts,
                                              alignment_hypotheses,
-                                             margin_mm=alignment_margin_mm)
+                                             margin_mm=alignment_margin_mm,
+                                             fallback_restarts=alignment_fallback_restarts)
             elif frame_icp_iterations > 0:
                 to_scan = icp_point_to_plane(reference, v, normals, init=to_scan,
                                              max_iterations=frame_icp_iterations, trim=0.8,
@@ -425,8 +444,17 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             secs["frame_bp"] += time.perf_counter() - tb
             return unary, pair, res
 
-        # -- label sets and per-frame belief propagation (no temporal edges) ----------------
         if f == 0:
+            # later frames are aligned to this frame's rigid part (same person: no bias from
+            # the mean face's shape, no drift)
+            near = rigid_tree.query(pos_model, distance_upper_bound=3.0)[0] < 3.0
+            reference = pos_model[near][::max(1, int(near.sum()) // max(icp_points, 1))]
+        if not run_mrf:
+            # every landmark is the fitted PDM's: its closest scan vertex stands for the label
+            labels = [np.array([i]) for i in tree.query(priors[-1])[1]]
+            unary, pair, chosen = None, None, np.zeros(n_lm, np.int64)
+        # -- label sets and per-frame belief propagation (no temporal edges) ----------------
+        elif f == 0:
             centres = to_scan.apply(model.mean_landmarks if prior is None else prior)
             desc = patch_descriptors(v, t, tree, centres, search_radius_mm + radius_mm,
                                       model.smoothing_mm)      # (+ the refinement's spheres)
@@ -440,10 +468,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                 labels = [sphere_labels(centres[j], tree, radius_mm, max_labels_per_frame)
                           for j in range(n_lm)]
                 unary, pair, res = solve(labels, desc, pos_model)
-            # later frames are aligned to this frame's rigid part (same person: no bias from
-            # the mean face's shape, no drift)
-            near = rigid_tree.query(pos_model, distance_upper_bound=3.0)[0] < 3.0
-            reference = pos_model[near][::max(1, int(near.sum()) // max(icp_points, 1))]
+            chosen = res.labels
         else:
             centres = to_scan.apply(prev_model)
             if prior is None:
@@ -458,16 +483,17 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                       for j in range(n_lm)]
             secs["labels"] += time.perf_counter() - t1
             unary, pair, res = solve(labels, desc, pos_model)
+            chosen = res.labels
         poses.append(to_model)
-        frame_choice[f] = res.labels
-        prev_model = np.stack([pos_model[labels[j][res.labels[j]]] for j in range(n_lm)])
+        frame_choice[f] = chosen
+        prev_model = np.stack([pos_model[labels[j][chosen[j]]] for j in range(n_lm)])
         labels_all.append(labels)
         unary_all.append(unary)
         pair_all.append(pair)
         pos_all.append([pos_model[ids] for ids in labels])
         scan_pos.append([v[ids] for ids in labels])
         if progress:
-            progress(f + 1, n_frames + (1 if temporal and n_frames > 1 else 0))
+            progress(f + 1, n_frames + (1 if temporal and n_frames > 1 and run_mrf else 0))
 
     extrapolated = prior_gap > extrapolate_mm if use_pdm else np.zeros((n_frames, n_lm), bool)
     if use_pdm:
@@ -481,7 +507,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
     frame_lm = as_dicts(frame_choice)
     choice = frame_choice
     seq_info = {"iterations": 0, "converged": None, "score": None}
-    if temporal and n_frames > 1:
+    if temporal and n_frames > 1 and run_mrf:
         t3 = time.perf_counter()
         choice, seq_info = _sequence_bp(model, unary_all, pair_all, pos_all,
                                         sequence_bp_iterations, damping, bp_tol)
