@@ -28,7 +28,8 @@ trained on the default model's training population, its landmarks at the true co
   {happiness, sadness, surprise}, trained on the static training population.
 
 Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
-(``--only tracking``: the landmark tracking rows alone). Sequences are
+(``--only tracking``: the landmark tracking rows alone; ``--only registration``: those, the
+default's and the thesis's registration rows and recognition). Sequences are
 cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -164,8 +165,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--only", choices=["tracking"], default=None,
-                    help="tracking: the landmark tracking rows alone (no registrations)")
+    ap.add_argument("--only", choices=["tracking", "registration"], default=None,
+                    help="tracking: the landmark tracking rows alone (no registrations); "
+                    "registration: those and the default's and the thesis's registration rows "
+                    "and recognition (no variants, NICP, 100-frame timing)")
     a = ap.parse_args()
     model = load_model("default")
     n_ids = int(np.ceil(a.sequences / len(EXPRESSIONS)))
@@ -213,10 +216,13 @@ def main() -> None:
 
     global _JOB
     _JOB = (model, seqs, predicted, frames_of)
+    full = a.only is None
+    settings = list(SETTINGS) if full else ["default", "thesis (preset thesis)"]
+    n_var = min(a.variant_sequences, len(seqs)) if full else 0
     jobs = [(k, "oracle", "") for k in range(len(seqs))]
-    jobs += [(k, name, "combined") for name in SETTINGS for k in range(len(seqs))]
+    jobs += [(k, name, "combined") for name in settings for k in range(len(seqs))]
     jobs += [(k, "default", v) for v in ("base", "base-multires", "base-lmks")
-             for k in range(min(a.variant_sequences, len(seqs)))]
+             for k in range(n_var)]
     t = time.perf_counter()
     with ProcessPoolExecutor(a.processes, mp_context=get_context("fork")) as ex:
         results = dict(zip(jobs, ex.map(_register, jobs)))
@@ -227,7 +233,7 @@ def main() -> None:
         return r["median"] <= ORACLE_FACTOR * oracle[k]
 
     rows = {}
-    for name in SETTINGS:
+    for name in settings:
         rs = [results[(k, name, "combined")] for k in range(len(seqs))]
         rows[name] = (np.median([r["median"] for r in rs]), np.mean([r["f1"] for r in rs]),
                       np.mean([registered(r, k) for k, r in enumerate(rs)]),
@@ -237,26 +243,29 @@ def main() -> None:
     regs_thesis = [results[(k, "thesis (preset thesis)", "combined")]["reg"]
                    for k in range(len(seqs))]
     regs_light = [results[(k, "default", "combined")]["reg"] for k in range(len(seqs))]
-    regs_given = [results[(k, "given landmarks, w_L = 0.1", "combined")]["reg"]
-                  for k in range(len(seqs))]
+    regs_by = {"thesis": regs_thesis, "light": regs_light}
+    if full:
+        regs_by["given"] = [results[(k, "given landmarks, w_L = 0.1", "combined")]["reg"]
+                            for k in range(len(seqs))]
     variants = {}
-    for v in ("base", "base-multires", "base-lmks", "combined"):
-        ok = [registered(results[(k, "default", v)], k)
-              for k in range(min(a.variant_sequences, len(seqs)))]
+    for v in ("base", "base-multires", "base-lmks", "combined") if full else ():
+        ok = [registered(results[(k, "default", v)], k) for k in range(n_var)]
         variants[v] = (int(np.sum(ok)), len(ok))
 
     # per-frame template fitting: temporal coherence
     from facespace.data import load_kit
     from facespace.fitting.template_fit import fit_template_to_scan
     tpl = load_kit().template
-    sub = seqs[0].scans[: min(20, a.frames)]
+    sub = seqs[0].scans[: min(20, a.frames)] if full else []
     nicp = []
     for s in sub:
         r = fit_template_to_scan(tpl, s.vertices, s.triangles, s.landmarks,
                                  reference=model.reconstruct())
         nicp.append(s.pose.inverse().apply(r.vertices))
-    nicp_move = np.linalg.norm(np.diff(np.array(nicp), axis=0), axis=2)
-    ours_move = np.linalg.norm(np.diff(regs_light[0].model_vertices[: len(sub)], axis=0), axis=2)
+    if full:
+        nicp_move = np.linalg.norm(np.diff(np.array(nicp), axis=0), axis=2)
+        ours_move = np.linalg.norm(np.diff(regs_light[0].model_vertices[: len(sub)], axis=0),
+                                   axis=2)
 
     # expression recognition at the apex (arc-length middle), trained on the static population;
     # features: landmark displacements from the sequence's first frame (as `facespace recognize`)
@@ -264,8 +273,7 @@ def main() -> None:
     recog = {}
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
         clf = LandmarkExpressionClassifier.fit(train_db, classes)
-        for label, regs in (("thesis", regs_thesis), ("light", regs_light),
-                            ("given", regs_given)):
+        for label, regs in regs_by.items():
             pick = [k for k, (_, e) in enumerate(cases) if e in classes]
             if not pick:
                 recog[("/".join(classes), label)] = float("nan")
@@ -277,30 +285,33 @@ def main() -> None:
             recog[("/".join(classes), label)] = float(np.mean(
                 [p == cases[k][1] for p, k in zip(pred, pick)]))
 
-    # timing: one 100-frame sequence
-    seq100 = cached("seq_timing_100.pkl", lambda: synthesize_sequence(test_db, 0, "surprise",
-                                                                      frames=100, seed=4))
-    t = time.perf_counter()
-    lm100 = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq100.scans], lmk)
-    t_lm100 = time.perf_counter() - t
-    r100 = register_sequence(model, frames_of(seq100, lm100), options_for(model, "default"))
-    err100, move100 = errors(r100, seq100)
-    r100t = register_sequence(model, frames_of(seq100, lm100),
-                              options_for(model, "thesis (preset thesis)"))
-
     print(f"\nfacespace sequence benchmark: {a.sequences} di3d sequences × {a.frames} frames, "
-          f"unseen identities, default 30 × 7 model")
+          f"unseen identities, default 30 × 7 model" + ("" if full else " (--only registration)"))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           f"(single-threaded BLAS), Python {platform.python_version()}, numpy {np.__version__}\n")
-    print("| step | seconds | target |\n|---|---:|---|")
-    print(f"| register a 100-frame sequence (defaults) | {r100.seconds:.1f} | ≤ 60 s |")
-    for k, v in r100.timings.items():
-        print(f"| … {k.replace('_', ' ')} | {v:.1f} | |")
-    print(f"| register a 100-frame sequence (preset thesis) | {r100t.seconds:.1f} | |")
-    print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
-    print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |")
-    print(f"\n100-frame sequence: vertex error median {np.median(err100):.3f} mm, consecutive "
-          f"movement < 1 mm {100 * (move100 < 1).mean():.1f} %\n")
+    if full:
+        # timing: one 100-frame sequence
+        seq100 = cached("seq_timing_100.pkl", lambda: synthesize_sequence(
+            test_db, 0, "surprise", frames=100, seed=4))
+        t = time.perf_counter()
+        lm100 = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq100.scans],
+                                           lmk)
+        t_lm100 = time.perf_counter() - t
+        r100 = register_sequence(model, frames_of(seq100, lm100), options_for(model, "default"))
+        err100, move100 = errors(r100, seq100)
+        r100t = register_sequence(model, frames_of(seq100, lm100),
+                                  options_for(model, "thesis (preset thesis)"))
+        print("| step | seconds | target |\n|---|---:|---|")
+        print(f"| register a 100-frame sequence (defaults) | {r100.seconds:.1f} | ≤ 60 s |")
+        for k, v in r100.timings.items():
+            print(f"| … {k.replace('_', ' ')} | {v:.1f} | |")
+        print(f"| register a 100-frame sequence (preset thesis) | {r100t.seconds:.1f} | |")
+        print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
+        print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |")
+        print(f"\n100-frame sequence: vertex error median {np.median(err100):.3f} mm, "
+              f"consecutive movement < 1 mm {100 * (move100 < 1).mean():.1f} %\n")
+    else:
+        print(f"landmark tracking, {a.frames} frames: median {np.median(lm_times):.1f} s\n")
     print(f"per-frame vertex oracle: median over sequences {np.median(oracle):.3f} mm "
           f"(range {min(oracle):.3f}–{max(oracle):.3f})\n")
     print("| setting | median vertex error mm | fraction < 1 mm | registered (≤ 1.5 × oracle) | "
@@ -309,7 +320,7 @@ def main() -> None:
     for name, r in rows.items():
         print(f"| {name} | {r[0]:.3f} | {100 * r[1]:.1f} % | {100 * r[2]:.0f} % | "
               f"{100 * r[3]:.0f} % | {100 * r[4]:.1f} % | {r[5]:.1f} |")
-    for name in SETTINGS:
+    for name in settings:
         rs = [results[(k, name, "combined")] for k in range(len(seqs))]
         print(f"landmarks of the registrations ({name}): median error "
               f"{np.median([r['landmarks'][0] for r in rs]):.2f} mm, success (all within 5 mm) "
@@ -321,16 +332,18 @@ def main() -> None:
                       for x, _ in results[(k, "default", "combined")]["per_landmark"][name]])
         print(f"| {name} | {np.median(e):.2f} | {100 * np.mean(e <= 5):.1f} % |")
     print_tracking(lm_scores, thesis_scores, per_landmark)
-    print(f"\nper-frame template fitting (NICP), {len(sub)} frames: movement < 1 mm "
-          f"{100 * (nicp_move < 1).mean():.1f} % (ours {100 * (ours_move < 1).mean():.1f} %)")
-    print("\n| variant (Table 4.3) | registered |\n|---|---:|")
-    for v, (k, n) in variants.items():
-        print(f"| {v} | {k} / {n} |")
-    print("\n| recognition | thesis (preset) | default | given landmarks, w_L = 0.1 |\n"
-          "|---|---:|---:|---:|")
+    if full:
+        print(f"\nper-frame template fitting (NICP), {len(sub)} frames: movement < 1 mm "
+              f"{100 * (nicp_move < 1).mean():.1f} % (ours {100 * (ours_move < 1).mean():.1f} %)")
+        print("\n| variant (Table 4.3) | registered |\n|---|---:|")
+        for v, (k, n) in variants.items():
+            print(f"| {v} | {k} / {n} |")
+    labels = {"thesis": "thesis (preset)", "light": "default",
+              "given": "given landmarks, w_L = 0.1"}
+    print("\n| recognition | " + " | ".join(labels[k] for k in regs_by) + " |\n|---|"
+          + "---:|" * len(regs_by))
     for c in ("anger/happiness/surprise", "happiness/sadness/surprise"):
-        print(f"| {c} | {100 * recog[(c, 'thesis')]:.1f} % | {100 * recog[(c, 'light')]:.1f} % | "
-              f"{100 * recog[(c, 'given')]:.1f} % |")
+        print(f"| {c} | " + " | ".join(f"{100 * recog[(c, k)]:.1f} %" for k in regs_by) + " |")
 
 
 if __name__ == "__main__":

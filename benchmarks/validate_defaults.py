@@ -314,6 +314,9 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
     if grid_name == "pdm-fit":               # the PDM fit's balance, trimming, iterations
         grid = [(), (("pdm_noise_mm", 2.0),), (("pdm_noise_mm", 3.0),), (("pdm_trim", 0.9),),
                 (("pdm_iterations", 30), ("pdm_first_iterations", 30))]
+    if grid_name == "pdm-fit-more":          # the best two of "pdm-fit" combined
+        grid = [(), (("pdm_trim", 0.9),), (("pdm_trim", 0.9), ("pdm_iterations", 30),
+                                           ("pdm_first_iterations", 30))]
     if grid_name == "boundary":              # the PDM fit's matches to the scan's hole rims
         grid = [(), (("pdm_reject_boundary", True),),
                 (("pdm_reject_boundary", True), ("pdm_trim", 0.95))]
@@ -447,7 +450,14 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
             ("pooled variance", {"pooled_variance": True}, "first-frame"),
             ("absolute positions (thesis)", {"relative_to_neutral": False}, "first-frame"),
             ("named 18 landmarks", {"landmarks": lmk.names}, "first-frame"),
-            ("the model's neutral", {}, "model")]
+            ("the model's neutral", {}, "model"),
+            ("pooled variance, the model's neutral", {"pooled_variance": True}, "model"),
+            ("pooled variance, intensities all", {"pooled_variance": True,
+                                                  "intensities": "all"}, "first-frame"),
+            ("pooled variance, named 18 landmarks", {"pooled_variance": True,
+                                                     "landmarks": lmk.names}, "first-frame"),
+            ("pooled variance, intensities all, the model's neutral",
+             {"pooled_variance": True, "intensities": "all"}, "model")]
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")
@@ -478,7 +488,8 @@ def main() -> None:
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
-                                       "prior-more", "boundary", "pdm-fit"],
+                                       "prior-more", "boundary", "pdm-fit",
+                                       "pdm-fit-more"],
                     default="all",
                     help="sequence settings: all, only the prior rows and their baseline, "
                     "the rows around the best prior setting, the landmark rows (predicted "
@@ -489,7 +500,8 @@ def main() -> None:
                     "or prior-only (weak landmarks at the PDM's position), pdm (its size), "
                     "prior-all (every landmark at the PDM's position, and the PDM fit's "
                     "settings), prior-more (around the new default), boundary (the PDM fit's "
-                    "matches to hole rims dropped), pdm-fit (its balance, trim, iterations)")
+                    "matches to hole rims dropped), pdm-fit (its balance, trim, iterations), "
+                    "pdm-fit-more (the best two of those combined)")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.what in ("static", "all"):

@@ -80,7 +80,7 @@ def add_parser(sub) -> None:
                    "the PCA prior more)")
     s.add_argument("--pdm-iterations", type=int, default=UNSET,
                    help="the shape prior's fit iterations per frame after the first (default "
-                   "20)")
+                   "30)")
     s.add_argument("--prior-only", choices=("all", "weak", "none"), default=UNSET,
                    help="landmarks returned at the fitted shape prior's position: all (default, "
                    "best on validation), weak (the chin and outer brows; the MRF's scan vertices "

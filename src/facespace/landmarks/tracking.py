@@ -225,10 +225,11 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
                              alignment_margin_mm: float = 0.2,
                              alignment_fallback_restarts: int = 6,
                              shape_prior: bool = True, prior_sigma_mm: float = 1.0,
-                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 20,
-                             pdm_first_iterations: int = 20, pdm_noise_mm: float = 2.5,
-                             pdm_trim: float = 0.85,
+                             max_prior_mahalanobis: float = 4.0, pdm_iterations: int = 30,
+                             pdm_first_iterations: int = 30, pdm_noise_mm: float = 2.5,
+                             pdm_trim: float = 0.9,
                              pdm_points: int = 1000, pdm_reject_boundary: bool = False,
+                             pdm_max_distance_mm: float = 6.0,
                              conditional_edges: bool = True, extrapolate_mm: float = 1.5,
                              prior_only: Sequence[str] | str | None = None,
                              mrf: bool | None = None,
@@ -305,17 +306,22 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
         Standard deviation (mm) of the shape prior's node term and its truncation (in σ).
     pdm_iterations, pdm_first_iterations : int
         ICP iterations of the PDM fit per frame (warm-started from the previous frame), and for
-        the first frame (20: 68.5 % success on the validation frames, 10: 66.7 %, 5: 62.0 %;
-        ``--grid prior-all`` and ``--grid prior-more``).
+        the first frame (on 72 three-frame validation sequences 20: 68.5 % success, 10:
+        66.7 %, 5: 62.0 %, ``--grid prior-all`` and ``--grid prior-more``; on 72 ten-frame
+        ones, with ``pdm_trim`` 0.9, 30: 80.8 %, 20: 79.9 %, ``--grid pdm-fit-more``).
     pdm_noise_mm : float
         Noise level σ_n of the PDM fit (weighs the data against the PCA prior), mm; chosen on
         validation sequences (``benchmarks/validate_defaults.py landmarks``: 2.5 mm gave 88 %
         of the frames with every landmark within 5 mm, 1 mm 71 %, 0.5 mm 61 %, 4 mm 84 %).
     pdm_trim : float
         Fraction of the PDM fit's closest matches kept per iteration (the rest are taken for
-        outliers: holes, hair, the crop boundary).
+        outliers: holes, hair, the crop boundary); 0.9: 79.9 % success on 72 ten-frame
+        validation sequences, 0.85: 77.8 % (``--grid pdm-fit``; 0.95 and 1.0 were no better
+        on three-frame ones).
     pdm_points : int
         Most PDM vertices (landmarks plus an even subsample) used by the fit.
+    pdm_max_distance_mm : float
+        The PDM fit's matches farther than this are dropped, mm.
     pdm_reject_boundary : bool
         Drop the PDM fit's matches to scan vertices on the scan's border or a hole's rim. Off:
         on 12 validation sequences × 40 frames 52.7 % success with it (the chin, whose matches
@@ -423,7 +429,7 @@ def track_sequence_landmarks(frames: Sequence[Frame], model: LandmarkModel,
             prior = fit_shape_prior(model, ModelFrameTree(tree, pos_model, to_scan),
                              to_model.apply_vectors(normals), pdm_state,
                              pdm_first_iterations if f == 0 else pdm_iterations, pdm_noise_mm,
-                             pdm_points, trim=pdm_trim,
+                             pdm_points, trim=pdm_trim, max_distance_mm=pdm_max_distance_mm,
                              boundary=boundary_vertex_mask(len(v), t) if pdm_reject_boundary
                              else None)
             priors.append(to_scan.apply(prior))
