@@ -268,7 +268,8 @@ def main() -> None:
                                    axis=2)
 
     # expression recognition at the apex (arc-length middle), trained on the static population;
-    # features: landmark displacements from the sequence's first frame (as `facespace recognize`)
+    # features: landmark displacements from the subject's neutral face (its identity in the
+    # model's neutral expression), the classifier's defaults (as `facespace recognize`)
     from facespace.motion import LandmarkExpressionClassifier, sequence_apex
     recog = {}
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
@@ -278,8 +279,8 @@ def main() -> None:
             if not pick:
                 recog[("/".join(classes), label)] = float("nan")
                 continue
-            apex, neutral = zip(*(sequence_apex(model, regs[k].identity, regs[k].expression,
-                                                neutral="first-frame") for k in pick))
+            apex, neutral = zip(*(sequence_apex(model, regs[k].identity, regs[k].expression)
+                                  for k in pick))
             pred = clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
                                clf.landmarks_of(model.template, np.stack(neutral)))
             recog[("/".join(classes), label)] = float(np.mean(

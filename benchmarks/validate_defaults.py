@@ -444,20 +444,24 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
     faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]
              for nb in ("first-frame", "model")}
-    grid = [("default", {}, "first-frame"), ("intensities all", {"intensities": "all"},
-                                             "first-frame"),
-            ("intensities 3 4", {"intensities": (3, 4)}, "first-frame"),
-            ("pooled variance", {"pooled_variance": True}, "first-frame"),
-            ("absolute positions (thesis)", {"relative_to_neutral": False}, "first-frame"),
-            ("named 18 landmarks", {"landmarks": lmk.names}, "first-frame"),
-            ("the model's neutral", {}, "model"),
-            ("pooled variance, the model's neutral", {"pooled_variance": True}, "model"),
-            ("pooled variance, intensities all", {"pooled_variance": True,
-                                                  "intensities": "all"}, "first-frame"),
-            ("pooled variance, named 18 landmarks", {"pooled_variance": True,
-                                                     "landmarks": lmk.names}, "first-frame"),
-            ("pooled variance, intensities all, the model's neutral",
-             {"pooled_variance": True, "intensities": "all"}, "model")]
+    old = {"pooled_variance": False, "intensities": None}      # the previous defaults
+    pooled = {"pooled_variance": True, "intensities": None}
+    grid = [("per-class variance, apex only, first frame (previous defaults)", old,
+             "first-frame"),
+            ("intensities all", {**old, "intensities": "all"}, "first-frame"),
+            ("intensities 3 4", {**old, "intensities": (3, 4)}, "first-frame"),
+            ("pooled variance", pooled, "first-frame"),
+            ("absolute positions (thesis)", {**old, "relative_to_neutral": False},
+             "first-frame"),
+            ("named 18 landmarks", {**old, "landmarks": lmk.names}, "first-frame"),
+            ("the model's neutral", old, "model"),
+            ("pooled variance, the model's neutral", pooled, "model"),
+            ("pooled variance, intensities all", {**pooled, "intensities": "all"},
+             "first-frame"),
+            ("pooled variance, named 18 landmarks", {**pooled, "landmarks": lmk.names},
+             "first-frame"),
+            ("pooled variance, intensities all, the model's neutral (new defaults)",
+             {**pooled, "intensities": "all"}, "model")]
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")

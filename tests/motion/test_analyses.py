@@ -407,7 +407,7 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     d, r, coef = regs
     folders = list(r.values())
     res = recognize_registrations(model, train_db, folders)
-    assert res["classes"] == list(CLASSES) and res["neutral"] == "first-frame"
+    assert res["classes"] == list(CLASSES) and res["neutral"] == "model"
     assert res["evaluated"] == 12 and len(res["sequences"]) == 12 and res["notes"] == []
     assert res["accuracy"] >= 90.0
     cm = np.array(res["confusion_matrix"], dtype=float)

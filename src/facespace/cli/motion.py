@@ -104,16 +104,18 @@ def add_parser(sub) -> None:
                    help="expression classes (default: anger happiness surprise, Table 4.1)")
     r.add_argument("--landmarks", nargs="+", help="landmark names (default: the 68 Multi-PIE "
                    "points mp68_00..mp68_67)")
-    r.add_argument("--intensities", nargs="+",
-                   help="training intensity levels, or 'all' (default: the highest level)")
+    r.add_argument("--intensities", nargs="+", default="all",
+                   help="training intensity levels, 'all' (default) or 'apex' (each class's "
+                   "highest level)")
     r.add_argument("--absolute", action="store_true",
                    help="absolute aligned landmark positions (thesis) instead of displacements "
                    "from the subject's neutral face")
-    r.add_argument("--neutral", choices=("first-frame", "model"), default="first-frame",
-                   help="a sequence's neutral face: its first frame (default) or its identity "
-                   "in the model's neutral expression")
-    r.add_argument("--pooled-variance", action="store_true",
-                   help="one variance for all classes (nearest class mean)")
+    r.add_argument("--neutral", choices=("first-frame", "model"), default="model",
+                   help="a sequence's neutral face: its identity in the model's neutral "
+                   "expression (default, best on validation) or its first frame")
+    r.add_argument("--pooled-variance", action=argparse.BooleanOptionalAction, default=True,
+                   help="one variance for all classes, i.e. the nearest class mean (default); "
+                   "--no-pooled-variance: one per class")
     r.add_argument("--json", required=True, help="report")
     r.set_defaults(func=run_recognize)
 

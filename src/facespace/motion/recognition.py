@@ -68,9 +68,9 @@ def landmarks_from_vertices(template: Template, vertices: np.ndarray,
 
 def training_levels(intensities: Sequence[int | str] | str | None
                     ) -> tuple[int, ...] | str | None:
-    """Normalise the classifier's training ``intensities``: ``None`` (each class's highest
-    level), ``"all"`` (also a one-element sequence ``["all"]``, as a command line gives it) or
-    integer levels (ints or their decimal strings)."""
+    """Normalise the classifier's training ``intensities``: ``None`` or ``"apex"`` (each class's
+    highest level), ``"all"`` (also one-element sequences ``["all"]``, ``["apex"]``, as a
+    command line gives them) or integer levels (ints or their decimal strings)."""
     if intensities is None:
         return None
     if isinstance(intensities, str):
@@ -78,12 +78,14 @@ def training_levels(intensities: Sequence[int | str] | str | None
     values = list(intensities)
     if values == ["all"]:
         return "all"
+    if values == ["apex"]:
+        return None
     try:
         levels = tuple(int(k) for k in values)
     except (TypeError, ValueError):
         levels = None
     if not levels or any(isinstance(k, float) and k != int(k) for k in values):
-        raise FacespaceError(f"intensities takes integer levels or 'all', got "
+        raise FacespaceError(f"intensities takes integer levels, 'all' or 'apex', got "
                              f"{' '.join(map(str, values)) or 'nothing'}")
     return levels
 
@@ -137,8 +139,8 @@ class LandmarkExpressionClassifier:
             landmarks: Sequence[str] | None = None, *,
             alignment_landmarks: Sequence[str] | None = None,
             relative_to_neutral: bool = True,
-            intensities: Sequence[int] | str | None = None,
-            pooled_variance: bool = False, min_variance: float = 1e-8
+            intensities: Sequence[int] | str | None = "all",
+            pooled_variance: bool = True, min_variance: float = 1e-8
             ) -> "LandmarkExpressionClassifier":
         """Train on a registered static database (thesis: BU-3DFE).
 
@@ -158,13 +160,16 @@ class LandmarkExpressionClassifier:
         relative_to_neutral : bool
             Use displacements from the subject's neutral face (default; needs a neutral
             expression in ``db``) instead of absolute positions (thesis).
-        intensities : sequence of int, 'all' or None
-            Training intensity levels (see :func:`training_levels`). Default None: only the
-            highest level of each class (the apex expressions, as the apex frame is
-            classified at test time).
+        intensities : sequence of int, 'all', 'apex' or None
+            Training intensity levels (see :func:`training_levels`): by default every level;
+            ``None`` or ``'apex'``: only the highest level of each class.
         pooled_variance : bool
             One variance shared by all classes (then the rule is the nearest class mean in
-            summed squared landmark distance) instead of one per class.
+            summed squared landmark distance; the default) instead of one per class.
+            Validation (72 sequences of 12 people, ``benchmarks/validate_defaults.py
+            recognition``): pooled, every level and the model's neutral 86.1 / 91.7 % on the
+            two triplets of Table 4.1, per-class variance, apex only and the first frame (the
+            previous defaults) 72.2 / 69.4 %.
         min_variance : float
             Floor of ``σ_c²`` in mm².
 
@@ -428,9 +433,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             registrations: Sequence, classes: Sequence[str] = DEFAULT_CLASSES,
                             landmarks: Sequence[str] | None = None,
                             relative_to_neutral: bool = True,
-                            intensities: Sequence[int] | str | None = None,
-                            pooled_variance: bool = False,
-                            neutral: str = "first-frame") -> dict:
+                            intensities: Sequence[int] | str | None = "all",
+                            pooled_variance: bool = True,
+                            neutral: str = "model") -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
     Trains a :class:`LandmarkExpressionClassifier` on the registered static database ``db``,
@@ -450,8 +455,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         Expression classes (normalised with :func:`~facespace.motion.expression_name`).
     landmarks, relative_to_neutral, intensities, pooled_variance
         As in :meth:`LandmarkExpressionClassifier.fit`.
-    neutral : {'first-frame', 'model'}
-        A sequence's neutral face (see :func:`sequence_apex`).
+    neutral : {'model', 'first-frame'}
+        A sequence's neutral face (see :func:`sequence_apex`): by default its identity in the
+        model's neutral expression (validation: see :meth:`LandmarkExpressionClassifier.fit`).
 
     Returns
     -------
