@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from facespace.errors import FacespaceError
@@ -292,7 +293,6 @@ def test_first_frame_alignment_rejects_an_upside_down_hypothesis(sequence, lmk_m
     alternative that puts the mean face closer to the scan wins; within the margin the first
     hypothesis is kept."""
     import facespace.landmarks.alignment as al
-    from scipy.spatial import cKDTree
 
     from facespace.geometry.mesh import vertex_normals
 

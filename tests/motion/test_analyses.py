@@ -210,20 +210,25 @@ def _grid(clf, db, classes=CLASSES):
 
 def test_recognizer_separates_clean_classes(model, rng):
     train, test = _model_database(model, rng, 12, 0.01), _model_database(model, rng, 6, 0.01)
-    for relative in (True, False):
-        clf = LandmarkExpressionClassifier.fit(train, CLASSES, relative_to_neutral=relative)
+    for relative, pooled in ((True, False), (False, False), (True, True)):
+        clf = LandmarkExpressionClassifier.fit(train, CLASSES, relative_to_neutral=relative,
+                                               pooled_variance=pooled)
         assert clf.landmark_names[0] == "mp68_00" and len(clf.landmark_names) == 68
         x, n, y = _grid(clf, test)
         pred = clf.predict(x, n if relative else None)
         cm = confusion_matrix(y, pred, CLASSES)
-        if relative:
+        if relative and not pooled:
             np.testing.assert_allclose(cm, 100 * np.eye(3))
+        elif relative:  # the default, nearest class mean: the clean prototypes' identity
+            assert np.diag(cm).mean() >= 90.0          # interaction shows (measured 94 %)
         else:   # absolute positions: the heavy-tailed identities of the calibrated world
             assert np.diag(cm).mean() >= 80.0          # show through (measured 89 %)
 
 
 def test_recognizer_on_held_out_identities(train_db, held_out, model):
-    clf = LandmarkExpressionClassifier.fit(train_db, CLASSES)
+    # the per-class rule (the default pools one variance: better on the benchmark pipeline's
+    # validation sequences, 75 % on these model-made ones; see test_cli_recognize)
+    clf = LandmarkExpressionClassifier.fit(train_db, CLASSES, pooled_variance=False)
     assert clf.intensities == ((1,), (1,), (1,)) and clf.counts_.tolist() == [30, 30, 30]
     x, n, y = _grid(clf, held_out)
     pred = clf.predict(x, n)
@@ -256,9 +261,9 @@ def test_recognizer_on_held_out_identities(train_db, held_out, model):
         == clf.intensities
     assert LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=["all"]
                                             ).intensities == clf.intensities
-    with pytest.raises(FacespaceError, match="integer levels or 'all', got one"):
+    with pytest.raises(FacespaceError, match="integer levels, 'all' or 'apex', got one"):
         LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=["one"])
-    with pytest.raises(FacespaceError, match="integer levels or 'all', got 1.5"):
+    with pytest.raises(FacespaceError, match="integer levels, 'all' or 'apex', got 1.5"):
         LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[1.5])
     with pytest.raises(FacespaceError, match="no 'anger' faces at intensity \\[3\\]"):
         LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[3])
@@ -333,9 +338,18 @@ def test_cli_recognize(regs, train_db):
     d, r, _ = regs
     train_db.save(d / "db.npz")
     js = d / "rec" / "recognition.json"
+    # the defaults (pooled variance, every level, the model's neutral) were chosen on the
+    # benchmark pipeline's validation sequences (86 / 92 % there vs 72 / 69 % with the previous
+    # ones); on these noise-free model-made sequences they give 75 %, the previous 100 %
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js]) == 0
+    assert json.loads(js.read_text())["accuracy"] >= 70.0
+    assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
+                "--no-pooled-variance", "--neutral", "first-frame", "--intensities",
+                "apex"]) == 0
     rep = json.loads(js.read_text())
     assert rep["classes"] == list(CLASSES) and rep["evaluated"] == 12
+    assert rep["neutral"] == "first-frame"
+    assert len(set(rep["classifier"]["class_sigma_mm"].values())) == 3     # one σ per class
     assert rep["accuracy"] >= 90.0
     np.testing.assert_allclose(np.sum(rep["confusion_matrix"], 1), 100.0)
     assert {"true", "predicted", "correct"} <= set(rep["sequences"][0])
@@ -406,8 +420,10 @@ def test_load_and_select_registered_sequences(regs, model, tmp_path):
 def test_recognize_registrations(regs, model, train_db, tmp_path):
     d, r, coef = regs
     folders = list(r.values())
-    res = recognize_registrations(model, train_db, folders)
-    assert res["classes"] == list(CLASSES) and res["neutral"] == "model"
+    assert recognize_registrations(model, train_db, folders)["neutral"] == "model"   # default
+    res = recognize_registrations(model, train_db, folders, pooled_variance=False,
+                                  neutral="first-frame")
+    assert res["classes"] == list(CLASSES) and res["neutral"] == "first-frame"
     assert res["evaluated"] == 12 and len(res["sequences"]) == 12 and res["notes"] == []
     assert res["accuracy"] >= 90.0
     cm = np.array(res["confusion_matrix"], dtype=float)
@@ -422,7 +438,8 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     # loaded sequences give the same predictions; a path to the database is loaded
     train_db.save(tmp_path / "db.npz")
     res2 = recognize_registrations(model, tmp_path / "db.npz",
-                                   [load_registered_sequence(p, model) for p in folders])
+                                   [load_registered_sequence(p, model) for p in folders],
+                                   pooled_variance=False, neutral="first-frame")
     assert [s["predicted"] for s in res2["sequences"]] == \
         [s["predicted"] for s in res["sequences"]]
     # sequences with labels outside the classes are classified but not scored
