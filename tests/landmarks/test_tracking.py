@@ -321,6 +321,38 @@ def test_first_frame_alignment_rejects_an_upside_down_hypothesis(sequence, lmk_m
     assert error(right) < 6.0
 
 
+def test_first_frame_alignment_falls_back_to_further_seeds(sequence, lmk_model, monkeypatch):
+    """Where every seed's spin-image alignment fails (as on one validation first frame),
+    further seeds are tried one at a time; without the fallback (the thesis preset) the
+    frame is an error naming the problem."""
+    import facespace.landmarks.alignment as al
+
+    from facespace.geometry.mesh import vertex_normals
+
+    s = sequence[0]
+    v, t = s.vertices, s.triangles
+    tree, nrm = cKDTree(v), vertex_normals(v, t)
+    face_src = lmk_model.mean_face[::4]
+    real, seeds = al.spin_image_alignments, []
+
+    def flaky(*a, seed=0, **k):
+        seeds.append(seed)
+        if seed < 4:
+            raise FacespaceError("RANSAC: only 8 of 1200 correspondences agree (need 10)")
+        return real(*a, seed=seed, **k)
+
+    monkeypatch.setattr(al, "spin_image_alignments", flaky)
+    pose = al.align_first_frame(v, t, nrm, tree, lmk_model, face_src, None, 0, 30, False,
+                                restarts=3)
+    assert seeds == [0, 1, 2, 3, 4]                     # three seeds, then one at a time
+    p = pose.apply(lmk_model.mean_landmarks)
+    assert np.median([np.linalg.norm(p[j] - s.true_landmarks[n])
+                      for j, n in enumerate(lmk_model.names)]) < 6.0
+    with pytest.raises(FacespaceError, match="spin images failed.*only 8 of 1200"):
+        al.align_first_frame(v, t, nrm, tree, lmk_model, face_src, None, 0, 30, False,
+                             restarts=3, fallback_restarts=0)
+
+
 def test_prior_only_landmarks_are_the_fitted_pdm_positions(lmk_model, sequence):
     frames = [(s.vertices, s.triangles) for s in sequence[:2]]
     track = track_sequence_landmarks(frames, lmk_model, prior_only=("chin",), temporal=False)

@@ -37,7 +37,8 @@ def align_first_frame(v: np.ndarray, t: np.ndarray, normals: np.ndarray, tree: c
     differences then say nothing).
     ``spin_icp_iterations`` bounds the ICP inside each spin-image alignment (scan samples onto
     the mean face), before the mean face's own ICP. Where every seed fails (RANSAC finds no
-    consistent subset, or ICP no overlap), up to ``fallback_restarts`` further seeds are tried,
+    consistent subset, or too little overlap after the spin-image stage's ICP), up to
+    ``fallback_restarts`` further seeds are tried,
     one at a time until one succeeds (facespace; one validation first frame in 72 failed all
     three seeds and aligned with the fourth).
     """
