@@ -53,8 +53,10 @@ the previous frame, so it follows fast expression changes), and
   for the MRF's scan vertices (which had the fitted PDM in their potentials and kept it for the
   chin and outer brows, :data:`WEAK_LANDMARKS`), 66.7 % with ten PDM iterations per frame
   instead of five, 68.5 % with twenty (``benchmarks/validate_defaults.py landmarks --grid
-  prior-all`` and ``--grid prior-more``). The MRF
-  still runs and its picks are one argument away (``prior_only=WEAK_LANDMARKS`` or ``()``).
+  prior-all`` and ``--grid prior-more``); on 72 ten-frame validation sequences 80.8 % with
+  thirty iterations and 90 % of the matches kept (``--grid pdm-fit-more``). The MRF is then
+  skipped (the same landmarks; ``mrf=True`` runs it), and its picks are one argument away
+  (``prior_only="weak"`` or ``"none"``).
 
 The graph, the potentials' form and the (loopy, exact on trees) max-product propagation are
 unchanged (measurements: BENCHMARKS.md, faces in motion).
