@@ -29,7 +29,8 @@ trained on the default model's training population, its landmarks at the true co
 
 Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
 (``--only tracking``: the landmark tracking rows alone; ``--only registration``: those, the
-default's and the thesis's registration rows and recognition). Sequences are
+default's and the thesis's registration rows and recognition; ``--only timing``: the 100-frame
+sequence's timing rows). Sequences are
 cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -159,16 +160,40 @@ def print_tracking(lm_scores, thesis_scores, per_landmark) -> None:
               f"{100 * np.mean(e[seen] <= 5):.1f} % |")
 
 
+def timing_rows(model, lmk, test_db) -> None:
+    """The timing table of one 100-frame sequence: registration (defaults, preset thesis) and
+    landmark tracking."""
+    from facespace.landmarks import predict_sequence_landmarks
+    seq100 = cached("seq_timing_100.pkl", lambda: synthesize_sequence(
+        test_db, 0, "surprise", frames=100, seed=4))
+    t = time.perf_counter()
+    lm100 = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq100.scans], lmk)
+    t_lm100 = time.perf_counter() - t
+    r100 = register_sequence(model, frames_of(seq100, lm100), options_for(model, "default"))
+    err100, move100 = errors(r100, seq100)
+    r100t = register_sequence(model, frames_of(seq100, lm100),
+                              options_for(model, "thesis (preset thesis)"))
+    print(f"100-frame sequence: vertex error median {np.median(err100):.3f} mm, "
+          f"consecutive movement < 1 mm {100 * (move100 < 1).mean():.1f} %\n")
+    print("| step | seconds | target |\n|---|---:|---|")
+    print(f"| register a 100-frame sequence (defaults) | {r100.seconds:.1f} | ≤ 60 s |")
+    for k, v in r100.timings.items():
+        print(f"| … {k.replace('_', ' ')} | {v:.1f} | |")
+    print(f"| register a 100-frame sequence (preset thesis) | {r100t.seconds:.1f} | |")
+    print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sequences", type=int, default=30)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--only", choices=["tracking", "registration"], default=None,
+    ap.add_argument("--only", choices=["tracking", "registration", "timing"], default=None,
                     help="tracking: the landmark tracking rows alone (no registrations); "
                     "registration: those and the default's and the thesis's registration rows "
-                    "and recognition (no variants, NICP, 100-frame timing)")
+                    "and recognition (no variants, NICP, 100-frame timing); timing: the "
+                    "100-frame sequence's timing rows alone")
     a = ap.parse_args()
     model = load_model("default")
     n_ids = int(np.ceil(a.sequences / len(EXPRESSIONS)))
@@ -190,6 +215,9 @@ def main() -> None:
     from facespace.landmarks.tracking import tracking_options
     train_db = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
     lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    if a.only == "timing":                  # one 100-frame sequence, alone
+        timing_rows(model, lmk, test_db)
+        return
     predicted, lm_times = [], []
     for seq in seqs:
         t = time.perf_counter()
@@ -291,26 +319,8 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           f"(single-threaded BLAS), Python {platform.python_version()}, numpy {np.__version__}\n")
     if full:
-        # timing: one 100-frame sequence
-        seq100 = cached("seq_timing_100.pkl", lambda: synthesize_sequence(
-            test_db, 0, "surprise", frames=100, seed=4))
-        t = time.perf_counter()
-        lm100 = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq100.scans],
-                                           lmk)
-        t_lm100 = time.perf_counter() - t
-        r100 = register_sequence(model, frames_of(seq100, lm100), options_for(model, "default"))
-        err100, move100 = errors(r100, seq100)
-        r100t = register_sequence(model, frames_of(seq100, lm100),
-                                  options_for(model, "thesis (preset thesis)"))
-        print("| step | seconds | target |\n|---|---:|---|")
-        print(f"| register a 100-frame sequence (defaults) | {r100.seconds:.1f} | ≤ 60 s |")
-        for k, v in r100.timings.items():
-            print(f"| … {k.replace('_', ' ')} | {v:.1f} | |")
-        print(f"| register a 100-frame sequence (preset thesis) | {r100t.seconds:.1f} | |")
-        print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
-        print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |")
-        print(f"\n100-frame sequence: vertex error median {np.median(err100):.3f} mm, "
-              f"consecutive movement < 1 mm {100 * (move100 < 1).mean():.1f} %\n")
+        timing_rows(model, lmk, test_db)
+        print(f"| landmark tracking, {a.frames} frames (median) | {np.median(lm_times):.1f} | |\n")
     else:
         print(f"landmark tracking, {a.frames} frames: median {np.median(lm_times):.1f} s\n")
     print(f"per-frame vertex oracle: median over sequences {np.median(oracle):.3f} mm "
