@@ -59,13 +59,12 @@ import numpy as np
 
 from facespace._threads import single_threaded
 from facespace.batch.population import registered_population
-from facespace.data.database import FaceDatabase
 from facespace.data.kit import default_template
 from facespace.fitting.evaluation import oracle_projections
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
-from facespace.groupwise.noise import parameter_noise, resample, with_truth
+from facespace.groupwise.noise import noisy_start
 from facespace.groupwise.optimize import CorrespondenceOptions, _Run
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
 from facespace.groupwise.report import correspondence_errors, mesh_regularity
@@ -216,14 +215,10 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
     """Thesis §6.2.3: the start parameters disturbed by f × the mean 3-D edge (converted per
     vertex) while every shape's surface map stays its clean registration's; scored against
     the registration (the truth)."""
-    clean = world(identities, 0.0, seed)
-    clean = FaceDatabase(clean.shapes, clean.present, clean.identity_ids,
-                         clean.expression_names, clean.expression_intensities, clean.template,
-                         with_truth(clean))
-    q_clean = quality_means(clean)
+    registered = world(identities, 0.0, seed)
+    q_clean = quality_means(registered)
     for f in factors:
-        a0 = parameter_noise(clean, f, seed=seed)
-        start = resample(clean, a0)
+        clean, a0, start = noisy_start(registered, f, seed=seed)
         before = correspondence_errors(start)
         q0 = quality_means(start)
         rows.append((f"noise f = {f}: {clean.n_identities} × {clean.n_expressions} shapes (seed "

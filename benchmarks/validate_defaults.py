@@ -63,6 +63,7 @@ from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noq
 from facespace.geometry.mesh import vertex_normals  # noqa: E402
 from facespace.landmarks.alignment import align_first_frame, mean_face_points  # noqa: E402
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
+from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 import facespace.fitting  # noqa: E402
@@ -430,16 +431,18 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     """The expression classifier's settings (thesis §4.4.4), on validation sequences registered
     with the defaults from predicted landmarks, classified at the apex of their curves, trained
     on the default model's training population (as ``bench_sequences.py``)."""
-    from facespace.motion import LandmarkExpressionClassifier, sequence_apex
     model = fs.default_model()
     lmk, seqs = validation_sequences(count, frames)
     predicted = predicted_landmarks(lmk, seqs, frames)
     global _JOB
     _JOB = (model, seqs, predicted)
     key = source_key(facespace.fitting) + source_key(facespace.landmarks)
-    regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", lambda: list(
-        ProcessPoolExecutor(processes, mp_context=get_context("fork")).map(
-            _recognition_job, range(count))))
+
+    def register_all() -> list:
+        with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+            return list(ex.map(_recognition_job, range(count)))
+
+    regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", register_all)
     train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
     truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
     faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]

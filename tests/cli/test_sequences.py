@@ -76,6 +76,20 @@ def test_register_and_evaluate_sequence(seq_dir, capsys):
     assert len(ev["sequences"]) == 1 and ev["sequences"][0]["frames"] == 6
     for png in ("eval_vertex_errors.png", "eval_movement.png", "eval_median_error.png"):
         assert (d / png).stat().st_size > 1000
+    # expression recognition (Table 4.1) by a recogniser trained on the static database
+    assert main(["evaluate-sequences", str(d / "reg"), "--ground-truth", str(d / "seq"),
+                 "--model", "default", "--train-database", str(d / "db.npz"),
+                 "--json", str(d / "eval_rec.json")]) == 0
+    rec = json.loads((d / "eval_rec.json").read_text())["recognition"]
+    assert sorted(rec) == ["anger/happiness/surprise", "happiness/sadness/surprise"]
+    for r in rec.values():
+        (row,) = r["sequences"]
+        assert row["true"] == "surprise" and row["included"] and r["evaluated"] == 1
+        assert r["accuracy"] == (100.0 if row["correct"] else 0.0)
+    assert main(["evaluate-sequences", str(d / "reg"), "--ground-truth", str(d / "seq"),
+                 "--train-database", str(d / "db.npz"), "--json", str(d / "y.json")]) == 2
+    assert "needs both a model and a training database" in capsys.readouterr().err
+    assert not (d / "y.json").exists()
     # mismatched folder counts: one-line error, exit 2
     assert main(["evaluate-sequences", str(d / "reg"), "--ground-truth", str(d / "seq"),
                  str(d / "seq"), "--json", str(d / "x.json")]) == 2

@@ -10,6 +10,7 @@ from facespace.geometry.proximity import MeshProximity
 from facespace.groupwise.energy import mean_value_matrix, umbrella_matrix
 from facespace.groupwise.noise import (
     mean_parameter_edge,
+    noisy_start,
     parameter_noise,
     perturb_parameters,
     resample,
@@ -139,3 +140,20 @@ def test_scaled_parameters_keep_the_objective_and_its_gradient(clean):
     assert vs == pytest.approx(vp, rel=1e-12)
     assert np.allclose(gs * scaled.scale, gp)
     assert scaled.scale.min() > 0 and scaled.scale.max() > 10 * scaled.scale.min()
+
+
+def test_noisy_start_sets_up_the_thesis_experiment(clean):
+    """``noisy_start``: the given surfaces as the truth, disturbed start parameters, and the
+    start as meshes (what ``optimize-correspondence --parameter-noise`` runs from)."""
+    start = noisy_start(clean, 0.25, seed=4)
+    truth = clean.ground_truth.get("gt_shapes", clean.shapes)
+    assert np.array_equal(start.database.shapes, clean.shapes)
+    assert np.allclose(start.database.ground_truth["gt_shapes"], truth)
+    assert np.array_equal(start.initial_parameters, parameter_noise(clean, 0.25, 4))
+    assert np.allclose(start.before.shapes, resample(start.database,
+                                                     start.initial_parameters).shapes)
+    moved = np.linalg.norm(start.before.shapes - clean.shapes, axis=-1)
+    assert 0.3 < moved.mean() < 2.0           # about 0.25 × the mean edge, on the surface
+    assert correspondence_errors(start.before).mean() > \
+        correspondence_errors(start.database).mean()
+    assert np.allclose(start.before.ground_truth["gt_shapes"], truth)

@@ -8,6 +8,9 @@ from typing import Callable, Iterable, Iterator
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ..reports.summaries import Table as TableRows
 
 from ..io.atomic import write_json  # noqa: F401  (re-exported for the commands)
 
@@ -44,3 +47,13 @@ def simple(update: Callable[[str, int, int], None], desc: str) -> Callable[[int,
     """Adapt a described progress callback to ``(done, total)``."""
     return lambda done, total: update(desc, done, total)
 
+
+
+def print_table(table: TableRows) -> None:
+    """Render a :class:`facespace.reports.summaries.Table` on standard output."""
+    t = Table(title=table.title)
+    for c in table.columns:
+        t.add_column(c)
+    for row in table.rows:
+        t.add_row(*row)
+    out.print(t)

@@ -4,15 +4,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rich.table import Table
-
 from ..batch.jobs import fit_batch, register_scans
 from ..data.template import Template
 from ..errors import FacespaceError
 from ..fitting.engine import register_template, registration_start
 from ..io import write_mesh
+from ..reports.summaries import batch_table, raise_for_failures
 from ..viz.plots import plot_batch_errors
-from ._common import console, given, out, progress_bar, simple
+from ._common import console, given, print_table, progress_bar, simple
 from .fit import FIT_FLAGS, add_fit_options, add_preset_option
 
 
@@ -49,41 +48,19 @@ def add_parser(sub) -> None:
     r.set_defaults(func=run_register, incremental=True)
 
 
-def print_records(recs: list[dict], title: str) -> None:
-    """A table of batch records: item, status, seconds, result numbers or the error."""
-    t = Table(title=f"{title}: {len(recs)} items")
-    for c in ("item", "status", "seconds", "notes"):
-        t.add_column(c)
-    for r in sorted(recs, key=lambda r: r["key"]):
-        status = "skipped" if r.get("skipped") else "ok" if r["ok"] else "FAILED"
-        note = r.get("error", "")
-        if r.get("result"):
-            note = ", ".join(f"{k} {v:.3f}" for k, v in r["result"].items()
-                             if isinstance(v, float))
-        t.add_row(r["key"], status, f"{r['seconds']:.2f}", note)
-    out.print(t)
-
-
 def run_fit_batch(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         s = fit_batch(a.model, a.manifest, a.out, workers=a.workers, scheduler=a.scheduler,
                       preset=a.preset, progress=simple(update, "fitting scans"),
                       **given(a, FIT_FLAGS))
-    print_records(s["records"], "fit-batch")
+    print_table(batch_table(s["records"], "fit-batch"))
     if s["median_vertex_error"] is not None:
         pngs = plot_batch_errors(s["median_vertex_error"], s["vertex_errors"],
                                  s["template_vertices"], s["triangles"], s["ok"], a.out)
         console.print(f"wrote {pngs[0]} and {pngs[1]}")
-    _fail_if_any(s["failed"], len(s["records"]), a.manifest, Path(a.out) / "summary.json")
+    raise_for_failures(s["failed"], len(s["records"]), a.manifest,
+                       Path(a.out) / "summary.json")
     return 0
-
-
-def _fail_if_any(failed: int, total: int, manifest, summary) -> None:
-    """A batch with failed items ends as a user error naming the manifest (the finished items
-    are kept; the table above and the summary say which failed and why)."""
-    if failed:
-        raise FacespaceError(f"{failed} of {total} items failed (see the table above and "
-                             f"{summary}); the others are done and kept", manifest)
 
 
 def run_register(a: argparse.Namespace) -> int:
@@ -100,8 +77,8 @@ def run_register(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         res = register_scans(a.scan, a.out, work=a.work, workers=a.workers,
                              scheduler=a.scheduler, progress=simple(update, "registering scans"))
-    print_records(res["summary"]["records"], "register")
+    print_table(batch_table(res["summary"]["records"], "register"))
     console.print(f"wrote {a.out}: {res['present']} registered shapes")
-    _fail_if_any(res["summary"]["failed"], len(res["summary"]["records"]), a.scan,
-                 Path(a.work or f"{a.out}.parts"))
+    raise_for_failures(res["summary"]["failed"], len(res["summary"]["records"]), a.scan,
+                       Path(a.work or f"{a.out}.parts"))
     return 0

@@ -7,10 +7,11 @@ import os
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..data.database import FaceDatabase
-from ..groupwise.noise import SCALES, parameter_noise, resample, with_truth
+from ..groupwise.noise import SCALES, noisy_start
 from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
 from ..groupwise.parametrization import MAPPINGS
 from ..reports.groupwise import write_correspondence_report
+from ..reports.summaries import correspondence_lines
 from ._common import UNSET, console, given
 
 _D = CorrespondenceOptions()
@@ -97,10 +98,7 @@ def run(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
     initial, before = None, db
     if a.parameter_noise is not None:
-        db = FaceDatabase(db.shapes, db.present, db.identity_ids, db.expression_names,
-                          db.expression_intensities, db.template, with_truth(db))
-        initial = parameter_noise(db, a.parameter_noise, a.noise_seed, a.noise_scale)
-        before = resample(db, initial)
+        db, initial, before = noisy_start(db, a.parameter_noise, a.noise_seed, a.noise_scale)
     with Progress(TextColumn("{task.description}"), BarColumn(),
                   TextColumn("shape {task.completed}/{task.total}"), TimeElapsedColumn(),
                   console=console, disable=os.environ.get("FACESPACE_QUIET") == "1") as bar:
@@ -115,8 +113,7 @@ def run(a: argparse.Namespace) -> int:
             scheduler=a.scheduler, checkpoint=a.checkpoint, resume=a.resume,
             progress=progress, initial_parameters=initial)
     res.database.save(a.out)
-    e0, e1 = res.iterations[0]["energy"], res.iterations[-1]["energy"]
-    console.print(f"wrote {a.out}: {len(res.iterations) - 1} iterations, E {e0:.4f} → {e1:.4f}")
+    rep = None
     if a.json or a.plots:
         extra = {"database": str(a.database), "out": str(a.out)}
         if a.parameter_noise is not None:
@@ -127,10 +124,10 @@ def run(a: argparse.Namespace) -> int:
                                           expression_components=a.expression_components,
                                           extra=extra,
                                           specificity_samples=a.specificity_samples)
-        if "correspondence_error_mm" in rep:
-            c = rep["correspondence_error_mm"]
-            console.print(f"true correspondence error median {c['before']['median']:.3f} → "
-                          f"{c['after']['median']:.3f} mm")
-        if a.json:
-            console.print(f"wrote {a.json}")
+    first, *rest = correspondence_lines(res.iterations, rep)
+    console.print(f"wrote {a.out}: {first}")
+    for line in rest:
+        console.print(line)
+    if a.json:
+        console.print(f"wrote {a.json}")
     return 0

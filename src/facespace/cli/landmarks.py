@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from ..landmarks.prediction import predict_landmarks_folder, train_landmark_model
+from ..reports.summaries import landmark_prediction_line
 from ._common import UNSET, console, given, out, progress_bar, simple
 
 #: The prediction flags that override the preset's tracker keywords (their ``dest`` names).
@@ -132,13 +133,7 @@ def run_predict(a: argparse.Namespace, seq: str) -> int:
             search_radius_mm=a.search_radius, max_labels=a.max_labels,
             temporal=not a.no_temporal, progress=simple(update, "predicting landmarks"),
             preset=a.preset, **given(a, TRACKER_FLAGS))
-    n, secs = report["n_frames"], report["seconds"]
-    line = (f"{n} frames: landmarks in {secs['total']:.2f} s "
-            f"({secs['total'] / n:.3f} s/frame, reading {secs['reading']:.2f} s)")
-    if "landmark_error_mm" in report:
-        line += (f"; error median {report['landmark_error_mm']['median']:.2f} mm, "
-                 f"{100 * report['success_rate']:.0f} % of frames with all landmarks within "
-                 f"{a.threshold:g} mm")
-    out.print(line)
-    console.print(f"wrote {n} landmark files and {Path(a.out) / 'landmarks.json'}")
+    out.print(landmark_prediction_line(report, a.threshold))
+    console.print(f"wrote {report['n_frames']} landmark files and "
+                  f"{Path(a.out) / 'landmarks.json'}")
     return 0

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import argparse
-
-from rich.table import Table
+from pathlib import Path
 
 from ..batch.jobs import register_batch
 from ..data.database import FaceDatabase
-from ..errors import FacespaceError
 from ..reports.sequences import write_sequence_evaluation
+from ..reports.summaries import (raise_for_failures, sequence_batch_lines, sequence_batch_table,
+                                 sequence_evaluation_line)
 from ..fitting.registration import register_sequence
 from ..fitting.sequence import SequenceOptions
 from ..models import default_model_path, load_model
-from ..motion.recognition import recognition_tables
 from ..synth.scans import simulate_sequence
-from ._common import UNSET, console, given, out, progress_bar, simple
+from ._common import UNSET, console, given, out, print_table, progress_bar, simple
 from .fit import BOX_PRIOR_FLAGS, add_box_prior_options, add_preset_option
 
 
@@ -189,49 +188,19 @@ def run_register_batch(a: argparse.Namespace) -> int:
         s = register_batch(a.model, a.manifest, a.out, variants=tuple(a.variants),
                            workers=a.workers, scheduler=a.scheduler, preset=a.preset,
                            progress=simple(update, "registering sequences"), **opts)
-    recs = s["records"]
-    t = Table(title=f"register-batch: {len(recs)} registrations")
-    for c in ("item", "status", "seconds", "scan dist. mm", "vertex err. mm"):
-        t.add_column(c)
-    for r in recs:
-        res = r.get("result") or {}
-        status = "skipped" if r.get("skipped") else "ok" if r["ok"] else "FAILED"
-        t.add_row(r["key"], status, f"{r['seconds']:.1f}",
-                  f"{res['distance_median_mm']:.2f}" if "distance_median_mm" in res else "",
-                  f"{res['vertex_error_median_mm']:.2f}" if "vertex_error_median_mm" in res
-                  else r.get("error", ""))
-    out.print(t)
-    for v, pv in s["variants"].items():
-        out.print(f"{v}: {pv['ok']}/{pv['sequences']} ran, {pv['registered']} registered "
-                  f"successfully (median vertex error ≤ 1.5 mm, where ground truth is known)")
-    failed = sum(not r["ok"] for r in recs)
-    if failed:
-        raise FacespaceError(f"{failed} of {len(recs)} registrations failed (see the table "
-                             "above and summary.json); the others are done and kept",
-                             a.manifest)
+    print_table(sequence_batch_table(s))
+    for line in sequence_batch_lines(s):
+        out.print(line)
+    raise_for_failures(sum(not r["ok"] for r in s["records"]), len(s["records"]), a.manifest,
+                       Path(a.out) / "summary.json")
     return 0
 
 
 def run_evaluate_sequences(a: argparse.Namespace) -> int:
-    if a.train_database and not a.model:
-        raise FacespaceError("expression recognition needs both --model and --train-database")
-    extra = {"recognition": recognition_tables(load_model(a.model), a.train_database,
-                                               a.registrations)} \
-        if a.model and a.train_database else None
     report = write_sequence_evaluation(a.registrations, a.ground_truth, a.json, a.landmarks,
                                        a.success_mm, model=a.model,
-                                       oracle_factor=a.oracle_factor, extra=extra)
-    s = report["summary"]
-    msg = (f"{s['sequences']} sequences: vertex error median {s['vertex_error_mm']['median']:.2f}"
-           f" mm ({100 * s['vertex_error_mm']['fraction_below_1mm']:.0f} % < 1 mm)")
-    if "oracle_vertex_error_mm" in s:
-        msg += f", oracle median {s['oracle_vertex_error_mm']['median']:.2f} mm"
-    msg += (f", registered {100 * s['registered_fraction']:.0f} % (≤ {a.success_mm:g} mm: "
-            f"{100 * s['registered_fraction_absolute']:.0f} %), consecutive-frame movement "
-            f"< 1 mm {100 * s['consecutive_frame_movement_mm']['fraction_below_1mm']:.1f} %")
-    if "landmark_error_mm" in s:
-        msg += (f", landmarks median {s['landmark_error_mm']['median']:.2f} mm, success "
-                f"{100 * s['landmark_error_mm']['success_rate']:.0f} %")
-    out.print(msg)
+                                       oracle_factor=a.oracle_factor,
+                                       train_database=a.train_database)
+    out.print(sequence_evaluation_line(report["summary"], a.success_mm))
     console.print(f"wrote {a.json}")
     return 0

@@ -15,6 +15,8 @@ and the optimisation can be scored against it.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..data.database import FaceDatabase
@@ -162,5 +164,53 @@ def with_truth(db: FaceDatabase) -> dict:
                                                        np.float32)}
 
 
-__all__ = ["SCALES", "mean_parameter_edge", "parameter_noise",
+class NoisyStart(NamedTuple):
+    """The thesis's §6.2.3 experiment set up (:func:`noisy_start`)."""
+
+    #: The database to optimise: the given surfaces, with their true correspondence stored.
+    database: FaceDatabase
+    #: The disturbed start parameters, shape (I, E, n, 2), UV units.
+    initial_parameters: np.ndarray
+    #: The database re-sampled at those parameters: the "before" of the report.
+    before: FaceDatabase
+
+
+def noisy_start(db: FaceDatabase, factor: float, seed: int = 0,
+                scale: str = "3d") -> NoisyStart:
+    """Thesis §6.2.3 set up: the optimisation starts from disturbed parameters within the
+    database's own surfaces, and the database as given (or its stored true correspondence) is
+    the truth the result is scored against.
+
+    Parameters
+    ----------
+    db : FaceDatabase
+        A complete registered database (mm) whose template has UVs.
+    factor, seed, scale
+        As :func:`parameter_noise`.
+
+    Returns
+    -------
+    NoisyStart
+        ``database`` (pass to :func:`~facespace.groupwise.optimize.optimize_correspondence`),
+        ``initial_parameters`` (its ``initial_parameters``) and ``before`` (the start as
+        meshes, for :func:`facespace.reports.write_correspondence_report`).
+
+    Examples
+    --------
+    >>> import facespace as fs
+    >>> from facespace.groupwise.noise import noisy_start
+    >>> db = fs.synthesize_population(identities=2, intensities=1, seed=2).subset([0, 1], [0])
+    >>> start = noisy_start(db, 0.25, seed=1)
+    >>> start.initial_parameters.shape == (2, 1, db.template.n_vertices, 2)
+    True
+    >>> "gt_shapes" in start.before.ground_truth
+    True
+    """
+    truthful = FaceDatabase(db.shapes, db.present, db.identity_ids, db.expression_names,
+                            db.expression_intensities, db.template, with_truth(db))
+    initial = parameter_noise(truthful, factor, seed, scale)
+    return NoisyStart(truthful, initial, resample(truthful, initial))
+
+
+__all__ = ["SCALES", "NoisyStart", "mean_parameter_edge", "noisy_start", "parameter_noise",
            "perturb_parameters", "resample", "with_truth"]

@@ -4,6 +4,7 @@ GIF): what each ``facespace`` command writes, one call each.
 The only layer below the command line that draws (with :mod:`facespace.viz`); the analyses
 themselves live in the layers below and return values.
 """
+from . import summaries
 from .demo import DemoResult, run_demo
 from .groupwise import correspondence_pictures, write_correspondence_report
 from .models import write_model_evaluation, write_variation_pictures
@@ -11,7 +12,8 @@ from .motion import Pictures, write_animation, write_morph, write_recognition, w
 from .population import write_population_stats
 from .sequences import write_sequence_evaluation
 
-__all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "write_animation",
+__all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "summaries",
+           "write_animation",
            "write_correspondence_report", "write_model_evaluation", "write_morph",
            "write_population_stats", "write_recognition", "write_sequence_evaluation",
            "write_synthesis", "write_variation_pictures"]

@@ -1,0 +1,73 @@
+"""What the commands print: tables and lines made by the library from its reports."""
+import pytest
+
+from facespace.errors import FacespaceError
+from facespace.reports.summaries import (batch_table, correspondence_lines,
+                                         landmark_prediction_line, raise_for_failures,
+                                         sequence_batch_lines, sequence_batch_table,
+                                         sequence_evaluation_line)
+
+RECORDS = [
+    {"key": "b", "ok": False, "seconds": 0.5, "error": "scan.ply: empty mesh"},
+    {"key": "a", "ok": True, "seconds": 1.234, "result": {"vertex_error": 0.51234, "n": 3}},
+    {"key": "c", "ok": True, "skipped": True, "seconds": 0.0, "result": {}},
+]
+
+
+def test_batch_table_sorts_items_and_says_what_happened():
+    t = batch_table(RECORDS, "fit-batch")
+    assert t.title == "fit-batch: 3 items"
+    assert t.columns == ("item", "status", "seconds", "notes")
+    assert t.rows == [("a", "ok", "1.23", "vertex_error 0.512"),
+                      ("b", "FAILED", "0.50", "scan.ply: empty mesh"),
+                      ("c", "skipped", "0.00", "")]
+
+
+def test_sequence_batch_summary():
+    summary = {"variants": {"combined": {"sequences": 3, "ok": 2, "registered": 1}},
+               "records": [
+                   {"key": "s1/combined", "ok": True, "seconds": 12.34,
+                    "result": {"distance_median_mm": 0.456, "vertex_error_median_mm": 1.234}},
+                   {"key": "s2/combined", "ok": True, "seconds": 3.0,
+                    "result": {"distance_median_mm": 0.4, "vertex_error_median_mm": None}},
+                   {"key": "s3/combined", "ok": False, "seconds": 0.1, "error": "no frames"}]}
+    t = sequence_batch_table(summary)
+    assert t.title == "register-batch: 3 registrations"
+    assert t.rows == [("s1/combined", "ok", "12.3", "0.46", "1.23"),
+                      ("s2/combined", "ok", "3.0", "0.40", ""),
+                      ("s3/combined", "FAILED", "0.1", "", "no frames")]
+    (line,) = sequence_batch_lines(summary)
+    assert line.startswith("combined: 2/3 ran, 1 registered successfully")
+
+
+def test_failures_become_one_user_error_naming_the_manifest():
+    raise_for_failures(0, 5, "m.csv", "out/summary.json")
+    with pytest.raises(FacespaceError, match="2 of 5 items failed .*out/summary.json") as e:
+        raise_for_failures(2, 5, "m.csv", "out/summary.json")
+    assert "m.csv" in str(e.value)
+
+
+def test_evaluation_landmark_and_correspondence_lines():
+    s = {"sequences": 4, "vertex_error_mm": {"median": 1.234, "fraction_below_1mm": 0.4},
+         "oracle_vertex_error_mm": {"median": 0.9},
+         "registered_fraction": 0.75, "registered_fraction_absolute": 0.5,
+         "consecutive_frame_movement_mm": {"fraction_below_1mm": 0.987}}
+    line = sequence_evaluation_line(s, 1.5)
+    assert line == ("4 sequences: vertex error median 1.23 mm (40 % < 1 mm), oracle median "
+                    "0.90 mm, registered 75 % (≤ 1.5 mm: 50 %), consecutive-frame movement "
+                    "< 1 mm 98.7 %")
+    s["landmark_error_mm"] = {"median": 2.5, "success_rate": 0.9}
+    assert sequence_evaluation_line(s, 1.5).endswith("landmarks median 2.50 mm, success 90 %")
+
+    rep = {"n_frames": 10, "seconds": {"total": 5.0, "reading": 1.0}}
+    assert landmark_prediction_line(rep, 5) == ("10 frames: landmarks in 5.00 s (0.500 s/frame, "
+                                                "reading 1.00 s)")
+    rep.update(landmark_error_mm={"median": 1.61}, success_rate=0.764)
+    assert landmark_prediction_line(rep, 5).endswith(
+        "; error median 1.61 mm, 76 % of frames with all landmarks within 5 mm")
+
+    its = [{"energy": 74.6301}, {"energy": 51.3}, {"energy": 46.79812}]
+    assert correspondence_lines(its) == ["2 iterations, E 74.6301 → 46.7981"]
+    c = {"correspondence_error_mm": {"before": {"median": 2.5174}, "after": {"median": 1.0741}}}
+    assert correspondence_lines(its, c)[1] == ("true correspondence error median 2.517 → "
+                                               "1.074 mm")
