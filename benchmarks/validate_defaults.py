@@ -447,8 +447,9 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
     faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]
              for nb in ("first-frame", "model")}
-    old = {"pooled_variance": False, "intensities": None}      # the previous defaults
-    pooled = {"pooled_variance": True, "intensities": None}
+    # the defaults before pooling: per-class variance, one for all landmarks, apex only
+    old = {"pooled_variance": False, "intensities": None, "per_landmark_variance": False}
+    pooled = {"pooled_variance": True, "intensities": None, "per_landmark_variance": False}
     grid = [("per-class variance, apex only, first frame (previous defaults)", old,
              "first-frame"),
             ("intensities all", {**old, "intensities": "all"}, "first-frame"),
@@ -463,8 +464,15 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
              "first-frame"),
             ("pooled variance, named 18 landmarks", {**pooled, "landmarks": lmk.names},
              "first-frame"),
-            ("pooled variance, intensities all, the model's neutral (new defaults)",
-             {**pooled, "intensities": "all"}, "model")]
+            ("pooled variance, intensities all, the model's neutral (one variance for all "
+             "landmarks, the defaults until 2026-12-23)",
+             {**pooled, "intensities": "all", "per_landmark_variance": False}, "model"),
+            ("pooled variance, intensities all, the model's neutral, one variance per landmark "
+             "(new defaults)", {**pooled, "intensities": "all", "per_landmark_variance": True},
+             "model"),
+            ("per-class variance, intensities all, the model's neutral, one variance per "
+             "landmark", {**old, "intensities": "all", "per_landmark_variance": True},
+             "model")]
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")

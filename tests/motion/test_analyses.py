@@ -228,7 +228,8 @@ def test_recognizer_separates_clean_classes(model, rng):
 def test_recognizer_on_held_out_identities(train_db, held_out, model):
     # the per-class rule (the default pools one variance: better on the benchmark pipeline's
     # validation sequences, 75 % on these model-made ones; see test_cli_recognize)
-    clf = LandmarkExpressionClassifier.fit(train_db, CLASSES, pooled_variance=False)
+    clf = LandmarkExpressionClassifier.fit(train_db, CLASSES, pooled_variance=False,
+                                           per_landmark_variance=False)
     assert clf.intensities == ((1,), (1,), (1,)) and clf.counts_.tolist() == [30, 30, 30]
     x, n, y = _grid(clf, held_out)
     pred = clf.predict(x, n)
@@ -338,14 +339,19 @@ def test_cli_recognize(regs, train_db):
     d, r, _ = regs
     train_db.save(d / "db.npz")
     js = d / "rec" / "recognition.json"
-    # the defaults (pooled variance, every level, the model's neutral) were chosen on the
-    # benchmark pipeline's validation sequences (86 / 92 % there vs 72 / 69 % with the previous
-    # ones); on these noise-free model-made sequences they give 75 %, the previous 100 %
+    # the defaults (pooled variance per landmark, every level, the model's neutral) were
+    # chosen on the benchmark pipeline's validation sequences (89 / 94 % there vs 72 / 69 %
+    # with the first ones); on these noise-free sequences made by a 5 × 5 model, whose test
+    # faces come from the training distribution, they give 67 % (one variance for all
+    # landmarks 75 %), the per-class rule this test was calibrated on 100 % (below)
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js]) == 0
-    assert json.loads(js.read_text())["accuracy"] >= 70.0
+    rep = json.loads(js.read_text())
+    assert rep["accuracy"] >= 60.0
+    sig = rep["classifier"]["landmark_sigma_mm"]
+    assert len(sig) == 68 and max(sig.values()) > 1.5 * min(sig.values())  # one σ per landmark
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
-                "--no-pooled-variance", "--neutral", "first-frame", "--intensities",
-                "apex"]) == 0
+                "--no-pooled-variance", "--no-per-landmark-variance", "--neutral",
+                "first-frame", "--intensities", "apex"]) == 0
     rep = json.loads(js.read_text())
     assert rep["classes"] == list(CLASSES) and rep["evaluated"] == 12
     assert rep["neutral"] == "first-frame"
@@ -422,7 +428,7 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     folders = list(r.values())
     assert recognize_registrations(model, train_db, folders)["neutral"] == "model"   # default
     res = recognize_registrations(model, train_db, folders, pooled_variance=False,
-                                  neutral="first-frame")
+                                  per_landmark_variance=False, neutral="first-frame")
     assert res["classes"] == list(CLASSES) and res["neutral"] == "first-frame"
     assert res["evaluated"] == 12 and len(res["sequences"]) == 12 and res["notes"] == []
     assert res["accuracy"] >= 90.0
@@ -439,7 +445,8 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     train_db.save(tmp_path / "db.npz")
     res2 = recognize_registrations(model, tmp_path / "db.npz",
                                    [load_registered_sequence(p, model) for p in folders],
-                                   pooled_variance=False, neutral="first-frame")
+                                   pooled_variance=False, per_landmark_variance=False,
+                                   neutral="first-frame")
     assert [s["predicted"] for s in res2["sequences"]] == \
         [s["predicted"] for s in res["sequences"]]
     # sequences with labels outside the classes are classified but not scored
@@ -454,3 +461,27 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     with pytest.raises(FacespaceError, match="another model"):
         recognize_registrations(model, train_db, [write_registration(
             tmp_path / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "B")])
+
+
+def test_variance_per_class_and_landmark(model, rng):
+    """``variances_`` is (C, L): equal down the columns when pooled, along the rows with one
+    variance for all landmarks; the log-likelihood is the sum of per-landmark Gaussians."""
+    train = _model_database(model, rng, 10, 0.3)
+    fits = {(p, pl): LandmarkExpressionClassifier.fit(train, CLASSES, pooled_variance=p,
+                                                      per_landmark_variance=pl)
+            for p in (True, False) for pl in (True, False)}
+    for (p, pl), clf in fits.items():
+        v = clf.variances_
+        assert v.shape == (3, 68) and (v > 0).all()
+        assert np.allclose(v, v[:1]) == p                 # pooled: one row for all classes
+        assert np.allclose(v, v[:, :1]) == (not pl)       # one variance for all landmarks
+    # pooled per landmark: the mean of the per-class variances weighted by the counts
+    counts = fits[False, True].counts_
+    np.testing.assert_allclose(fits[True, True].variances_[0],
+                               counts @ fits[False, True].variances_ / counts.sum())
+    x, n, _ = _grid(fits[True, True], train)
+    clf = fits[False, True]
+    f = clf.features(x[:5], n[:5])
+    d = ((f[:, None] - clf.means_[None]) ** 2).sum(3)
+    manual = (-d / (2 * clf.variances_) - 1.5 * np.log(2 * np.pi * clf.variances_)).sum(2)
+    np.testing.assert_allclose(clf.log_likelihoods(x[:5], n[:5]), manual)

@@ -116,6 +116,9 @@ def add_parser(sub) -> None:
     r.add_argument("--pooled-variance", action=argparse.BooleanOptionalAction, default=True,
                    help="one variance for all classes, i.e. the nearest class mean (default); "
                    "--no-pooled-variance: one per class")
+    r.add_argument("--per-landmark-variance", action=argparse.BooleanOptionalAction,
+                   default=True, help="one variance per landmark (default, best on "
+                   "validation); --no-per-landmark-variance: one for all landmarks")
     r.add_argument("--json", required=True, help="report")
     r.set_defaults(func=run_recognize)
 
@@ -193,7 +196,7 @@ def run_recognize(a: argparse.Namespace) -> int:
     r = write_recognition(model, a.database, a.regdirs, a.json, a.classes, str(a.model),
                           landmarks=a.landmarks, relative_to_neutral=not a.absolute,
                           intensities=a.intensities, pooled_variance=a.pooled_variance,
-                          neutral=a.neutral)
+                          per_landmark_variance=a.per_landmark_variance, neutral=a.neutral)
     for note in r["notes"]:
         kind, text = note.split(": ", 1)
         console.print(f"[yellow]{kind}[/yellow]: {text}")

@@ -117,8 +117,10 @@ class LandmarkExpressionClassifier:
         Procrustes target: mean aligned (neutral, in relative mode) training configuration, mm.
     means_ : ndarray, shape (C, L, 3)
         Class means of the features, mm.
-    variances_ : ndarray, shape (C,)
-        Isotropic per-coordinate variance ``σ_c²`` of each class, mm².
+    variances_ : ndarray, shape (C, L)
+        Isotropic per-coordinate variance ``σ_cl²`` of each class and landmark, mm² (equal
+        along a row without ``per_landmark_variance``, equal down a column with
+        ``pooled_variance``).
     counts_ : ndarray of int, shape (C,)
         Training faces per class.
     """
@@ -140,8 +142,8 @@ class LandmarkExpressionClassifier:
             alignment_landmarks: Sequence[str] | None = None,
             relative_to_neutral: bool = True,
             intensities: Sequence[int] | str | None = "all",
-            pooled_variance: bool = True, min_variance: float = 1e-8
-            ) -> "LandmarkExpressionClassifier":
+            pooled_variance: bool = True, per_landmark_variance: bool = True,
+            min_variance: float = 1e-8) -> "LandmarkExpressionClassifier":
         """Train on a registered static database (thesis: BU-3DFE).
 
         Parameters
@@ -170,8 +172,14 @@ class LandmarkExpressionClassifier:
             recognition``): pooled, every level and the model's neutral 86.1 / 91.7 % on the
             two triplets of Table 4.1, per-class variance, apex only and the first frame (the
             previous defaults) 72.2 / 69.4 %.
+        per_landmark_variance : bool
+            One variance per landmark (default; pooled over the classes with
+            ``pooled_variance``) instead of one for all landmarks: landmarks that vary more
+            within a class (brows, chin, jaw contour) count less. Validation as above, with
+            pooled variance, every level and the model's neutral: 88.9 / 94.4 % vs 86.1 / 91.7 %
+            with one variance for all.
         min_variance : float
-            Floor of ``σ_c²`` in mm².
+            Floor of ``σ_cl²`` in mm².
 
         Returns
         -------
@@ -241,12 +249,13 @@ class LandmarkExpressionClassifier:
                     np.ones(len(classes)), counts)
         f = proto._features(x, np.concatenate(neutrals) if relative_to_neutral else None)
         means = np.stack([f[y == k].mean(0) for k in range(len(classes))])
-        sq = ((f - means[y]) ** 2).sum((1, 2))                          # summed squared mm²
-        dim = 3 * len(names)
+        sq = ((f - means[y]) ** 2).sum(2)                               # (N, L) mm²
+        if not per_landmark_variance:
+            sq = np.repeat(sq.mean(1, keepdims=True), len(names), axis=1)
         if pooled_variance:
-            var = np.full(len(classes), sq.sum() / (len(sq) * dim))
+            var = np.repeat(sq.mean(0)[None] / 3, len(classes), axis=0)
         else:
-            var = np.bincount(y, weights=sq, minlength=len(classes)) / (counts * dim)
+            var = np.stack([sq[y == k].mean(0) / 3 for k in range(len(classes))])
         var = np.maximum(var, min_variance)
         return cls(classes, names, align, bool(relative_to_neutral), tuple(levels_used),
                    reference, means, var, counts)
@@ -301,13 +310,14 @@ class LandmarkExpressionClassifier:
                         neutral_landmarks: np.ndarray | None = None) -> np.ndarray:
         """Gaussian log-likelihood of each class, shape (N, C).
 
-        ``log p(x | c) = −D_c / (2σ_c²) − (3L/2) log(2πσ_c²)`` with ``D_c`` the sum of squared
-        landmark distances (mm²) between the features and the class mean.
+        ``log p(x | c) = Σ_l [−D_cl / (2σ_cl²) − (3/2) log(2πσ_cl²)]`` with ``D_cl`` the
+        squared distance (mm²) of landmark ``l`` of the features from the class mean.
         """
         f = self.features(landmarks, neutral_landmarks)
-        d = ((f[:, None] - self.means_[None]) ** 2).sum((2, 3))        # (N, C) mm²
-        dim = 3 * len(self.landmark_names)
-        return -d / (2 * self.variances_) - 0.5 * dim * np.log(2 * np.pi * self.variances_)
+        d = ((f[:, None] - self.means_[None]) ** 2).sum(3)             # (N, C, L) mm²
+        var = self.variances_
+        return (-(d / (2 * var[None])).sum(2)
+                - 1.5 * np.log(2 * np.pi * var).sum(1)[None])
 
     def predict(self, landmarks: np.ndarray, neutral_landmarks: np.ndarray | None = None
                 ) -> np.ndarray:
@@ -339,8 +349,10 @@ class LandmarkExpressionClassifier:
                 "training_intensities": {c: list(k) for c, k in zip(self.classes,
                                                                      self.intensities)},
                 "training_faces": {c: int(n) for c, n in zip(self.classes, self.counts_)},
-                "class_sigma_mm": {c: float(np.sqrt(v)) for c, v in zip(self.classes,
-                                                                         self.variances_)}}
+                "class_sigma_mm": {c: float(np.sqrt(v.mean())) for c, v in
+                                   zip(self.classes, self.variances_)},
+                "landmark_sigma_mm": {n: float(np.sqrt(v)) for n, v in
+                                      zip(self.landmark_names, self.variances_.mean(0))}}
 
 
 def _alignment_names(tpl: Template, names: tuple[str, ...], given) -> tuple[str, ...]:
@@ -434,7 +446,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             landmarks: Sequence[str] | None = None,
                             relative_to_neutral: bool = True,
                             intensities: Sequence[int] | str | None = "all",
-                            pooled_variance: bool = True,
+                            pooled_variance: bool = True, per_landmark_variance: bool = True,
                             neutral: str = "model") -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
@@ -453,7 +465,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         :func:`~facespace.motion.load_registered_sequence`).
     classes : sequence of str
         Expression classes (normalised with :func:`~facespace.motion.expression_name`).
-    landmarks, relative_to_neutral, intensities, pooled_variance
+    landmarks, relative_to_neutral, intensities, pooled_variance, per_landmark_variance
         As in :meth:`LandmarkExpressionClassifier.fit`.
     neutral : {'model', 'first-frame'}
         A sequence's neutral face (see :func:`sequence_apex`): by default its identity in the
@@ -479,7 +491,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     clf = LandmarkExpressionClassifier.fit(db, classes, landmarks,
                                            relative_to_neutral=relative_to_neutral,
                                            intensities=intensities,
-                                           pooled_variance=pooled_variance)
+                                           pooled_variance=pooled_variance,
+                                           per_landmark_variance=per_landmark_variance)
     tpl = model.template
     if tpl.n_vertices != db.n_vertices or not np.array_equal(
             tpl.landmark_indices(clf.landmark_names),
