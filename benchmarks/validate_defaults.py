@@ -29,6 +29,9 @@ default 30 × 7 model, errors against the ground truth in template topology.
   iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
   ones), then the median landmark error. ``landmark-bias``: the error and per-sequence bias of
   the tracker's landmarks and of the simulated annotations on the ``sequence`` sequences.
+  ``pdm-surface``: the landmark PDM fitted (as the tracker fits it) to the first frame's scan
+  and to the complete true surface, against the least-squares projection of the true vertices
+  onto the PDM, per validation person: whether a landmark error is the scan's or the PDM's.
   ``alignment``: the first frame's spin-image alignment (restarts, sequential RANSAC
   hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
   suffices: only frame 0 is used).
@@ -38,7 +41,7 @@ default 30 × 7 model, errors against the ground truth in template topology.
   triplets of Table 4.1.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|sequence|landmarks|landmark-bias|alignment|recognition|all]``.
+[static|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -63,6 +66,8 @@ from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noq
 from facespace.geometry.mesh import vertex_normals  # noqa: E402
 from facespace.landmarks.alignment import align_first_frame, mean_face_points  # noqa: E402
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
+from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
+from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
@@ -417,6 +422,46 @@ def landmark_bias(count: int, frames: int) -> None:
               f"{100 * ok.all(axis=1).mean():.1f} % |")
 
 
+def pdm_surface(count: int, frames: int) -> None:
+    """The landmark PDM on the first frame of one validation sequence per person: fitted as
+    the tracker fits it (true pose, 30 iterations from the mean) to the scan and to the
+    complete true surface, and the least-squares projection of the true vertices (rigidly
+    aligned) onto its basis; errors of the chin, the outer brows and the median landmark."""
+    lmk, seqs = validation_sequences(count, frames)
+    pick = [lmk.names.index(n) for n in ("chin", "right_brow_outer", "left_brow_outer")]
+    basis = lmk.pdm_basis.reshape(len(lmk.pdm_sdev), -1).T                 # (3k, c)
+    print(f"\nThe landmark PDM on first frames, validation (one {frames}-frame sequence per "
+          f"person of {count}, seed {SEED}; true pose): landmark error mm")
+    print("| person | fit | chin | right brow outer | left brow outer | median of 18 |")
+    print("|---|---|---:|---:|---:|---:|")
+    for k in range(0, count, len(EXPRESSIONS)):
+        f = seqs[k].scans[0]
+        inv = f.pose.inverse()
+        truth = np.array([inv.apply(f.true_landmarks[n][None])[0] for n in lmk.names])
+        gt = inv.apply(np.asarray(f.ground_truth, float))
+        rows = {}
+        for name, (v, t) in (("scan", (inv.apply(np.asarray(f.vertices, float)),
+                                        np.asarray(f.triangles))),
+                             ("true surface", (gt, np.asarray(lmk.triangles)))):
+            state = PDMState(np.zeros(len(lmk.pdm_sdev)))
+            rows[name] = fit_shape_prior(lmk, cKDTree(v), vertex_normals(v, t), state, 30,
+                                         2.5, trim=0.9)
+        x = gt[lmk.pdm_vertices]
+        x[:lmk.n_landmarks] = truth
+        target = x
+        for _ in range(5):                    # alternate the projection and a rigid alignment
+            c = np.linalg.lstsq(basis, (target - lmk.pdm_mean).ravel(), rcond=None)[0]
+            rec = lmk.pdm_mean + (basis @ c).reshape(-1, 3)
+            target = similarity_from_points(x, rec, scale=False).apply(x)
+        to_truth = similarity_from_points(target, x, scale=False)
+        rows["projection of the true vertices"] = to_truth.apply(rec[:lmk.n_landmarks])
+        for name, lm in rows.items():
+            e = np.linalg.norm(lm - truth, axis=1)
+            print(f"| {k // len(EXPRESSIONS)} | {name} | " + " | ".join(f"{e[j]:.2f}"
+                                                                    for j in pick)
+                  + f" | {np.median(e):.2f} |", flush=True)
+
+
 def _recognition_job(k):
     """Worker (forked): sequence k registered with the defaults from its predicted landmarks;
     its identity and expression curve."""
@@ -493,7 +538,8 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["static", "sequence", "landmarks", "landmark-bias", "alignment",
+                    choices=["static", "sequence", "landmarks", "landmark-bias", "pdm-surface",
+                             "alignment",
                              "recognition", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
@@ -531,6 +577,8 @@ def main() -> None:
         recognition(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
         landmark_bias(a.sequences, a.frames)
+    if a.what == "pdm-surface":
+        pdm_surface(a.sequences, a.frames)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 
