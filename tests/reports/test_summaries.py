@@ -3,7 +3,8 @@ import pytest
 
 from facespace.errors import FacespaceError
 from facespace.reports.summaries import (batch_table, correspondence_lines,
-                                         landmark_prediction_line, raise_for_failures,
+                                         landmark_prediction_line, model_quality_table,
+                                         population_table, raise_for_failures,
                                          sequence_batch_lines, sequence_batch_table,
                                          sequence_evaluation_line)
 
@@ -71,3 +72,22 @@ def test_evaluation_landmark_and_correspondence_lines():
     c = {"correspondence_error_mm": {"before": {"median": 2.5174}, "after": {"median": 1.0741}}}
     assert correspondence_lines(its, c)[1] == ("true correspondence error median 2.517 → "
                                                "1.074 mm")
+
+
+def test_model_quality_and_population_tables():
+    q = {"compactness": [0.5, 0.8, 0.9], "generalization_mm": {"mean": 1.23456, "std": 0.1},
+         "specificity_mm": {"mean": 2.0, "std": 0.25}}
+    t = model_quality_table({"model": {"identity_components": 2, "expression_components": 3},
+                             "identity": q, "expression": q})
+    assert t.columns[0] == "mode" and len(t.rows) == 2
+    assert t.rows[0] == ("identity", "2", "80.0 %", "1.235 ± 0.100", "2.000 ± 0.250")
+    assert t.rows[1][2] == "90.0 %"
+    (row,) = model_quality_table({"model": {"components": 1}, "pca": q}).rows
+    assert row == ("1", "50.0 %", "1.235 ± 0.100", "2.000 ± 0.250")
+    stats = {"identity": {"at_30": 0.861}, "expression": {"at_7": None},
+             "intensity_linearity": {"mean": 0.25}, "interaction_fraction": 0.12,
+             "drift_mm": None, "additive_vs_multilinear": None}
+    t = population_table(stats)
+    assert t.rows[0] == ("identity compactness at 30", "86.1 %", "86.0 %")
+    assert t.rows[1] == ("expression compactness at 7", "–", "85.0 %")
+    assert ("drift median / p90", "–", "") in t.rows and len(t.rows) == 5

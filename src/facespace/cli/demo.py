@@ -5,8 +5,8 @@ import argparse
 import time
 
 from ..reports.demo import run_demo
-from ._common import console, out, progress_bar
-from .model import print_quality
+from ..reports.summaries import model_quality_table
+from ._common import console, out, print_table, progress_bar
 
 
 def add_parser(sub) -> None:
@@ -27,7 +27,7 @@ def run(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         r = run_demo(a.out, a.identities, a.seed, progress=update)
     db, model = r.database, r.model
-    print_quality(r.report)
+    print_table(model_quality_table(r.report))
     out.print(f"[bold]facespace demo[/bold]: {db.n_identities} identities × {db.n_expressions} "
               f"expressions × {db.n_vertices} vertices; model {model.n_identity_components} × "
               f"{model.n_expression_components}; {time.perf_counter() - t0:.1f} s")

@@ -5,15 +5,14 @@ import argparse
 import os
 import time
 
-from rich.table import Table
-
 from ..data.database import FaceDatabase
 from ..io.tensor_files import AUTHOR_DIGITS
 from ..models import load_model
 from ..models.build import build_model, describe_model
 from ..models.exchange import EXPORT_FORMATS, UNITS, export_model, import_model
 from ..reports.models import write_model_evaluation, write_variation_pictures
-from ._common import console, out, progress_bar
+from ..reports.summaries import model_quality_table
+from ._common import console, print_table, progress_bar
 
 
 def add_parser(sub) -> None:
@@ -156,32 +155,9 @@ def run_evaluate(a: argparse.Namespace) -> int:
                                    curve_samples=a.curve_samples, curve_points=a.curve_points,
                                    candidates=a.candidates or None, seed=a.seed, progress=update,
                                    workers=a.workers)
-    print_quality(r)
+    print_table(model_quality_table(r))
     console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else ""))
     return 0
-
-
-def print_quality(r: dict) -> None:
-    t = Table(title="model quality (mm)")
-    if "pca" in r:
-        q = r["pca"]
-        k = r["model"]["components"]
-        for c in ("components", "compactness", "generalization", "specificity"):
-            t.add_column(c, justify="right")
-        g, s = q["generalization_mm"], q["specificity_mm"]
-        t.add_row(str(k), f"{100 * q['compactness'][k - 1]:.1f} %",
-                  f"{g['mean']:.3f} ± {g['std']:.3f}", f"{s['mean']:.3f} ± {s['std']:.3f}")
-        out.print(t)
-        return
-    for c in ("mode", "components", "compactness", "generalization", "specificity"):
-        t.add_column(c, justify="right")
-    for mode in ("identity", "expression"):
-        q = r[mode]
-        g, s = q["generalization_mm"], q["specificity_mm"]
-        k = r["model"][f"{mode}_components"]
-        t.add_row(mode, str(k), f"{100 * q['compactness'][k - 1]:.1f} %",
-                  f"{g['mean']:.3f} ± {g['std']:.3f}", f"{s['mean']:.3f} ± {s['std']:.3f}")
-    out.print(t)
 
 
 def run_show(a: argparse.Namespace) -> int:

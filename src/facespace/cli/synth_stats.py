@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from rich.table import Table
-
 from ..data.database import FaceDatabase
-from ..evaluation.population import THESIS_COMPACTNESS
 from ..reports.population import write_population_stats
-from ._common import console, out, progress_bar
+from ..reports.summaries import population_table
+from ._common import console, print_table, progress_bar
 
 
 def add_parser(sub) -> None:
@@ -36,33 +34,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run_stats)
 
 
-def print_stats(r: dict) -> None:
-    t = Table(title="population statistics")
-    t.add_column("measure")
-    t.add_column("this database", justify="right")
-    t.add_column("thesis (BU-3DFE)", justify="right")
-
-    def pct(v):
-        return "–" if v is None else f"{100 * v:.1f} %"
-
-    for mode, (k, ref) in THESIS_COMPACTNESS.items():
-        t.add_row(f"{mode} compactness at {k}", pct(r[mode][f"at_{k}"]), pct(ref))
-    lin = r["intensity_linearity"]
-    t.add_row("intensity linearity (0 = proportional)",
-              "–" if lin is None else f"{lin['mean']:.3f}", "")
-    t.add_row("interaction fraction", f"{r['interaction_fraction']:.3f}", "")
-    dr = r["drift_mm"]
-    t.add_row("drift median / p90", "–" if dr is None else
-              f"{dr['median']:.2f} / {dr['p90']:.2f} mm", "")
-    c = r["additive_vs_multilinear"]
-    if c is not None:
-        for kind in ("additive", "multilinear"):
-            t.add_row(f"held-out {kind} error median / mean ({c['identity_components']} × "
-                      f"{c['expression_components']})",
-                      f"{c[kind]['median']:.3f} / {c[kind]['mean']:.3f} mm", "")
-    out.print(t)
-
-
 def run_stats(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         r = write_population_stats(FaceDatabase.load(a.database), a.json, a.plots,
@@ -70,7 +41,7 @@ def run_stats(a: argparse.Namespace) -> int:
                                    progress=update, identity_components=a.identity_components,
                                    expression_components=a.expression_components,
                                    folds=a.folds, compare=not a.no_comparison)
-    print_stats(r)
+    print_table(population_table(r))
     console.print(f"wrote {a.json}" + (f" and {', '.join(r['plots'])}" if a.plots else "")
                   + f" ({r['seconds']:.1f} s)")
     return 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Mapping, NamedTuple, Sequence
 
 from ..errors import FacespaceError
+from ..evaluation.population import THESIS_COMPACTNESS
 
 
 class Table(NamedTuple):
@@ -119,6 +120,52 @@ def correspondence_lines(iterations: Sequence[Mapping], report: Mapping | None =
     return lines
 
 
+def _quality_cells(q: Mapping, k: int) -> tuple[str, str, str]:
+    g, s = q["generalization_mm"], q["specificity_mm"]
+    return (f"{100 * q['compactness'][k - 1]:.1f} %", f"{g['mean']:.3f} ± {g['std']:.3f}",
+            f"{s['mean']:.3f} ± {s['std']:.3f}")
+
+
+def model_quality_table(report: Mapping) -> Table:
+    """Compactness, generalisation and specificity at the model's size, per mode, from
+    :func:`facespace.reports.write_model_evaluation`'s report (a PCA model's: one row)."""
+    if "pca" in report:
+        k = report["model"]["components"]
+        return Table("model quality (mm)",
+                     ("components", "compactness", "generalization", "specificity"),
+                     [(str(k), *_quality_cells(report["pca"], k))])
+    rows = []
+    for mode in ("identity", "expression"):
+        k = report["model"][f"{mode}_components"]
+        rows.append((mode, str(k), *_quality_cells(report[mode], k)))
+    return Table("model quality (mm)",
+                 ("mode", "components", "compactness", "generalization", "specificity"), rows)
+
+
+def population_table(report: Mapping) -> Table:
+    """:func:`facespace.reports.write_population_stats`'s report beside the thesis's BU-3DFE
+    compactness (thesis §4.2.2)."""
+    def pct(v):
+        return "–" if v is None else f"{100 * v:.1f} %"
+
+    rows = [(f"{mode} compactness at {k}", pct(report[mode][f"at_{k}"]), pct(ref))
+            for mode, (k, ref) in THESIS_COMPACTNESS.items()]
+    lin, dr = report["intensity_linearity"], report["drift_mm"]
+    rows += [("intensity linearity (0 = proportional)",
+              "–" if lin is None else f"{lin['mean']:.3f}", ""),
+             ("interaction fraction", f"{report['interaction_fraction']:.3f}", ""),
+             ("drift median / p90", "–" if dr is None else
+              f"{dr['median']:.2f} / {dr['p90']:.2f} mm", "")]
+    c = report["additive_vs_multilinear"]
+    if c is not None:
+        rows += [(f"held-out {kind} error median / mean ({c['identity_components']} × "
+                  f"{c['expression_components']})",
+                  f"{c[kind]['median']:.3f} / {c[kind]['mean']:.3f} mm", "")
+                 for kind in ("additive", "multilinear")]
+    return Table("population statistics", ("measure", "this database", "thesis (BU-3DFE)"),
+                 rows)
+
+
 __all__ = ["Table", "batch_table", "correspondence_lines", "landmark_prediction_line",
-           "raise_for_failures", "sequence_batch_lines", "sequence_batch_table",
-           "sequence_evaluation_line"]
+           "model_quality_table", "population_table", "raise_for_failures",
+           "sequence_batch_lines", "sequence_batch_table", "sequence_evaluation_line"]
