@@ -115,12 +115,10 @@ def world(identities: int, drift: float, seed: int = 21):
 
 def speed_rows(rows, identities: int, parallel=(1,)):
     db = world(identities, 1.5)
-    run = _Run(db, CorrespondenceOptions())
-    fun = run.objective(0)
-    z = run.variables(0)
-
     @single_threaded                       # as optimize_correspondence runs it
-    def evaluations(k):
+    def evaluations(k, method="multilinear"):
+        run = _Run(db, CorrespondenceOptions(method=method))
+        fun, z = run.objective(0), run.variables(0)
         fun(z)
         t0 = time.perf_counter()
         for _ in range(k):
@@ -129,6 +127,9 @@ def speed_rows(rows, identities: int, parallel=(1,)):
 
     rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions} (mesh mapping, "
                  "one BLAS thread)", evaluations(20), "target ≤ 0.020 s"))
+    rows.append((f"E and ∇E, one shape of {db.n_identities} × {db.n_expressions}, PCA-MDL "
+                 f"({db.n_identities * db.n_expressions} shapes as one mode)",
+                 evaluations(20, "pca"), "the thesis's PCA opt. baseline"))
     for k in parallel:
         t0 = time.perf_counter()
         r = optimize_correspondence(db, iterations=1, parallel_shapes=k)

@@ -76,6 +76,18 @@ def test_pca_energy_is_the_log_spectrum_of_all_shapes(shapes):
     assert e.value() == pytest.approx(np.log(np.maximum(lam, 0) + 0.01).mean(), rel=1e-9)
 
 
+def test_compactness_terms_fall_back_where_rounding_leaves_an_indefinite_matrix(shapes):
+    """The log-determinant by Cholesky needs ``C + δI`` positive definite; an indefinite one
+    (only rounding can make it so) takes the eigen-decomposition with λ clipped at 0."""
+    e = CompactnessEnergy.pca(shapes)
+    (value, inv), _ = e._terms(-10.0 * np.eye(20))          # every eigenvalue clipped to 0
+    assert value == pytest.approx(np.log(0.01))              # (1/N) Σ ln(0 + δ)
+    np.testing.assert_allclose(inv, np.eye(20) / (20 * 0.01), atol=1e-12)
+    (value, inv), _ = e._terms(e.gram)                       # the Cholesky path
+    lam = np.linalg.eigvalsh(e._centred_gram(e.gram))
+    assert value == pytest.approx(np.log(np.maximum(lam, 0) + 0.01).mean(), rel=1e-9)
+
+
 def test_bilaplacian_energy(kit, rng):
     tpl = kit.template
     r = BiLaplacianEnergy(tpl.triangles, tpl.n_vertices)

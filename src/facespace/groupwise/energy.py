@@ -12,8 +12,10 @@ expressions, each shape ``x_ie`` of ``n`` vertices (mm):
     shapes' Gram matrix ``G = X Xᵀ`` (N × N, N = d2·d3), kept uncentred (about a fixed reference,
     the initial mean) with the shapes' sum: a
     change of one shape updates one row and column of ``G`` in ``O(N·n)``, and an evaluation of
-    ``E_C`` and its gradient for a candidate shape costs ``O(N·n + (d2 + d3)·n)`` plus two small
-    eigen-decompositions — never a recomputation over the whole database.
+    ``E_C`` and its gradient for a candidate shape costs ``O(N·n + (d2 + d3)·n)`` plus two
+    Cholesky factorisations of the mode covariances (``Σ ln(λ + δ)`` is a log-determinant, and
+    the gradient's eigen-weights ``Σ_a e_a e_aᵀ/(λ_a + δ)`` an inverse) — never a
+    recomputation over the whole database.
 
     :meth:`CompactnessEnergy.pca` is the PCA-MDL baseline (Kotcheff & Taylor 1998, Davies et al.
     2002; the thesis's "PCA opt."): the same log-eigenvalue sum on the covariance of all shapes as
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
 from ..errors import FacespaceError
 from ..geometry.mesh import edges
@@ -108,14 +111,29 @@ class CompactnessEnergy:
         c3 = np.einsum("ijil->jl", k4) / self.d2
         return c2, c3
 
-    def _terms(self, gram: np.ndarray):
+    def _terms(self, gram: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """Per mode ``(w/d) Σ_a ln(λ_a + δ)`` and ``(w/d) (C + δI)⁻¹`` (= ``Σ_a w_a e_a e_aᵀ``,
+        the eigen-perturbation weights of the gradient): a log-determinant and an inverse by
+        one Cholesky factorisation (``Σ_a ln(λ_a + δ) = ln det(C + δI)``), which needs no
+        eigenvectors — for PCA-MDL's N × N covariance several times faster than an
+        eigen-decomposition. Where rounding leaves ``C + δI`` indefinite, the
+        eigen-decomposition with the eigenvalues clipped at 0 is used instead."""
         c2, c3 = self._modes(self._centred_gram(gram))
         out = []
         for c, d, delta, w in ((c2, self.d2, self.delta[0], self.weights[0]),
                                (c3, self.d3, self.delta[1], self.weights[1])):
-            lam, vec = np.linalg.eigh((c + c.T) / 2)
-            lam = np.maximum(lam, 0.0)
-            out.append((w / d * float(np.log(lam + delta).sum()), lam, vec, w / d / (lam + delta)))
+            a = (c + c.T) / 2 + delta * np.eye(len(c))
+            factor, info = lapack.dpotrf(a, lower=1)
+            if info == 0:
+                logdet = 2.0 * float(np.log(np.diag(factor)).sum())
+                inv, info = lapack.dpotri(factor, lower=1)
+            if info == 0:
+                inv = np.tril(inv) + np.tril(inv, -1).T
+            else:
+                lam, vec = np.linalg.eigh(a - delta * np.eye(len(c)))
+                lam = np.maximum(lam, 0.0) + delta
+                logdet, inv = float(np.log(lam).sum()), (vec / lam) @ vec.T
+            out.append((w / d * logdet, w / d * inv))
         return out
 
     def value(self) -> float:
@@ -124,9 +142,9 @@ class CompactnessEnergy:
         return t2[0] + t3[0]
 
     def eigenvalues(self) -> tuple[np.ndarray, np.ndarray]:
-        """Eigenvalues of the mode-2 and mode-3 covariances (ascending), mm²."""
-        t2, t3 = self._terms(self.gram)
-        return t2[1], t3[1]
+        """Eigenvalues of the mode-2 and mode-3 covariances (ascending, clipped at 0), mm²."""
+        c2, c3 = self._modes(self._centred_gram(self.gram))
+        return tuple(np.maximum(np.linalg.eigvalsh((c + c.T) / 2), 0.0) for c in (c2, c3))
 
     def _candidate(self, q: int, xq: np.ndarray):
         """Gram matrix, centred rows and total with shape ``q`` replaced by ``xq`` (p,)."""
@@ -148,7 +166,7 @@ class CompactnessEnergy:
         """
         xq = np.asarray(x, np.float64).reshape(-1)
         gram, total = self._candidate(q, xq)
-        (v2, _, e2, w2), (v3, _, e3, w3) = self._terms(gram)
+        (v2, k2), (v3, k3) = self._terms(gram)
         nn = self.n_shapes
         mean = total / nn
         i, e = divmod(q, self.d3)
@@ -160,17 +178,20 @@ class CompactnessEnergy:
         c_mean = 0.0                                    # the coefficient of x̄
         c_change = 0.0                                  # the coefficient of x_q' − x_q
         if self.weights[0]:
-            m2 = 2.0 / self.d3 * (e2 * w2) @ e2.T                          # (d2, d2)
-            grad += m2[i] @ xs[:, e]                                       # Σ_s m2[i,s] x̃_se
+            m2 = 2.0 / self.d3 * k2                                        # (d2, d2)
             c_mean -= m2[i].sum()
             c_change += m2[i, i]
             # centring: −(1/N) Σ_s (Σ_r m2[r, s]) Σ_l x̃_sl, Σ_l x̃_sl = Σ_l x_sl − d3 x̄
             s2 = m2.sum(0) / nn
-            grad -= s2 @ self.identity_sums
+            if self.d3 == 1:            # (PCA-MDL) the identity sums are the shapes: one pass
+                grad += (m2[i] - s2) @ xs[:, 0]
+            else:
+                grad += m2[i] @ xs[:, e]                                   # Σ_s m2[i,s] x̃_se
+                grad -= s2 @ self.identity_sums
             c_mean += self.d3 * s2.sum()
             c_change -= s2[i]
         if self.weights[1]:
-            m3 = 2.0 / self.d2 * (e3 * w3) @ e3.T                          # (d3, d3)
+            m3 = 2.0 / self.d2 * k3                                        # (d3, d3)
             grad += m3[e] @ xs[i]                                          # Σ_j m3[e,j] x̃_ij
             c_mean -= m3[e].sum()
             c_change += m3[e, e]
