@@ -38,7 +38,8 @@ def test_sequence_batch_summary():
                       ("s2/combined", "ok", "3.0", "0.40", ""),
                       ("s3/combined", "FAILED", "0.1", "", "no frames")]
     (line,) = sequence_batch_lines(summary)
-    assert line.startswith("combined: 2/3 ran, 1 registered successfully")
+    assert line.startswith("combined: 2/3 ran, 1 registered successfully (median vertex "
+                           "error ≤ 1.5 × the model oracle's")
 
 
 def test_failures_become_one_user_error_naming_the_manifest():

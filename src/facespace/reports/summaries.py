@@ -10,6 +10,7 @@ from typing import Mapping, NamedTuple, Sequence
 
 from ..errors import FacespaceError
 from ..evaluation.population import THESIS_COMPACTNESS
+from ..evaluation.sequences import ORACLE_FACTOR
 
 
 class Table(NamedTuple):
@@ -54,10 +55,11 @@ def sequence_batch_table(summary: Mapping) -> Table:
 
 def sequence_batch_lines(summary: Mapping) -> list[str]:
     """One line per variant of :func:`facespace.batch.register_batch`'s summary: how many
-    registrations ran and how many registered successfully."""
+    registrations ran and how many registered successfully
+    (:func:`~facespace.evaluation.sequences.evaluate_registration`'s rule)."""
     return [f"{v}: {pv['ok']}/{pv['sequences']} ran, {pv['registered']} registered "
-            "successfully (median vertex error ≤ 1.5 mm, where ground truth is known)"
-            for v, pv in summary["variants"].items()]
+            f"successfully (median vertex error ≤ {ORACLE_FACTOR:g} × the model oracle's, where "
+            "ground truth is known)" for v, pv in summary["variants"].items()]
 
 
 def raise_for_failures(failed: int, total: int, source, details) -> None:
