@@ -509,11 +509,11 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
              "first-frame"),
             ("pooled variance, named 18 landmarks", {**pooled, "landmarks": lmk.names},
              "first-frame"),
-            ("pooled variance, intensities all, the model's neutral (one variance for all "
-             "landmarks, the defaults until 2026-12-23)",
+            ("pooled variance, intensities all, the model's neutral (defaults: one variance "
+             "for all landmarks)",
              {**pooled, "intensities": "all", "per_landmark_variance": False}, "model"),
-            ("pooled variance, intensities all, the model's neutral, one variance per landmark "
-             "(new defaults)", {**pooled, "intensities": "all", "per_landmark_variance": True},
+            ("pooled variance, intensities all, the model's neutral, one variance per landmark",
+             {**pooled, "intensities": "all", "per_landmark_variance": True},
              "model"),
             ("per-class variance, intensities all, the model's neutral, one variance per "
              "landmark", {**old, "intensities": "all", "per_landmark_variance": True},

@@ -339,19 +339,22 @@ def test_cli_recognize(regs, train_db):
     d, r, _ = regs
     train_db.save(d / "db.npz")
     js = d / "rec" / "recognition.json"
-    # the defaults (pooled variance per landmark, every level, the model's neutral) were
-    # chosen on the benchmark pipeline's validation sequences (89 / 94 % there vs 72 / 69 %
-    # with the first ones); on these noise-free sequences made by a 5 × 5 model, whose test
-    # faces come from the training distribution, they give 67 % (one variance for all
-    # landmarks 75 %), the per-class rule this test was calibrated on 100 % (below)
+    # the defaults (pooled variance, every level, the model's neutral) were chosen on the
+    # benchmark pipeline's validation sequences (86 / 92 % there vs 72 / 69 % with the first
+    # ones); on these noise-free sequences made by a 5 × 5 model, whose test faces come from
+    # the training distribution, they give 75 % (one variance per landmark 67 %), the
+    # per-class rule this test was calibrated on 100 % (below)
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js]) == 0
+    assert json.loads(js.read_text())["accuracy"] >= 70.0
+    assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
+                "--per-landmark-variance"]) == 0
     rep = json.loads(js.read_text())
     assert rep["accuracy"] >= 60.0
     sig = rep["classifier"]["landmark_sigma_mm"]
     assert len(sig) == 68 and max(sig.values()) > 1.5 * min(sig.values())  # one σ per landmark
     assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
-                "--no-pooled-variance", "--no-per-landmark-variance", "--neutral",
-                "first-frame", "--intensities", "apex"]) == 0
+                "--no-pooled-variance", "--neutral", "first-frame", "--intensities",
+                "apex"]) == 0
     rep = json.loads(js.read_text())
     assert rep["classes"] == list(CLASSES) and rep["evaluated"] == 12
     assert rep["neutral"] == "first-frame"

@@ -116,9 +116,9 @@ def add_parser(sub) -> None:
     r.add_argument("--pooled-variance", action=argparse.BooleanOptionalAction, default=True,
                    help="one variance for all classes, i.e. the nearest class mean (default); "
                    "--no-pooled-variance: one per class")
-    r.add_argument("--per-landmark-variance", action=argparse.BooleanOptionalAction,
-                   default=True, help="one variance per landmark (default, best on "
-                   "validation); --no-per-landmark-variance: one for all landmarks")
+    r.add_argument("--per-landmark-variance", action="store_true",
+                   help="one variance per landmark (default: one for all landmarks; the two "
+                   "tie on validation sequences)")
     r.add_argument("--json", required=True, help="report")
     r.set_defaults(func=run_recognize)
 

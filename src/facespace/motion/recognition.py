@@ -142,7 +142,7 @@ class LandmarkExpressionClassifier:
             alignment_landmarks: Sequence[str] | None = None,
             relative_to_neutral: bool = True,
             intensities: Sequence[int] | str | None = "all",
-            pooled_variance: bool = True, per_landmark_variance: bool = True,
+            pooled_variance: bool = True, per_landmark_variance: bool = False,
             min_variance: float = 1e-8) -> "LandmarkExpressionClassifier":
         """Train on a registered static database (thesis: BU-3DFE).
 
@@ -173,11 +173,12 @@ class LandmarkExpressionClassifier:
             two triplets of Table 4.1, per-class variance, apex only and the first frame (the
             previous defaults) 72.2 / 69.4 %.
         per_landmark_variance : bool
-            One variance per landmark (default; pooled over the classes with
-            ``pooled_variance``) instead of one for all landmarks: landmarks that vary more
-            within a class (brows, chin, jaw contour) count less. Validation as above, with
-            pooled variance, every level and the model's neutral: 88.9 / 94.4 % vs 86.1 / 91.7 %
-            with one variance for all.
+            One variance per landmark (pooled over the classes with ``pooled_variance``), so
+            that landmarks varying more within a class (brows, chin, jaw contour) count less,
+            instead of one for all landmarks (default). Validation, with pooled variance, every
+            level and the model's neutral: on 72 sequences 88.9 / 94.4 % vs 86.1 / 91.7 %, on
+            144 (24 validation people) 86.1 / 86.1 % vs 84.7 / 87.5 % — a tie, so the simpler
+            rule stays the default.
         min_variance : float
             Floor of ``σ_cl²`` in mm².
 
@@ -446,7 +447,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             landmarks: Sequence[str] | None = None,
                             relative_to_neutral: bool = True,
                             intensities: Sequence[int] | str | None = "all",
-                            pooled_variance: bool = True, per_landmark_variance: bool = True,
+                            pooled_variance: bool = True, per_landmark_variance: bool = False,
                             neutral: str = "model") -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
