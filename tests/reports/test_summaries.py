@@ -2,7 +2,7 @@
 import pytest
 
 from facespace.errors import FacespaceError
-from facespace.reports.summaries import (batch_table, correspondence_lines,
+from facespace.reports.summaries import (batch_table, correspondence_lines, fit_evaluation_line,
                                          landmark_prediction_line, model_quality_table,
                                          population_table, raise_for_failures,
                                          sequence_batch_lines, sequence_batch_table,
@@ -92,3 +92,15 @@ def test_model_quality_and_population_tables():
     assert t.rows[0] == ("identity compactness at 30", "86.1 %", "86.0 %")
     assert t.rows[1] == ("expression compactness at 7", "–", "85.0 %")
     assert ("drift median / p90", "–", "") in t.rows and len(t.rows) == 5
+
+
+def test_fit_evaluation_line_names_the_oracles_it_has():
+    rep = {"vertex_error_mm": {"median": 1.5334, "fraction_below_1mm": 0.221},
+           "surface_error_mm": {"median": 0.616}}
+    assert fit_evaluation_line(rep) == ("vertex error median 1.533 mm, 22.1 % below 1 mm; "
+                                        "surface error median 0.616 mm")
+    rep.update(oracle_vertex_error_mm={"median": 1.052}, oracle_surface_error_mm={"median": 0.595})
+    assert fit_evaluation_line(rep).endswith("; oracle median 1.052 mm, surface oracle median "
+                                             "0.595 mm")
+    rep["oracle_box_vertex_error_mm"] = {"median": 1.1}
+    assert "oracle median 1.052 mm (in the box 1.100 mm)" in fit_evaluation_line(rep)

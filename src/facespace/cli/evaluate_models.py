@@ -3,21 +3,11 @@ occluded scans (thesis §5.3)."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
-import numpy as np
 
 from ..data.database import FaceDatabase
-from ..evaluation.comparison import compare_models
-from ..evaluation.models import (
-    CHARACTERISTIC,
-    region_union,
-    _nanmedian,
-)
 from ..models import load_model
-from ..viz.plots import plot_cumulative_errors
-from ..viz.render import Panel, render_panels
-from ._common import console, write_json
+from ..reports.fits import write_model_comparison
+from ._common import console
 
 
 def add_parser(sub) -> None:
@@ -55,36 +45,14 @@ def _settings(a: argparse.Namespace) -> str:
 
 
 def run_evaluate_models(a: argparse.Namespace) -> int:
-    db = FaceDatabase.load(a.database)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    report, errors = compare_models(
-        db, mwm=load_model(a.mwm, kinds=("wavelet-multilinear",)) if a.mwm else None,
+    report = write_model_comparison(
+        FaceDatabase.load(a.database), a.out, a.json, database_file=str(a.database),
+        mwm=load_model(a.mwm, kinds=("wavelet-multilinear",)) if a.mwm else None,
         lmpca=load_model(a.lmpca, kinds=("wavelet-linear",)) if a.lmpca else None,
         test_database=FaceDatabase.load(a.test_database) if a.test_database else None,
         test_identities=a.test_identities, test_seed=a.test_seed, scans=a.scans,
         conditions=a.conditions, preset=a.preset, detail_mm=a.detail_mm, workers=a.workers,
-        checkpoints=out, settings=_settings(a), log=console.print)
-    report = {"database": str(a.database), **report, "plots": []}
-    tpl = db.template
-    char = region_union(tpl, CHARACTERISTIC)
-    if char is None:
-        char = np.ones(tpl.n_vertices, bool)
-    for cond, errs in errors.items():
-        # per-vertex median maps (Fig. 5.5) and cumulative errors (Figs. 5.6, 5.8)
-        panels = [Panel(tpl.vertices, tpl.triangles, np.nan_to_num(
-            _nanmedian(np.stack([e[m]["surface"] for e in errs])), nan=0.0), m)
-            for m in report["models"]]
-        report["plots"].append(str(render_panels(
-            panels, out / f"{cond}_median_error.png", vmin=0.0, vmax=2.0,
-            colorbar_label="median surface error [mm]", title=f"{cond}: median error per vertex")))
-        region = char if cond in ("noisy", "asymmetric") else np.ones(tpl.n_vertices, bool)
-        curves = {m: np.concatenate([e[m]["surface"][region] for e in errs])
-                  for m in report["models"]}
-        report["plots"].append(str(plot_cumulative_errors(
-            {m: c[np.isfinite(c)] for m, c in curves.items()}, out / f"{cond}_cumulative.png",
-            max_mm=3.0)))
-    write_json(a.json, report)
-    console.print(f"wrote {a.json} and {len(report['plots'])} plots in {out} "
+        settings=_settings(a), log=console.print)
+    console.print(f"wrote {a.json} and {len(report['plots'])} plots in {a.out} "
                   f"({report['seconds']:.0f} s)")
     return 0

@@ -2,16 +2,14 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ..data.kit import default_template
-from ..evaluation.fits import evaluate_fit, read_fit_report_options
 from ..fitting.align import align
 from ..fitting.engine import fit
 from ..fitting.static import FitOptions
-from ..io import read_mesh, write_mesh
+from ..io import write_mesh
 from ..models import load_model
-from ..viz.plots import plot_fit_evaluation
+from ..reports.fits import write_fit_evaluation
+from ..reports.summaries import fit_evaluation_line
 from ._common import UNSET, console, given, out, write_json
 
 #: Flags of the coefficient box and Gaussian prior (their ``dest`` names = option fields).
@@ -174,26 +172,9 @@ def run_fit(a: argparse.Namespace) -> int:
 
 
 def run_evaluate(a: argparse.Namespace) -> int:
-    model = load_model(a.model) if a.model else None
-    gt = read_mesh(a.ground_truth)
-    fit_opts = read_fit_report_options(a.fit_json) if a.fit_json else None
-    report, curves = evaluate_fit(a.fit, a.ground_truth, scan=a.scan, model=model,
-                                  return_errors=True, fit_options=fit_opts, preset=a.preset)
-    tpl = model.template if model is not None else default_template()
-    tri = gt.triangles if gt.triangles is not None and len(gt.triangles) else tpl.triangles
-    report["plots"] = [str(p) for p in plot_fit_evaluation(
-        curves, gt.vertices, tri, tpl.vertices, a.plots or Path(a.json).parent,
-        Path(a.json).stem)]
-    write_json(a.json, report)
-    v = report["vertex_error_mm"]
-    line = (f"vertex error median {v['median']:.3f} mm, {100 * v['fraction_below_1mm']:.1f} % "
-            f"below 1 mm; surface error median {report['surface_error_mm']['median']:.3f} mm")
-    if "oracle_vertex_error_mm" in report:
-        line += f"; oracle median {report['oracle_vertex_error_mm']['median']:.3f} mm"
-        if "oracle_box_vertex_error_mm" in report:
-            line += f" (in the box {report['oracle_box_vertex_error_mm']['median']:.3f} mm)"
-        line += (f", surface oracle median {report['oracle_surface_error_mm']['median']:.3f} "
-                 "mm")
-    out.print(line)
+    report = write_fit_evaluation(a.fit, a.ground_truth, a.json, scan=a.scan,
+                                  model=load_model(a.model) if a.model else None,
+                                  fit_json=a.fit_json, preset=a.preset, plots=a.plots)
+    out.print(fit_evaluation_line(report))
     console.print(f"wrote {a.json}")
     return 0

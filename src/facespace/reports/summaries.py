@@ -95,6 +95,21 @@ def sequence_evaluation_line(summary: Mapping, success_mm: float) -> str:
     return msg
 
 
+def fit_evaluation_line(report: Mapping) -> str:
+    """One line from :func:`~facespace.evaluation.fits.evaluate_fit`'s report: vertex and
+    surface errors and, with a model, its oracles."""
+    v = report["vertex_error_mm"]
+    line = (f"vertex error median {v['median']:.3f} mm, {100 * v['fraction_below_1mm']:.1f} % "
+            f"below 1 mm; surface error median {report['surface_error_mm']['median']:.3f} mm")
+    if "oracle_vertex_error_mm" in report:
+        line += f"; oracle median {report['oracle_vertex_error_mm']['median']:.3f} mm"
+        if "oracle_box_vertex_error_mm" in report:
+            line += f" (in the box {report['oracle_box_vertex_error_mm']['median']:.3f} mm)"
+        line += (f", surface oracle median {report['oracle_surface_error_mm']['median']:.3f} "
+                 "mm")
+    return line
+
+
 def landmark_prediction_line(report: Mapping, threshold_mm: float) -> str:
     """One line from :func:`facespace.landmarks.prediction.predict_landmarks_folder`'s report:
     frames, seconds and, where ground truth is known, the error and the success rate."""
@@ -168,6 +183,7 @@ def population_table(report: Mapping) -> Table:
                  rows)
 
 
-__all__ = ["Table", "batch_table", "correspondence_lines", "landmark_prediction_line",
+__all__ = ["Table", "batch_table", "correspondence_lines", "fit_evaluation_line",
+           "landmark_prediction_line",
            "model_quality_table", "population_table", "raise_for_failures",
            "sequence_batch_lines", "sequence_batch_table", "sequence_evaluation_line"]
