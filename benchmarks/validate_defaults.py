@@ -39,9 +39,13 @@ default 30 × 7 model, errors against the ground truth in template topology.
   variance, absolute positions, the named landmarks, the neutral face) on ``--sequences``
   validation sequences registered with the defaults from predicted landmarks, for the two
   triplets of Table 4.1.
+* ``groupwise``: the correspondence optimisation's regularisation weight w_R (issue #14) on the
+  thesis's §6.2.3 experiment with ``--identities`` validation people of seed 11 (neither the
+  groupwise benchmark's test seed 21 nor the seeds above), both noise factors, the true
+  correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|all]``.
+[static|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -69,6 +73,7 @@ from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
+from facespace.groupwise import noisy_start, optimize_correspondence  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 import facespace.fitting  # noqa: E402
@@ -535,17 +540,56 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
         print(f"| {name} | {100 * accs[0]:.1f} % | {100 * accs[1]:.1f} % |", flush=True)
 
 
+GROUPWISE_SEED = 11                    # neither the groupwise benchmark's test seed (21) nor 555
+
+
+def _groupwise_job(job):
+    """Worker: one §6.2.3 run (noise factor f, w_R) on the validation database."""
+    identities, f, weight, iterations = job
+    db = fs.synthesize_population(identities, 1, seed=GROUPWISE_SEED, drift_mm=0.0)
+    db = db.subset(range(identities), range(db.n_expressions))
+    start = noisy_start(db, f, seed=GROUPWISE_SEED)
+    r = optimize_correspondence(start.database, iterations=iterations,
+                                initial_parameters=start.initial_parameters,
+                                regularization_weight=weight)
+    return [it["correspondence_error_mm"]["mean"] for it in r.iterations]
+
+
+def groupwise(identities: int, iterations: int, factors, weights, processes: int = 2) -> None:
+    """The regularisation weight w_R of the correspondence optimisation (issue #14) on the
+    thesis's §6.2.3 experiment (parameter noise f × the mean edge on a clean registration,
+    neutral + six apexes) of validation people (seed 11): the true correspondence error after
+    every iteration of the thesis's fifteen."""
+    jobs = [(identities, f, w, iterations) for f in factors for w in weights]
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as pool:
+        curves = list(pool.map(_groupwise_job, jobs))
+    print(f"\nCorrespondence optimisation, validation (§6.2.3, {identities} × 7 of seed "
+          f"{GROUPWISE_SEED}, {iterations} iterations): mean true correspondence error mm")
+    print("| f | w_R | start | after 1 | after 3 | after 5 | after 10 | after "
+          f"{iterations} | removed after {iterations} | best (iteration) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for (_, f, w, _), c in zip(jobs, curves):
+        at = [f"{c[k]:.3f}" if k < len(c) else "–" for k in (0, 1, 3, 5, 10, iterations)]
+        best = int(np.argmin(c))
+        print(f"| {f} | {w} | " + " | ".join(at) + f" | {100 * (1 - c[-1] / c[0]):.1f} % | "
+              f"{c[best]:.3f} ({best}) |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
                     choices=["static", "sequence", "landmarks", "landmark-bias", "pdm-surface",
-                             "alignment",
-                             "recognition", "all"])
+                             "alignment", "recognition", "groupwise", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
+    ap.add_argument("--identities", type=int, default=12, help="groupwise: identities")
+    ap.add_argument("--iterations", type=int, default=15, help="groupwise: iterations")
+    ap.add_argument("--noise-factors", type=float, nargs="+", default=[0.25, 0.75])
+    ap.add_argument("--regularization-weights", type=float, nargs="+",
+                    default=[0.5, 2.0, 8.0, 32.0], help="groupwise: the w_R grid")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
@@ -579,6 +623,9 @@ def main() -> None:
         landmark_bias(a.sequences, a.frames)
     if a.what == "pdm-surface":
         pdm_surface(a.sequences, a.frames)
+    if a.what == "groupwise":
+        groupwise(a.identities, a.iterations, a.noise_factors, a.regularization_weights,
+                  a.processes)
     print(f"\n({time.perf_counter() - t0:.0f} s; {platform.machine()}, {os.cpu_count()} cores)")
 
 

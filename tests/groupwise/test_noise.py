@@ -119,6 +119,11 @@ def test_the_thesis_protocol_removes_injected_noise(clean):
     after = correspondence_errors(r.database)
     assert after.mean() < 0.8 * before.mean()
     assert np.median(after) < 0.7 * np.median(before)
+    # the run's log scores every iteration against the truth: the start and the result
+    first, last = (r.iterations[k]["correspondence_error_mm"] for k in (0, -1))
+    assert first["mean"] == pytest.approx(before.mean(), rel=1e-4)
+    assert last["mean"] == pytest.approx(after.mean(), rel=1e-4)
+    assert last["median"] == pytest.approx(np.median(after), rel=1e-4)
     # the start is where the run begins: no iteration gives back the disturbed database
     r0 = optimize_correspondence(db, iterations=0, initial_parameters=a0)
     assert np.allclose(r0.database.shapes, resample(db, a0).shapes, atol=1e-4)

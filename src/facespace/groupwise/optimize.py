@@ -167,8 +167,9 @@ class CorrespondenceResult:
     parameters : ndarray, shape (I, E, n, 2)
         Every vertex's parameter in the template's UV domain.
     iterations : list of dict
-        ``{iteration, energy, compactness_energy, regularization_energy, seconds}``; iteration 0
-        is the start (after Procrustes).
+        ``{iteration, energy, compactness_energy, regularization_energy, seconds}``, and
+        ``correspondence_error_mm`` (``{mean, median}``, mm) where the database knows its true
+        correspondence; iteration 0 is the start (after Procrustes).
     options : CorrespondenceOptions
     """
 
@@ -281,6 +282,8 @@ class _Run:
         self.energy = CompactnessEnergy(cube, (opt.delta, opt.delta)) if opt.method == \
             "multilinear" else CompactnessEnergy.pca(cube, opt.delta)
         self.reg = np.array([self._reg(q, start[q])[0] for q in range(self.count)])
+        gt = db.ground_truth.get("gt_shapes")
+        self.truth = None if gt is None else np.asarray(gt, np.float64).reshape(self.shapes.shape)
         self.iteration, self.position, self.log = 1, 0, []
         self.order = self.permutation(1)
 
@@ -308,6 +311,19 @@ class _Run:
         ec = self.energy.value()
         er = float(self.reg.sum())
         return self.opt.compactness_weight * ec + self.opt.regularization_weight * er, ec, er
+
+    def record(self, iteration: int, seconds: float) -> dict:
+        """The log entry of an iteration: energies and, where the database knows its true
+        correspondence, the vertices' distances to where they belong (mean, median; mm)."""
+        e, ec, er = self.total()
+        entry = {"iteration": iteration, "energy": e, "compactness_energy": ec,
+                 "regularization_energy": er, "seconds": seconds}
+        if self.truth is not None:
+            d = np.linalg.norm(np.stack([self.mapping.points(q, self.alpha[q])
+                                         for q in range(self.count)]) - self.truth, axis=-1)
+            entry["correspondence_error_mm"] = {"mean": float(d.mean()),
+                                                "median": float(np.median(d))}
+        return entry
 
     def _reg(self, q: int, local: np.ndarray) -> tuple[float, np.ndarray]:
         """E_R of shape ``q`` at its vertices ``local`` (own frame; rotation invariant) and its
@@ -516,9 +532,7 @@ def optimize_correspondence(db: FaceDatabase, options: CorrespondenceOptions | N
                                  checkpoint)
         run.restore(state)
     if not run.log:
-        e, ec, er = run.total()
-        run.log.append({"iteration": 0, "energy": e, "compactness_energy": ec,
-                        "regularization_energy": er, "seconds": 0.0})
+        run.log.append(run.record(0, 0.0))
     t0 = time.perf_counter()
     with ExitStack() as stack:
         pool = stack.enter_context(ShapePool(run, opt.parallel_shapes, scheduler)) \
@@ -548,10 +562,7 @@ def _schedule(run: _Run, opt: CorrespondenceOptions, pool: ShapePool | None,
             if progress:
                 progress(run.iteration, opt.iterations, run.position, run.count, run.total()[0])
             if run.position == run.count:
-                e, ec, er = run.total()
-                run.log.append({"iteration": run.iteration, "energy": e,
-                                "compactness_energy": ec, "regularization_energy": er,
-                                "seconds": time.perf_counter() - t0})
+                run.log.append(run.record(run.iteration, time.perf_counter() - t0))
                 run.iteration += 1
                 run.position = 0
                 run.order = run.permutation(run.iteration)

@@ -42,8 +42,10 @@ def plot_quality_comparison(before: dict, after: dict, path: str | os.PathLike,
 
 
 def plot_energy(iterations: list, path: str | os.PathLike) -> Path:
-    """Energy, compactness and regularisation energy per iteration."""
-    fig = _figure(6, 3.6)
+    """Energy, compactness and regularisation energy per iteration; where the entries have
+    ``correspondence_error_mm``, its mean on a second axis (mm)."""
+    known = bool(iterations) and all("correspondence_error_mm" in r for r in iterations)
+    fig = _figure(7 if known else 6, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     it = [r["iteration"] for r in iterations]
     for key, label in (("energy", "E"), ("compactness_energy", "E_C"),
@@ -51,7 +53,14 @@ def plot_energy(iterations: list, path: str | os.PathLike) -> Path:
         ax.plot(it, [r[key] for r in iterations], "o-", ms=3, label=label)
     ax.set(xlabel="iteration", ylabel="energy")
     ax.grid(alpha=0.3)
-    ax.legend()
+    handles, labels = ax.get_legend_handles_labels()
+    if known:
+        ax2 = ax.twinx()
+        line, = ax2.plot(it, [r["correspondence_error_mm"]["mean"] for r in iterations], "s--",
+                         ms=3, color="k", label="true correspondence error (mean)")
+        ax2.set_ylabel("correspondence error [mm]")
+        handles, labels = handles + [line], labels + [line.get_label()]
+    ax.legend(handles, labels, fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
 
