@@ -105,7 +105,8 @@ def mapping_rows(rows, points: int = 2000):
 
 #: the thesis's E_R, solver variables and always-bounded runs (its exact TPS map stays off: see
 #: the mapping rows)
-THESIS_ENERGY = {"regularizer": "bilaplacian", "scaled_parameters": False, "lazy_bounds": False}
+THESIS_ENERGY = {"regularizer": "bilaplacian", "regularization_weight": 0.5,
+                 "scaled_parameters": False, "lazy_bounds": False}
 
 
 def world(identities: int, drift: float, seed: int = 21):
@@ -253,7 +254,10 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
                          f" → {np.median(after):.3f}; compactness "
                          f"{100 * (q1['compactness'] - q0['compactness']):+.1f} %, "
                          f"generalisation {q1['generalization'] - q0['generalization']:+.3f} mm, "
-                         f"specificity {q1['specificity'] - q0['specificity']:+.3f} mm"))
+                         f"specificity {q1['specificity'] - q0['specificity']:+.3f} mm; mean "
+                         "error after iteration " + ", ".join(
+                             f"{e['iteration']}: {e['correspondence_error_mm']['mean']:.3f}"
+                             for e in it[1:] if "correspondence_error_mm" in e)))
 
 
 def regularization_rows(rows, identities: int, drift: float, iterations: int, seed: int):
@@ -265,8 +269,10 @@ def regularization_rows(rows, identities: int, drift: float, iterations: int, se
                  f"{seed})", 0.0, f"correspondence error mean {before.mean():.3f} mm; edge-length"
                  f" CV {reg0['edge_length_cv']:.4f}"))
     for label, kw in (("E_C only (w_R = 0)", {"regularization_weight": 0.0}),
-                      ("E_R only (w_C = 0, w_R = 0.5; mean-value)", {"compactness_weight": 0.0}),
-                      ("E_C + 0.5 E_R (mean-value, the default)", {}),
+                      ("E_R only (w_C = 0, w_R = 8; mean-value)", {"compactness_weight": 0.0}),
+                      ("E_C + 8 E_R (mean-value, the default)", {}),
+                      ("E_C + 0.5 E_R (mean-value, the thesis's weight)",
+                       {"regularization_weight": 0.5}),
                       ("E_C + 0.5 E_R (the thesis's uniform E_R and raw UV variables)",
                        THESIS_ENERGY)):
         t0 = time.perf_counter()
@@ -359,6 +365,8 @@ NOISE_VARIANTS = {
                 {"lazy_bounds": False}),
     "uniform-mm": ("MM-MDL, the thesis's uniform E_R, variables in mm",
                    {"regularizer": "bilaplacian"}),
+    "thesis-weight": ("MM-MDL, facespace defaults but the thesis's w_R = 0.5",
+                      {"regularization_weight": 0.5}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
 }
 

@@ -82,7 +82,10 @@ class CorrespondenceOptions:
 
     iterations: int = 15
     method: str = "multilinear"
-    regularization_weight: float = 0.5       # w_R (thesis §6.2.2)
+    #: w_R (facespace: 8, chosen on validation people, ``validate_defaults.py groupwise``: with
+    #: the thesis's 0.5 the shapes keep sliding into a more compact but wrong correspondence
+    #: after the first few of the fifteen iterations; the thesis: 0.5, §6.2.2)
+    regularization_weight: float = 8.0
     compactness_weight: float = 1.0          # w_C: 0 for E_R alone (the §6.2.2 ablation)
     regularizer: str = "mean-value"          # E_R (REGULARIZERS; the thesis's: "bilaplacian")
     mapping: str = "mesh"                    # facespace default (the thesis: "tps")
@@ -109,10 +112,11 @@ class CorrespondenceOptions:
 
     @classmethod
     def thesis(cls, **overrides) -> "CorrespondenceOptions":
-        """The thesis's method: its exact thin-plate spline map, the uniform bi-Laplacian and
-        raw UV variables (the other fields are the thesis's values already)."""
+        """The thesis's method: its exact thin-plate spline map, the uniform bi-Laplacian with
+        w_R = 0.5 and raw UV variables (the other fields are the thesis's values already)."""
         return cls(**{"mapping": "tps", "regularizer": "bilaplacian",
-                      "scaled_parameters": False, "lazy_bounds": False, **overrides})
+                      "regularization_weight": 0.5, "scaled_parameters": False,
+                      "lazy_bounds": False, **overrides})
 
     @classmethod
     def from_preset(cls, preset: str = "default", **overrides) -> "CorrespondenceOptions":
