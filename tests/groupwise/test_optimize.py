@@ -194,8 +194,9 @@ def test_command_thesis_preset_and_parameter_noise(drifted, tmp_path):
                  "--evaluations-per-run", "4", "--out", str(tmp_path / "t.npz"),
                  "--json", str(tmp_path / "t.json"), "--specificity-samples", "50"]) == 0
     opts = json.loads((tmp_path / "t.json").read_text())["options"]
-    assert (opts["mapping"], opts["regularizer"], opts["scaled_parameters"],
-            opts["lazy_bounds"]) == ("mesh", "bilaplacian", False, False)
+    assert (opts["mapping"], opts["regularizer"], opts["regularization_weight"],
+            opts["scaled_parameters"], opts["lazy_bounds"]) == ("mesh", "bilaplacian", 0.5,
+                                                                False, False)
     assert main(["optimize-correspondence", str(tmp_path / "db.npz"), "--iterations", "1",
                  "--parameter-noise", "0.75", "--noise-seed", "2", "--runs-per-shape", "2",
                  "--evaluations-per-run", "20", "--out", str(tmp_path / "n.npz"),
@@ -216,8 +217,9 @@ def test_options_from_a_preset():
     assert CorrespondenceOptions.from_preset("facespace", iterations=2) == \
         CorrespondenceOptions(iterations=2)
     t = CorrespondenceOptions.from_preset("thesis", mapping="mesh")
-    assert (t.mapping, t.regularizer, t.scaled_parameters, t.lazy_bounds) == \
-        ("mesh", "bilaplacian", False, False)
+    assert (t.mapping, t.regularizer, t.regularization_weight, t.scaled_parameters,
+            t.lazy_bounds) == ("mesh", "bilaplacian", 0.5, False, False)
+    assert CorrespondenceOptions().regularization_weight == 8.0   # chosen on validation
     with pytest.raises(FacespaceError, match="unknown preset 'fast'.*thesis"):
         CorrespondenceOptions.from_preset("fast")
     with pytest.raises(FacespaceError, match="unknown option 'weight'.*regularization_weight"):

@@ -36,12 +36,13 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=["multilinear", "pca"], default=UNSET,
                    help=f"default {_D.method}")
     p.add_argument("--regularization-weight", type=float, default=UNSET,
-                   help=f"w_R (default {_D.regularization_weight}, the thesis's)")
+                   help=f"w_R (default {_D.regularization_weight:g}, chosen on validation "
+                   "people; the thesis's 0.5 with --preset thesis)")
     p.add_argument("--compactness-weight", type=float, default=UNSET,
                    help="w_C (default 1; 0: E_R alone, the thesis's §6.2.2 ablation)")
     p.add_argument("--preset", choices=["facespace", "thesis"], default="facespace",
-                   help="thesis: the thesis's exact TPS map, uniform bi-Laplacian and raw UV "
-                   "variables (flags given explicitly still win)")
+                   help="thesis: the thesis's exact TPS map, uniform bi-Laplacian with w_R = "
+                   "0.5 and raw UV variables (flags given explicitly still win)")
     p.add_argument("--regularizer", choices=list(REGULARIZERS), default=UNSET,
                    help="E_R: bi-Laplacian of the shape with uniform weights (bilaplacian, the "
                    "thesis's: uniform sampling is regular) or the template's mean-value weights "
