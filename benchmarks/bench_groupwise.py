@@ -233,14 +233,8 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
                      f"specificity {q0['specificity']:.3f} mm ({q_clean['specificity']:.3f})"))
         for label, kw in variants:
             t0 = time.perf_counter()
-
-            def progress(it, its, shape, shapes, energy, label=label, t0=t0):
-                if shape == shapes:                  # an iteration done (on stderr)
-                    print(f"  f = {f}, {label}: iteration {it}/{its}, E {energy:.3f}, "
-                          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-
             r = optimize_correspondence(clean, iterations=iterations, initial_parameters=a0,
-                                        progress=progress, **kw)
+                                        progress=stderr_progress(f"f = {f}, {label}", t0), **kw)
             secs = time.perf_counter() - t0
             after = correspondence_errors(r.database)
             q1 = quality_means(r.database)
@@ -254,10 +248,24 @@ def noise_rows(rows, identities: int, factors, iterations: int, seed: int, varia
                          f" → {np.median(after):.3f}; compactness "
                          f"{100 * (q1['compactness'] - q0['compactness']):+.1f} %, "
                          f"generalisation {q1['generalization'] - q0['generalization']:+.3f} mm, "
-                         f"specificity {q1['specificity'] - q0['specificity']:+.3f} mm; mean "
-                         "error after iteration " + ", ".join(
-                             f"{e['iteration']}: {e['correspondence_error_mm']['mean']:.3f}"
-                             for e in it[1:] if "correspondence_error_mm" in e)))
+                         f"specificity {q1['specificity'] - q0['specificity']:+.3f} mm; "
+                         + errors_per_iteration(it)))
+
+
+def errors_per_iteration(log) -> str:
+    """The mean true correspondence error after every iteration of an optimiser log."""
+    return "mean error after iteration " + ", ".join(
+        f"{e['iteration']}: {e['correspondence_error_mm']['mean']:.3f}"
+        for e in log[1:] if "correspondence_error_mm" in e)
+
+
+def stderr_progress(label: str, t0: float):
+    """A progress callback printing the energy after every iteration on stderr."""
+    def progress(it, its, shape, shapes, energy):
+        if shape == shapes:
+            print(f"  {label}: iteration {it}/{its}, E {energy:.3f}, "
+                  f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return progress
 
 
 def regularization_rows(rows, identities: int, drift: float, iterations: int, seed: int):
@@ -312,7 +320,8 @@ def nicp_rows(rows, identities: int, iterations: int, seed: int):
                       ("MM-MDL, facespace defaults", {}),
                       ("MM-MDL, the thesis's energy and variables (mesh map)", THESIS_ENERGY)):
         t0 = time.perf_counter()
-        r = optimize_correspondence(db, iterations=iterations, **kw)
+        r = optimize_correspondence(db, iterations=iterations,
+                                    progress=stderr_progress(label, t0), **kw)
         secs = time.perf_counter() - t0
         after = correspondence_errors(r.database)
         q1 = quality_means(r.database)
@@ -321,7 +330,8 @@ def nicp_rows(rows, identities: int, iterations: int, seed: int):
                      f"median {np.median(before):.3f} → {np.median(after):.3f}; compactness "
                      f"{100 * (q1['compactness'] - q0['compactness']):+.1f} %, generalisation "
                      f"{q1['generalization'] - q0['generalization']:+.3f} mm, specificity "
-                     f"{q1['specificity'] - q0['specificity']:+.3f} mm"))
+                     f"{q1['specificity'] - q0['specificity']:+.3f} mm; "
+                     + errors_per_iteration(r.iterations)))
 
 
 def decomposition_rows(rows, identities: int, drift: float, iterations: int, seed: int,
