@@ -2,6 +2,8 @@
 topology, landmarks by index or snapped coordinates, template files, and databases imported in
 a second topology (the kit's face subdivided: a different vertex count, the shapes transferred
 exactly because midpoint subdivision is linear)."""
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -13,6 +15,7 @@ from facespace.data import FaceDatabase
 from facespace.data.template import Template
 from facespace.errors import FacespaceError, MeshFormatError
 from facespace.geometry.parameterization import boundary_loops, flipped_triangle_count, rectangle_uv
+from facespace.groupwise.optimize import ring
 from facespace.io import write_mesh
 from facespace.io.landmarks import read_landmark_indices
 
@@ -294,3 +297,29 @@ def test_scans_sequences_and_registrations_in_a_second_topology(topology, reques
     errs = [np.median(np.linalg.norm(v - f.ground_truth, axis=1))
             for v, f in zip(r.registration.vertices, seq.frames)]
     assert np.median(errs) < 1.5
+
+
+def test_optimize_correspondence_in_a_second_topology(remeshed, tmp_path):
+    """Issue #14's command on a database in another topology, with the chart and boundary
+    loops its template computed (``--template first``; the mouth loop from the landmarks): the
+    energy falls, the mouth 1-ring stays, and the result keeps that topology."""
+    fc = remeshed / "FileCollection.txt"
+    assert main(["db", "import", str(fc), "--template", "first", "--out",
+                 str(tmp_path / "r.npz")]) == 0
+    db = FaceDatabase.load(tmp_path / "r.npz")
+    assert {"outer", "mouth"} <= set(db.template.boundary_loops)
+    db.subset(range(3), range(3)).save(tmp_path / "small.npz")
+    assert main(["optimize-correspondence", str(tmp_path / "small.npz"), "--iterations", "1",
+                 "--runs-per-shape", "1", "--evaluations-per-run", "4",
+                 "--specificity-samples", "50", "--out",
+                 str(tmp_path / "opt.npz"), "--json", str(tmp_path / "opt.json")]) == 0
+    rep = json.loads((tmp_path / "opt.json").read_text())
+    e = [it["energy"] for it in rep["iterations"]]
+    assert e[-1] < e[0]
+    opt = FaceDatabase.load(tmp_path / "opt.npz")
+    assert opt.n_vertices == db.n_vertices and opt.shapes.shape[:2] == (3, 3)
+    assert np.array_equal(opt.template.triangles, db.template.triangles)
+    mouth = ring(db.template.triangles, db.n_vertices, db.template.boundary_loops["mouth"])
+    small = FaceDatabase.load(tmp_path / "small.npz")
+    assert np.abs(opt.shapes[:, :, mouth] - small.shapes[:, :, mouth]).max() < 0.02
+    assert np.abs(opt.shapes - small.shapes).max() > 1e-3
