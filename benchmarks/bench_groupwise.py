@@ -378,6 +378,8 @@ NOISE_VARIANTS = {
     "thesis-weight": ("MM-MDL, facespace defaults but the thesis's w_R = 0.5",
                       {"regularization_weight": 0.5}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
+    "regularizer-only": ("E_R alone (w_C = 0, w_R = 8; no MDL term): the regulariser's share",
+                         {"compactness_weight": 0.0}),
 }
 
 
