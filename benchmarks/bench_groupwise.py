@@ -37,6 +37,15 @@ Prints tables. Sections (``--only``):
     each fitted to unseen people, 10-fold by identity (least-squares projections of the held-out
     true faces); vertex error to the truth.
 
+``landscape``
+    Where the energies put the truth: E_C (MM-MDL and PCA-MDL), E_R (mean-value and the
+    thesis's uniform one, summed over the shapes) and the two totals (E_C + 8 E_R, the default;
+    E_C + 0.5 E_R uniform, the thesis's) at the registration (t = 0), at the true correspondence
+    (t = 1) and half-way on the straight line between them (t = 0.5, off the surfaces by a
+    fraction of a millimetre), for the NICP-registered world of ``nicp`` and for the drift world
+    (``--drift-mm``); each shape set rigidly aligned (generalised Procrustes) first. An
+    optimiser can only find the truth where the truth has the lower energy.
+
 ``scale`` (only when asked)
     One iteration over ``--scale-identities`` × (1 + 6 × ``--scale-intensities``) shapes (41 ×
     25 = 1 025 by default; the thesis's Bosphorus 39 × 26) with each ``--parallel-shapes`` K
@@ -44,7 +53,7 @@ Prints tables. Sections (``--only``):
 
 ``--seed`` picks the world (21: the test seed the tables report; tune on others).
 Usage: ``python benchmarks/bench_groupwise.py [--only mapping|speed|memory|drift|regularization|
-noise] [--identities 50]``.
+noise|nicp|landscape|decomposition|scale] [--identities 50]``.
 """
 from __future__ import annotations
 
@@ -64,8 +73,9 @@ from facespace.fitting.evaluation import oracle_projections
 from facespace.geometry.proximity import MeshProximity
 from facespace.geometry.tps import ThinPlateSpline
 from facespace.groupwise import optimize_correspondence
+from facespace.groupwise.energy import BiLaplacianEnergy, CompactnessEnergy
 from facespace.groupwise.noise import noisy_start
-from facespace.groupwise.optimize import CorrespondenceOptions, _Run
+from facespace.groupwise.optimize import CorrespondenceOptions, _Run, procrustes
 from facespace.groupwise.parametrization import GridMapping, TpsMapping
 from facespace.groupwise.report import correspondence_errors, mesh_regularity
 from facespace.models.build import build_model, evaluate_model
@@ -334,6 +344,36 @@ def nicp_rows(rows, identities: int, iterations: int, seed: int):
                      + errors_per_iteration(r.iterations)))
 
 
+def landscape_rows(rows, identities: int, drift: float, seed: int):
+    """The energies at the registration, half-way and at the true correspondence."""
+    for name, make in ((f"NICP-registered world {identities} × 7", lambda: nicp_world(
+            identities, seed)), (f"drift world {identities} × 7, drift {drift} mm",
+                                 lambda: world(identities, drift, seed))):
+        t0 = time.perf_counter()
+        db = make()
+        tpl = db.template
+        n = tpl.n_vertices
+        mean_value = BiLaplacianEnergy(tpl.triangles, n, uv=np.asarray(tpl.uv, np.float64))
+        uniform = BiLaplacianEnergy(tpl.triangles, n)
+        reg = np.asarray(db.shapes, np.float64)
+        truth = np.asarray(db.ground_truth["gt_shapes"], np.float64)
+        for t in (0.0, 0.5, 1.0):
+            x = (reg + t * (truth - reg)).reshape(-1, n, 3)
+            rot, trans = procrustes(x)
+            cube = (x @ rot.transpose(0, 2, 1) + trans[:, None]).reshape(reg.shape)
+            ec = CompactnessEnergy(cube).value()
+            ec_pca = CompactnessEnergy.pca(cube).value()
+            er = sum(mean_value.value_and_gradient(s)[0] for s in x)
+            eu = sum(uniform.value_and_gradient(s)[0] for s in x)
+            where = {0.0: "the registration", 0.5: "half-way", 1.0: "the truth"}[t]
+            rows.append((f"{name} (seed {seed}), t = {t} ({where})", time.perf_counter() - t0,
+                         f"E_C {ec:.3f} (PCA-MDL {ec_pca:.3f}); E_R mean-value {er:.3f}, "
+                         f"uniform {eu:.3f}; E = E_C + 8 E_R {ec + 8 * er:.3f}; thesis E = E_C "
+                         f"+ 0.5 E_R uniform {ec + 0.5 * eu:.3f}; correspondence error mean "
+                         f"{(1 - t) * np.linalg.norm(reg - truth, axis=-1).mean():.3f} mm"))
+            t0 = time.perf_counter()
+
+
 def decomposition_rows(rows, identities: int, drift: float, iterations: int, seed: int,
                        folds: int = 10):
     """Thesis §6.2.1: HOSVD vs HOOI models of the registered and of the optimised data,
@@ -386,7 +426,8 @@ NOISE_VARIANTS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=["mapping", "speed", "memory", "drift", "noise",
-                                       "regularization", "nicp", "decomposition", "scale"])
+                                       "regularization", "nicp", "landscape", "decomposition",
+                                       "scale"])
     ap.add_argument("--parallel-shapes", type=int, nargs="+", default=[1, 2],
                     help="speed: one iteration with each K")
     ap.add_argument("--noise-identities", type=int, default=50)
@@ -417,6 +458,8 @@ def main() -> None:
         regularization_rows(rows, a.drift_identities, a.drift_mm, a.iterations, a.seed)
     if a.only in (None, "nicp"):
         nicp_rows(rows, a.drift_identities, a.iterations, a.seed)
+    if a.only in (None, "landscape"):
+        landscape_rows(rows, a.drift_identities, a.drift_mm, a.seed)
     if a.only in (None, "decomposition"):
         decomposition_rows(rows, a.drift_identities, a.drift_mm, a.iterations, a.seed)
     if a.only in (None, "noise"):
