@@ -15,7 +15,8 @@ Prints tables. Sections (``--only``):
     Peak resident memory of a run over ``--identities`` × 7 shapes (target ≤ 4 GB at 50 × 7).
 ``drift``
     The true correspondence error before / after ``--iterations`` iterations on a drift world
-    (``--drift-mm``, test seed 21), MM-MDL with w_R = 0.5 (thesis) and 0, and PCA-MDL.
+    (``--drift-mm``, test seed 21): MM-MDL with the defaults, the thesis's energy, w_R = 0, the
+    displacement regulariser at two small weights; PCA-MDL.
 ``regularization``
     Thesis §6.2.2 on the drift world: E_C only, E_R only, both; E_C, E_R, correspondence error,
     edge-length CV and flipped UV triangles.
@@ -194,19 +195,25 @@ def drift_rows(rows, identities: int, drift: float, iterations: int):
     rows.append((f"drift world {db.n_identities} × {db.n_expressions}, drift {drift} mm (seed 21)",
                  0.0, f"true correspondence error median {np.median(before):.3f} mm, mean "
                  f"{before.mean():.3f} mm"))
-    for label, kw in (("MM-MDL, facespace defaults (mean-value E_R, w_R = 0.5, mm variables)",
+    for label, kw in (("MM-MDL, facespace defaults (mean-value E_R, w_R = 8, mm variables)",
                        {}),
                       ("MM-MDL, the thesis's energy and variables (mesh map)", THESIS_ENERGY),
                       ("MM-MDL w_R = 0", {"regularization_weight": 0.0}),
+                      ("MM-MDL, E_R of the move from the registration (displacement), w_R = 0.1",
+                       {"regularizer": "displacement", "regularization_weight": 0.1}),
+                      ("MM-MDL, E_R of the move from the registration (displacement), w_R = 0.02",
+                       {"regularizer": "displacement", "regularization_weight": 0.02}),
                       ("PCA-MDL, facespace defaults", {"method": "pca"})):
         t0 = time.perf_counter()
-        r = optimize_correspondence(db, iterations=iterations, **kw)
+        r = optimize_correspondence(db, iterations=iterations,
+                                    progress=stderr_progress(label, t0), **kw)
         after = correspondence_errors(r.database)
         it = r.iterations
         rows.append((f"{label}, {iterations} iterations", time.perf_counter() - t0,
                      f"E_C {it[0]['compactness_energy']:.3f} → {it[-1]['compactness_energy']:.3f};"
                      f" correspondence error median {np.median(before):.3f} → "
-                     f"{np.median(after):.3f} mm, mean {before.mean():.3f} → {after.mean():.3f}"))
+                     f"{np.median(after):.3f} mm, mean {before.mean():.3f} → {after.mean():.3f}; "
+                     + errors_per_iteration(it)))
 
 
 def quality_means(db) -> dict:
