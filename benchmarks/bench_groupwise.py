@@ -364,6 +364,19 @@ def landscape_rows(rows, identities: int, drift: float, seed: int):
         uniform = BiLaplacianEnergy(tpl.triangles, n)
         reg = np.asarray(db.shapes, np.float64)
         truth = np.asarray(db.ground_truth["gt_shapes"], np.float64)
+        # the registration's error (I, E, n, 3): its parts common to all shapes, to a
+        # person's expressions, to an expression's people, and the rest (energy fractions)
+        err = reg - truth
+        common = err.mean(axis=(0, 1), keepdims=True)
+        person = err.mean(axis=1, keepdims=True) - common
+        expression = err.mean(axis=0, keepdims=True) - common
+        parts = {"common": common, "per person": person, "per expression": expression,
+                 "rest": err - common - person - expression}
+        total = (err ** 2).sum()
+        rows.append((f"{name} (seed {seed}): the registration's error", 0.0,
+                     "energy fractions " + ", ".join(
+                         f"{k} {np.sum(np.broadcast_to(v, err.shape) ** 2) / total:.3f}"
+                         for k, v in parts.items())))
         for t in (0.0, 0.5, 1.0):
             x = (reg + t * (truth - reg)).reshape(-1, n, 3)
             rot, trans = procrustes(x)
