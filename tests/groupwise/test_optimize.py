@@ -7,12 +7,14 @@ import numpy as np
 import pytest
 
 from facespace.cli.main import main
+from facespace.data import FaceDatabase
 from facespace.errors import FacespaceError
 from facespace.geometry.proximity import MeshProximity
 from facespace.groupwise import CorrespondenceOptions, optimize_correspondence
 from facespace.groupwise.optimize import mm_per_uv, ring
 from facespace.groupwise.parametrization import GridMapping, MeshMapping, TpsMapping
 from facespace.groupwise.report import correspondence_errors
+from facespace.reports import write_correspondence_optimization
 from facespace.synth import synthesize_population
 
 FAST = dict(runs_per_shape=2, evaluations_per_run=5)
@@ -241,3 +243,21 @@ def test_a_tight_box_holds_with_and_without_lazy_bounds(drifted, lazy):
     assert moved.max() <= slack * (1 + 1e-9)
     assert (moved >= slack * (1 - 1e-6)).sum() > 10
     assert r.iterations[1]["energy"] < r.iterations[0]["energy"]
+
+
+def test_the_command_is_one_library_call(drifted, tmp_path):
+    """``fs.reports.write_correspondence_optimization`` writes what the command writes: the
+    optimised database (no report without ``json_path``/``plots``), and with ``parameter_noise``
+    a report scored against the database as given."""
+    opts = CorrespondenceOptions(iterations=1, **FAST)
+    res, rep = write_correspondence_optimization(drifted, tmp_path / "o.npz", opts)
+    assert rep is None
+    assert np.array_equal(FaceDatabase.load(tmp_path / "o.npz").shapes, res.database.shapes)
+    res, rep = write_correspondence_optimization(
+        drifted, tmp_path / "n.npz", opts, json_path=tmp_path / "n.json", parameter_noise=0.75,
+        specificity_samples=50)
+    assert rep["parameter_noise"]["factor"] == 0.75 and "database" not in rep
+    assert json.loads((tmp_path / "n.json").read_text())["out"] == str(tmp_path / "n.npz")
+    c = rep["correspondence_error_mm"]
+    # scored against the database as given: f = 0.75 of a ~2.5 mm edge is injected (§6.2.3)
+    assert 1.0 < c["before"]["mean"] and c["after"]["mean"] < c["before"]["mean"]

@@ -7,10 +7,10 @@ import os
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..data.database import FaceDatabase
-from ..groupwise.noise import SCALES, noisy_start
-from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions, optimize_correspondence
+from ..groupwise.noise import SCALES
+from ..groupwise.optimize import REGULARIZERS, CorrespondenceOptions
 from ..groupwise.parametrization import MAPPINGS
-from ..reports.groupwise import write_correspondence_report
+from ..reports.groupwise import write_correspondence_optimization
 from ..reports.summaries import correspondence_lines
 from ._common import UNSET, console, given
 
@@ -97,9 +97,6 @@ def add_parser(sub) -> None:
 
 def run(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
-    initial, before = None, db
-    if a.parameter_noise is not None:
-        db, initial, before = noisy_start(db, a.parameter_noise, a.noise_seed, a.noise_scale)
     with Progress(TextColumn("{task.description}"), BarColumn(),
                   TextColumn("shape {task.completed}/{task.total}"), TimeElapsedColumn(),
                   console=console, disable=os.environ.get("FACESPACE_QUIET") == "1") as bar:
@@ -109,22 +106,14 @@ def run(a: argparse.Namespace) -> int:
             bar.update(task, description=f"iteration {it}/{its}  E = {energy:.4f}",
                        completed=shape, total=shapes)
 
-        res = optimize_correspondence(
-            db, CorrespondenceOptions.from_preset(a.preset, **given(a, OPTION_FLAGS)),
+        res, rep = write_correspondence_optimization(
+            db, a.out, CorrespondenceOptions.from_preset(a.preset, **given(a, OPTION_FLAGS)),
+            json_path=a.json, plots=a.plots, parameter_noise=a.parameter_noise,
+            noise_seed=a.noise_seed, noise_scale=a.noise_scale, source=a.database,
             scheduler=a.scheduler, checkpoint=a.checkpoint, resume=a.resume,
-            progress=progress, initial_parameters=initial)
-    res.database.save(a.out)
-    rep = None
-    if a.json or a.plots:
-        extra = {"database": str(a.database), "out": str(a.out)}
-        if a.parameter_noise is not None:
-            extra["parameter_noise"] = {"factor": a.parameter_noise, "scale": a.noise_scale,
-                                        "seed": a.noise_seed}
-        rep = write_correspondence_report(before, res, a.json, a.plots,
-                                          identity_components=a.identity_components,
-                                          expression_components=a.expression_components,
-                                          extra=extra,
-                                          specificity_samples=a.specificity_samples)
+            progress=progress, identity_components=a.identity_components,
+            expression_components=a.expression_components,
+            specificity_samples=a.specificity_samples)
     first, *rest = correspondence_lines(res.iterations, rep)
     console.print(f"wrote {a.out}: {first}")
     for line in rest:

@@ -6,7 +6,11 @@ themselves live in the layers below and return values.
 """
 from . import summaries
 from .demo import DemoResult, run_demo
-from .groupwise import correspondence_pictures, write_correspondence_report
+from .groupwise import (
+    correspondence_pictures,
+    write_correspondence_optimization,
+    write_correspondence_report,
+)
 from .models import write_model_evaluation, write_variation_pictures
 from .motion import Pictures, write_animation, write_morph, write_recognition, write_synthesis
 from .population import write_population_stats
@@ -14,6 +18,7 @@ from .sequences import write_sequence_evaluation
 
 __all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "summaries",
            "write_animation",
-           "write_correspondence_report", "write_model_evaluation", "write_morph",
+           "write_correspondence_optimization", "write_correspondence_report",
+           "write_model_evaluation", "write_morph",
            "write_population_stats", "write_recognition", "write_sequence_evaluation",
            "write_synthesis", "write_variation_pictures"]

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from ..data.database import FaceDatabase
-from ..groupwise.optimize import CorrespondenceResult
+from ..groupwise.noise import noisy_start
+from ..groupwise.optimize import (
+    CorrespondenceOptions,
+    CorrespondenceResult,
+    optimize_correspondence,
+)
 from ..groupwise.report import correspondence_errors, correspondence_report
 from ..io.atomic import write_json
 from ..viz.groupwise import (
@@ -73,4 +79,56 @@ def write_correspondence_report(before: FaceDatabase, result: CorrespondenceResu
     return rep
 
 
-__all__ = ["correspondence_pictures", "write_correspondence_report"]
+def write_correspondence_optimization(db: FaceDatabase, out: str | os.PathLike,
+                                      options: CorrespondenceOptions | None = None, *,
+                                      json_path: str | os.PathLike | None = None,
+                                      plots: str | os.PathLike | None = None,
+                                      parameter_noise: float | None = None,
+                                      noise_seed: int = 0, noise_scale: str = "3d",
+                                      source: str | os.PathLike | None = None,
+                                      scheduler: str | None = None,
+                                      checkpoint: str | os.PathLike | None = None,
+                                      resume: bool = False,
+                                      progress: Callable | None = None,
+                                      identity_components: int | None = None,
+                                      expression_components: int | None = None,
+                                      **evaluate_options) -> tuple[CorrespondenceResult,
+                                                                   dict | None]:
+    """What ``facespace optimize-correspondence`` does: optimise ``db``'s correspondence
+    (:func:`~facespace.groupwise.optimize_correspondence`), write the optimised database to
+    ``out`` and, with ``json_path`` or ``plots``, its report
+    (:func:`write_correspondence_report`).
+
+    With ``parameter_noise`` F the run starts from the thesis's §6.2.3 noisy parameters
+    (:func:`~facespace.groupwise.noise.noisy_start`, ``noise_seed``, ``noise_scale``) and the
+    report scores against ``db`` as given. ``source`` names the input in the report.
+
+    Returns
+    -------
+    result : CorrespondenceResult
+    report : dict or None
+        None without ``json_path`` and ``plots``.
+    """
+    initial, before = None, db
+    if parameter_noise is not None:
+        db, initial, before = noisy_start(db, parameter_noise, noise_seed, noise_scale)
+    result = optimize_correspondence(db, options, scheduler=scheduler, checkpoint=checkpoint,
+                                     resume=resume, progress=progress,
+                                     initial_parameters=initial)
+    result.database.save(out)
+    if not (json_path or plots):
+        return result, None
+    extra = {"database": str(source), "out": str(out)} if source is not None \
+        else {"out": str(out)}
+    if parameter_noise is not None:
+        extra["parameter_noise"] = {"factor": parameter_noise, "scale": noise_scale,
+                                    "seed": noise_seed}
+    report = write_correspondence_report(before, result, json_path, plots,
+                                         identity_components=identity_components,
+                                         expression_components=expression_components,
+                                         extra=extra, **evaluate_options)
+    return result, report
+
+
+__all__ = ["correspondence_pictures", "write_correspondence_optimization",
+           "write_correspondence_report"]
