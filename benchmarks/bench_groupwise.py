@@ -114,6 +114,9 @@ def mapping_rows(rows, points: int = 2000):
                      f"{err.max():.4f} mm (rule: ≤ 0.01 mm)"))
 
 
+#: the default regularisation weight (labels and the landscape's default total)
+W_R = CorrespondenceOptions().regularization_weight
+
 #: the thesis's E_R, solver variables and always-bounded runs (its exact TPS map stays off: see
 #: the mapping rows)
 THESIS_ENERGY = {"regularizer": "bilaplacian", "regularization_weight": 0.5,
@@ -195,7 +198,7 @@ def drift_rows(rows, identities: int, drift: float, iterations: int):
     rows.append((f"drift world {db.n_identities} × {db.n_expressions}, drift {drift} mm (seed 21)",
                  0.0, f"true correspondence error median {np.median(before):.3f} mm, mean "
                  f"{before.mean():.3f} mm"))
-    for label, kw in (("MM-MDL, facespace defaults (mean-value E_R, w_R = 8, mm variables)",
+    for label, kw in ((f"MM-MDL, facespace defaults (mean-value E_R, w_R = {W_R:g}, mm variables)",
                        {}),
                       ("MM-MDL, the thesis's energy and variables (mesh map)", THESIS_ENERGY),
                       ("MM-MDL w_R = 0", {"regularization_weight": 0.0}),
@@ -294,8 +297,9 @@ def regularization_rows(rows, identities: int, drift: float, iterations: int, se
                  f"{seed})", 0.0, f"correspondence error mean {before.mean():.3f} mm; edge-length"
                  f" CV {reg0['edge_length_cv']:.4f}"))
     for label, kw in (("E_C only (w_R = 0)", {"regularization_weight": 0.0}),
-                      ("E_R only (w_C = 0, w_R = 8; mean-value)", {"compactness_weight": 0.0}),
-                      ("E_C + 8 E_R (mean-value, the default)", {}),
+                      (f"E_R only (w_C = 0, w_R = {W_R:g}; mean-value)",
+                       {"compactness_weight": 0.0}),
+                      (f"E_C + {W_R:g} E_R (mean-value, the default)", {}),
                       ("E_C + 0.5 E_R (mean-value, the thesis's weight)",
                        {"regularization_weight": 0.5}),
                       ("E_C + 0.5 E_R (the thesis's uniform E_R and raw UV variables)",
@@ -388,8 +392,9 @@ def landscape_rows(rows, identities: int, drift: float, seed: int):
             where = {0.0: "the registration", 0.5: "half-way", 1.0: "the truth"}[t]
             rows.append((f"{name} (seed {seed}), t = {t} ({where})", time.perf_counter() - t0,
                          f"E_C {ec:.3f} (PCA-MDL {ec_pca:.3f}); E_R mean-value {er:.3f}, "
-                         f"uniform {eu:.3f}; E = E_C + 8 E_R {ec + 8 * er:.3f}; thesis E = E_C "
-                         f"+ 0.5 E_R uniform {ec + 0.5 * eu:.3f}; correspondence error mean "
+                         f"uniform {eu:.3f}; E = E_C + {W_R:g} E_R {ec + W_R * er:.3f}; "
+                         f"thesis E = E_C + 0.5 E_R uniform {ec + 0.5 * eu:.3f}; "
+                         "correspondence error mean "
                          f"{(1 - t) * np.linalg.norm(reg - truth, axis=-1).mean():.3f} mm"))
             t0 = time.perf_counter()
 
@@ -438,7 +443,8 @@ NOISE_VARIANTS = {
     "thesis-weight": ("MM-MDL, facespace defaults but the thesis's w_R = 0.5",
                       {"regularization_weight": 0.5}),
     "pca": ("PCA-MDL, facespace defaults otherwise", {"method": "pca"}),
-    "regularizer-only": ("E_R alone (w_C = 0, w_R = 8; no MDL term): the regulariser's share",
+    "regularizer-only": (f"E_R alone (w_C = 0, w_R = {W_R:g}; no MDL term): the regulariser's "
+                         "share",
                          {"compactness_weight": 0.0}),
 }
 
