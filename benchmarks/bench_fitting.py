@@ -74,7 +74,9 @@ def main() -> None:
                   ("kinect", None, "named", "test")]
     # "default": facespace's settings (chosen on validation scans, benchmarks/validate_defaults.py);
     # "thesis preset": the thesis's method and constants (fs.fit(..., preset="thesis"))
-    settings = [("default (c = 2, prior 0.1, w_L later 0.3)", fit_options(model)),
+    d = fit_options(model)
+    settings = [(f"default (c = {d.box_identity:g}, prior {d.prior_identity:g}, w_L later "
+                 f"{d.landmark_weight_later:g}, {d.landmark_covariance} landmark covariance)", d),
                 ("wide box (c = 3)", fit_options(model, box_identity=3.0, box_expression=3.0)),
                 ("thesis preset (c = 1)", fit_options(model, "thesis"))]
     if a.clean_only:

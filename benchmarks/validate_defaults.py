@@ -13,6 +13,11 @@ default 30 × 7 model, errors against the ground truth in template topology.
   a symmetric data term, and the same scans with the 68 Multi-PIE landmarks as well; the thesis
   preset as a row. Ranked by the median over scans of the
   per-scan median vertex error.
+* ``static-landmarks``: the landmark term's covariance (isotropic, or each landmark's
+  annotation uncertainty) over the later landmark weight and the model's error at a
+  landmark, on the ``static`` scans (18 named and 68 + named landmarks) and on scans of
+  validation people of the model's own training population (issue #11's training-person
+  target), ranked by the sum of the four ratios to the vertex oracle.
 * ``sequence``: ``--sequences`` di3d sequences (``--frames`` frames, the six expressions in
   turn) with landmarks predicted by the landmark model, over the temporal weight w_T and, at
   w_T = 1000, a landmark term during the optimisation, the tangential pull and the box, and at
@@ -20,7 +25,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   around the best of them; ``--grid landmarks``: a landmark term in the optimisation and the
   pose updates, with predicted and with given landmarks; ``--grid predicted-landmarks``: the
   landmark weight with predicted landmarks alone; ``--grid init-landmarks``: their weight in
-  the per-frame initial fits). Ranked by
+  the per-frame initial fits; ``--grid init-covariance``: their landmark term weighted by
+  the annotation uncertainty). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 * ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
@@ -45,7 +51,7 @@ default 30 × 7 model, errors against the ground truth in template topology.
   correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|groupwise|all]``.
+[static|static-landmarks|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -64,7 +70,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import facespace as fs  # noqa: E402
-from facespace.fitting.evaluation import oracle_projections  # noqa: E402
+from facespace.fitting.evaluation import oracle_projection, oracle_projections  # noqa: E402
 from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
 from facespace.geometry.mesh import vertex_normals  # noqa: E402
@@ -137,6 +143,68 @@ def static(scans: int) -> None:
     print("| setting | median vertex error mm | median s/scan |\n|---|---:|---:|")
     for e, name, sec in sorted(rows):
         print(f"| {name} | {e:.3f} | {sec:.2f} |")
+
+
+def static_landmarks(scans: int) -> None:
+    """The landmark term's covariance (issue #11 §5): isotropic against each landmark's
+    annotation uncertainty (``landmark_covariance="annotation"``), over the later landmark
+    weight and the model's own error at a landmark ``σ_m``, on two validation sets: the
+    ``static`` scans of unseen validation people (seed 555; 18 named, and 68 + named
+    landmarks) and scans of validation people *of the model's own training population*
+    (seed 2016; the people ``bench_fitting.py`` reports are left out), for the
+    training-person target. Reported as the median vertex error and its ratio to the
+    median per-scan vertex oracle."""
+    model = fs.default_model()
+    db = cached(f"val_pop_{SEED}_10.pkl", lambda: fs.synthesize_population(10, 4, seed=SEED))
+    labels = [lab for lab in db.expression_labels]
+    rng = np.random.default_rng(SEED)
+    picks = [(int(rng.integers(db.n_identities)), labels[int(rng.integers(len(labels)))])
+             for _ in range(scans)]
+    sets = {}
+    for lset, tag in (("named", "val_scan"), ("all", "val_scan68")):
+        sets[f"unseen, {lset}"] = [
+            cached(f"{tag}_{SEED}_{k}.pkl", lambda i=i, e=e, k=k, lset=lset: fs.simulate_scan(
+                db, i, e, preset="3dmd", seed=900 + k, landmark_set=lset))
+            for k, (i, e) in enumerate(picks)]
+    train = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    # bench_fitting.py's training people: rng 1's draw of `scans` of the 100; the others here
+    rng = np.random.default_rng(1)
+    reported = set(int(i) for i in rng.choice(train.n_identities, scans, replace=False))
+    rng = np.random.default_rng(SEED)
+    people = [i for i in range(train.n_identities) if i not in reported][:scans]
+    tpicks = [(i, train.expression_labels[int(rng.integers(1, train.n_expressions))])
+              for i in people]
+    for lset in ("named", "all"):
+        sets[f"training people, {lset}"] = [
+            cached(f"val_train_scan_{lset}_{k}.pkl", lambda i=i, e=e, k=k, lset=lset:
+                   fs.simulate_scan(train, i, e, preset="3dmd", seed=1900 + k,
+                                    landmark_set=lset))
+            for k, (i, e) in enumerate(tpicks)]
+    oracle = {name: float(np.median([np.median(np.linalg.norm(
+        oracle_projection(model, s.ground_truth)[0] - s.ground_truth, axis=1)) for s in ss]))
+        for name, ss in sets.items()}
+    grid = [("isotropic (previous default)", {"landmark_covariance": "isotropic"})] + [
+        (f"isotropic, w_L later {wl:g}", {"landmark_covariance": "isotropic",
+                                          "landmark_weight_later": wl}) for wl in (0.6, 1.2)] + [
+        (f"annotation, w_L later {wl:g}, σ_m {sm:g}",
+         {"landmark_covariance": "annotation", "landmark_weight_later": wl,
+          "landmark_model_sd_mm": sm})
+        for wl, sm in itertools.product((0.3, 0.6, 1.0, 1.5, 3.0), (0.5, 1.0, 2.0))]
+    rows = []
+    for name, opts in grid:
+        cells = []
+        for sname, ss in sets.items():
+            errs = [np.median(np.linalg.norm(fs.fit(model, s, **opts).vertices - s.ground_truth,
+                                             axis=1)) for s in ss]
+            cells.append((float(np.median(errs)), float(np.median(errs)) / oracle[sname]))
+        rows.append((name, cells))
+        print(f"  {name}: " + ", ".join(f"{e:.3f} ({r:.2f}×)" for e, r in cells), flush=True)
+    print(f"\nLandmark covariance, validation ({scans} scans per set; unseen seed {SEED}, "
+          f"training people of seed 2016 not reported by bench_fitting.py):")
+    print("vertex oracle (median): " + ", ".join(f"{k} {v:.3f} mm" for k, v in oracle.items()))
+    print("| setting | " + " | ".join(sets) + " |\n|---|" + "---:|" * len(sets))
+    for name, cells in sorted(rows, key=lambda r: sum(c[1] for c in r[1])):
+        print(f"| {name} | " + " | ".join(f"{e:.3f} mm ({r:.2f} ×)" for e, r in cells) + " |")
 
 
 _JOB = None
@@ -231,9 +299,15 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     # the weight of the predicted landmarks in the per-frame initial fits (default 0.2)
     init_rows = [(), (("init_landmark_weight", 0.05),), (("init_landmark_weight", 0.0),),
                  (("init_landmark_weight", 0.5),)]
+    # the per-frame initial fits' landmark term weighted by the annotation uncertainty
+    # (the static fit's landmark_covariance; a tracker's errors also run along the contours)
+    cov = (("init_landmark_covariance", "annotation"),)
+    init_cov_rows = [(), cov, cov + (("init_landmark_weight", 0.5),),
+                     cov + (("init_landmark_weight", 1.0),)]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
                 "prior": prior_rows, "around": around, "landmarks": landmark_rows,
-                "predicted-landmarks": predicted_rows, "init-landmarks": init_rows}[grid]
+                "predicted-landmarks": predicted_rows, "init-landmarks": init_rows,
+                "init-covariance": init_cov_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -242,8 +316,8 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     rows = []
     for st in settings:
         out = [res[(k, st)] for k in range(len(seqs))]
-        name = ", ".join(f"{k} {v:g}" if k != "given landmarks" else k
-                         for k, v in st) or "default"
+        name = ", ".join(k if k == "given landmarks" else f"{k} {v}" if isinstance(v, str)
+                         else f"{k} {v:g}" for k, v in st) or "default"
         med = [o[0] for o in out]
         ok = [m <= 1.5 * orc for m, orc in zip(med, oracles)]
         rows.append((-np.mean(ok), float(np.median(med)), name,
@@ -578,7 +652,8 @@ def groupwise(identities: int, iterations: int, factors, weights, processes: int
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["static", "sequence", "landmarks", "landmark-bias", "pdm-surface",
+                    choices=["static", "static-landmarks", "sequence", "landmarks",
+                             "landmark-bias", "pdm-surface",
                              "alignment", "recognition", "groupwise", "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
@@ -591,7 +666,8 @@ def main() -> None:
     ap.add_argument("--regularization-weights", type=float, nargs="+",
                     default=[0.5, 2.0, 8.0, 32.0], help="groupwise: the w_R grid")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
-                                       "predicted-landmarks", "init-landmarks", "short",
+                                       "predicted-landmarks", "init-landmarks",
+                                       "init-covariance", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
                                        "prior-more", "boundary", "pdm-fit",
                                        "pdm-fit-more"],
@@ -611,6 +687,8 @@ def main() -> None:
     t0 = time.perf_counter()
     if a.what in ("static", "all"):
         static(a.scans)
+    if a.what == "static-landmarks":
+        static_landmarks(a.scans)
     if a.what in ("sequence", "all"):
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     if a.what == "landmarks":

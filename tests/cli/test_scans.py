@@ -155,3 +155,20 @@ def test_register_manifest_builds_a_database(acc):
     assert db.identity_ids == ("S005", "S002")
     assert db.expression_labels == ("happiness_1", "neutral")
     assert db.present.sum() == 2 and not db.present[0, 1]
+
+
+def test_fit_landmark_covariance_flags(acc, tmp_path):
+    """`--landmark-covariance isotropic --landmark-model-sd 1.5` reach the fit (recorded in
+    the report's options); the default is the annotation covariance; a bad choice is a
+    one-line usage error."""
+    d = acc
+    base = ["fit", str(d / "mm.npz"), str(d / "scan.ply"), "--landmarks", str(d / "scan.lmk.txt")]
+    assert main(base + ["--landmark-covariance", "isotropic", "--landmark-model-sd", "1.5",
+                        "--out", str(tmp_path / "f.ply"), "--json", str(tmp_path / "f.json")]) == 0
+    opts = json.loads((tmp_path / "f.json").read_text())["options"]
+    assert (opts["landmark_covariance"], opts["landmark_model_sd_mm"]) == ("isotropic", 1.5)
+    assert main(base + ["--out", str(tmp_path / "g.ply"), "--json", str(tmp_path / "g.json")]) == 0
+    assert json.loads((tmp_path / "g.json").read_text())["options"]["landmark_covariance"] == \
+        "annotation"
+    with pytest.raises(SystemExit):
+        main(base + ["--landmark-covariance", "diagonal", "--out", str(tmp_path / "g.ply")])

@@ -1,3 +1,4 @@
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 
@@ -371,3 +372,74 @@ def test_scan_to_model_term(small_db, model):
     assert fit_vertex <= 1.8 * np.median(vertex_errors(oracle, scan.ground_truth))
     with pytest.raises(FacespaceError):
         FitOptions(scan_to_model_weight=-1.0)
+
+
+def test_anisotropic_landmark_term_with_unit_directions_is_the_isotropic_term(model, rng):
+    """``landmark_term`` with orthonormal unit directions equals the point-target term (value
+    and gradient, with and without the joint pose unknowns); its gradient matches finite
+    differences with weighted directions."""
+    from facespace.fitting.static import landmark_term
+    idx = np.array([10, 400, 2200, 5000])
+    x = np.concatenate([model.identity_mean, model.expression_mean]) + 0.05 * rng.normal(size=11)
+    targets = model.reconstruct()[idx] + rng.normal(size=(4, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    unit = np.repeat(q.T[None], 4, axis=0)                       # (4, 3, 3) orthonormal rows
+    for term, xx in ((BilinearQuadraticTerm.point_plane, x),
+                     (JointPoseQuadraticTerm, np.r_[x, 1e-3, -2e-3, 1e-3, 0.2, -0.1, 0.3])):
+        iso = landmark_term(term, model, idx, targets, 0.7)
+        ani = landmark_term(term, model, idx, targets, 0.7, unit)
+        (v1, g1), (v2, g2) = iso.value_and_grad(xx), ani.value_and_grad(xx)
+        assert v2 == pytest.approx(v1, rel=1e-9)
+        assert np.allclose(g2, g1, rtol=1e-8, atol=1e-10)
+        fd_check(landmark_term(term, model, idx, targets, 0.7,
+                               unit * rng.random((4, 3, 1))), xx)
+
+
+def test_landmark_directions_follow_the_annotation_uncertainty():
+    """An eye corner keeps most of its weight in every direction; a jaw-line point keeps a
+    tenth along the jaw (3 mm annotation sd, σ_m 1 mm) and nearly all along the normal."""
+    from facespace.data.landmarks import annotation_frames
+    from facespace.fitting.static import landmark_directions
+    model = load_model("default")
+    face, tpl = model.reconstruct(), model.template
+    names = ("left_eye_outer", "mp68_03")
+    d = landmark_directions(face, tpl, names, 1.0)
+    w = (d ** 2).sum(2)                                   # s_j per landmark and direction
+    assert np.allclose(w[0], 1 / (1 + np.array([0.7, 0.5, 0.2]) ** 2))
+    assert w[1, 0] == pytest.approx(0.1) and w[1, 2] > 0.9
+    frames, _ = annotation_frames(face, tpl, names)
+    assert np.allclose(d / np.sqrt(w)[:, :, None], frames)
+    # a landmark of one's own template, without a documented uncertainty: the isotropic term
+    tpl2 = dataclasses.replace(tpl, landmarks={**tpl.landmarks, "my_point": 100})
+    d2 = landmark_directions(face, tpl2, ("my_point", "left_eye_outer"), 1.0)
+    assert np.allclose(d2[0], np.eye(3)) and np.allclose(d2[1], d[0])
+
+
+def test_annotation_covariance_resists_landmarks_slid_along_their_contours():
+    """The jaw and brow landmarks of a scan slid 5 mm along their contours (what an annotator
+    may do, their definitional ambiguity): with a strong landmark term the isotropic fit is
+    pulled off the true correspondence, the annotation-covariance fit much less."""
+    from facespace.data.landmarks import annotation_frames
+    from facespace.fitting.engine import fit_options
+    model = load_model("default")
+    db = synthesize_population(1, 1, seed=777)
+    gt = db.ground_truth
+    j = db.expression_index("happiness_1")
+    scan = simulate_scan(gt["gt_shapes"][0, j], gt["identity_coefficients"][0],
+                         gt["expression_weights"][0, j], preset="3dmd", seed=100,
+                         landmark_set="all")
+    names = [k for k in scan.true_landmarks if k.startswith("mp68_")
+             and int(k[5:]) < 27]                          # jaw 0-16, brows 17-26
+    frames, _ = annotation_frames(scan.pose.apply(scan.ground_truth), model.template,
+                                  tuple(names))                   # in the scan's frame
+    slid = dict(scan.true_landmarks)
+    for k, f in zip(names, frames):
+        slid[k] = slid[k] + 5.0 * f[0]
+    err = {}
+    for cov in ("isotropic", "annotation"):
+        opt = fit_options(model, landmark_covariance=cov, landmark_weight_later=3.0)
+        clean = fit_multilinear_to_scan(model, scan.vertices, scan.triangles,
+                                        scan.true_landmarks, opt)
+        moved = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, slid, opt)
+        err[cov] = np.median(vertex_errors(moved.vertices, clean.vertices))
+    assert err["annotation"] < 0.5 * err["isotropic"]

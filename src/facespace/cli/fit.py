@@ -18,7 +18,8 @@ BOX_PRIOR_FLAGS = ("box_identity", "box_expression", "prior_identity", "prior_ex
 #: :class:`~facespace.fitting.static.FitOptions` or
 #: :class:`~facespace.fitting.wavelet.options.WaveletFitOptions`, whichever the model takes:
 #: a flag the model's fit does not have is an error naming the known ones).
-FIT_FLAGS = (*BOX_PRIOR_FLAGS, "landmark_weight", "landmark_weight_later", "tangential_weight",
+FIT_FLAGS = (*BOX_PRIOR_FLAGS, "landmark_weight", "landmark_weight_later",
+             "landmark_covariance", "landmark_model_sd_mm", "tangential_weight",
              "scan_to_model_weight", "coarse_iterations", "fine_iterations", "max_distance_mm",
              "max_angle_deg", "regularization_weight", "box", "init", "group")
 
@@ -90,6 +91,16 @@ def add_fit_options(f: argparse.ArgumentParser) -> None:
     f.add_argument("--landmark-weight-later", type=float, default=UNSET,
                    help=f"w_L in later iterations (default {d.landmark_weight_later:g}; "
                         "thesis 0)")
+    f.add_argument("--landmark-covariance", choices=["isotropic", "annotation"],
+                   default=UNSET,
+                   help="isotropic: every landmark counts alike (thesis); annotation: each "
+                        "landmark weighted by the inverse of its annotation uncertainty along "
+                        "its contour, across it and along the normal, so a jaw-line point slides "
+                        f"(default {d.landmark_covariance})")
+    f.add_argument("--landmark-model-sd", dest="landmark_model_sd_mm", type=float,
+                   default=UNSET,
+                   help="the model's own error at a landmark, mm, added to the annotation "
+                        f"uncertainty (default {d.landmark_model_sd_mm:g})")
     data = f.add_mutually_exclusive_group()
     data.add_argument("--tangential-weight", type=float, default=UNSET,
                       help="pull towards the projected targets beside point-to-plane (default "

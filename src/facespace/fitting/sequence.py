@@ -84,6 +84,7 @@ class SequenceOptions:
 
     variant: str = "combined"
     init_landmark_weight: float = 0.2      # w_L of the per-frame initial fits
+    init_landmark_covariance: str = "isotropic"   # their landmark term (FitOptions)
     landmark_weight: float = 0.0           # w_L during the sequence optimisation
     temporal_weight: float = 300.0         # w_T (thesis 1e4; 300 measures best on validation)
     neutral_endpoints: bool = True         # E_T pulls frames 1 and F to w3ne; init there
@@ -114,6 +115,8 @@ class SequenceOptions:
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise FacespaceError(f"unknown variant {self.variant!r} (known: {', '.join(VARIANTS)})")
+        if self.init_landmark_covariance not in ("isotropic", "annotation"):
+            raise FacespaceError("init_landmark_covariance must be 'isotropic' or 'annotation'")
         check_numbers(self, nonnegative=(  # options check themselves when built
             "box_identity", "box_expression", "init_landmark_weight", "landmark_weight",
             "temporal_weight", "coarse_iterations", "fine_iterations", "tangential_weight",
@@ -389,7 +392,8 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                          max_angle_deg=opt.max_angle_deg, reject_boundary=opt.reject_boundary,
                          tangential_weight=opt.tangential_weight, rigid_from_iteration=1,
                          prior_identity=opt.prior_identity,
-                         prior_expression=opt.prior_expression)
+                         prior_expression=opt.prior_expression,
+                         landmark_covariance=opt.init_landmark_covariance)
     poses: list[RigidTransform] = []
     w2s, w3s = [], []
     start = (model.identity_mean, model.neutral_expression if opt.neutral_endpoints

@@ -20,8 +20,16 @@ Departures from the author's tool, each an option: from the third iteration the 
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
 quadratic form, :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``joint_pose``),
 which removed most of the 1-3° pose error that noisy landmarks leave; the landmark term
-(weight 2 in the first iteration, as the author's tool) stays on with weight 0.3 afterwards
-(``landmark_weight_later``; thesis 0), which reduces tangential sliding; the data term is
+(weight 2 in the first iteration, as the author's tool) stays on with weight 0.6 afterwards
+(``landmark_weight_later``; thesis 0), which reduces tangential sliding, and weights each
+landmark's residual by the inverse of its covariance — the annotation uncertainty along its
+contour, across it and along the normal (:data:`~facespace.data.landmarks.ANNOTATION_NOISE`)
+plus the model's own error at a landmark, σ_m = 2 mm (``landmark_covariance="annotation"``,
+:func:`landmark_directions`; the thesis: ``"isotropic"``), so jaw-line, chin and eyebrow
+points, whose position along their contour an annotator cannot fix, guide the fit across
+their contour and not along it (issue #11; on validation people 1.36 → 1.33 × the vertex
+oracle for a training person with 68 + named landmarks, 1.19 → 1.15 × for an unseen one);
+the data term is
 point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1; ``None`` =
 the author's projected-target form). The coefficients live in a ±2σ box (thesis ±1σ) with a
 weak Gaussian (Mahalanobis) prior of weight 0.1 per mode (thesis: the box only). All chosen on
@@ -43,6 +51,7 @@ from scipy.spatial import cKDTree
 
 from .._threads import single_threaded
 from ..errors import FacespaceError, check_numbers
+from ..data.landmarks import LANDMARK_DEFINITIONS, annotation_frames
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import (
     RigidTransform,
@@ -84,7 +93,7 @@ class FitOptions:
     coarse_fraction: float = 0.1
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
-    landmark_weight_later: float = 0.3   # facespace: a weak landmark term afterwards (thesis 0)
+    landmark_weight_later: float = 0.6   # facespace: a weak landmark term afterwards (thesis 0)
     box_identity: float = 2.0            # c2 (thesis 1; chosen on validation, issue #11)
     box_expression: float = 2.0          # c3 (thesis 1)
     max_distance_mm: float = 10.0
@@ -105,6 +114,9 @@ class FitOptions:
     prior_expression: float = 0.1
     scan_to_model_weight: float = 0.0     # facespace: symmetric data term, point-to-plane mode
     scan_to_model_points: int = 4000      # scan points of that term (a fixed random subset)
+    landmark_covariance: str = "annotation"  # facespace: each landmark's uncertainty (thesis:
+    #                                          "isotropic", every landmark alike)
+    landmark_model_sd_mm: float = 2.0     # the model's own error at a landmark (with "annotation")
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=(  # options check themselves when built
@@ -112,11 +124,14 @@ class FitOptions:
             "landmark_weight", "landmark_iterations", "landmark_weight_later",
             "rigid_from_iteration", "tangential_weight", "prior_identity", "prior_expression",
             "scan_to_model_weight"),
-        positive=("scan_to_model_points",
+        positive=("scan_to_model_points", "landmark_model_sd_mm",
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
             "pgtol", "coarse_pgtol"))
         if self.coarse_iterations + self.fine_iterations < 1:
             raise FacespaceError("a fit needs at least one iteration (coarse or fine)")
+        if self.landmark_covariance not in ("isotropic", "annotation"):
+            raise FacespaceError(f"landmark_covariance must be 'isotropic' or 'annotation', not "
+                                 f"{str(self.landmark_covariance)[:40]!r}")
 
 
 def subsample_vertices(points: np.ndarray, fraction: float) -> np.ndarray:
@@ -168,6 +183,54 @@ def rigid_plane_step(points: np.ndarray, model_points: np.ndarray, model_normals
         a, r = a * sw[:, None], r * sw
     sol = np.linalg.lstsq(a, -r, rcond=None)[0]
     return RigidTransform(rotation_matrix(sol[:3]), sol[3:])
+
+
+def landmark_directions(face: np.ndarray, template, names: tuple[str, ...],
+                        model_sd_mm: float = 1.0) -> np.ndarray:
+    """Weighted residual directions of an anisotropic landmark term, (L, 3, 3).
+
+    A landmark's residual ``r = f − q`` (model point minus annotation, mm) is weighted by
+    ``Σ_j s_j (r·v_j)²`` over its local frame ``v_j`` (along its contour, across it, the normal;
+    :func:`~facespace.data.landmarks.annotation_frames` on ``face``) with
+    ``s_j = σ_m² / (σ_j² + σ_m²)``: ``σ_j`` the annotation's standard deviation in that direction
+    (:data:`~facespace.data.landmarks.ANNOTATION_NOISE`) and ``σ_m`` (``model_sd_mm``) the
+    model's own error at the landmark, so the weights are the inverse of the residual's
+    covariance, scaled to 1 for a landmark annotated without error. A jaw-line point (3 mm
+    along the contour) counts about a tenth along the jaw and fully along the normal; an eye
+    corner nearly fully in every direction. Row ``j`` of entry ``l`` is ``√s_j v_j``. A name
+    without a documented uncertainty (a landmark of one's own template) gets the unit axes,
+    i.e. the isotropic term.
+    """
+    names = tuple(names)
+    known = [k for k, n in enumerate(names)
+             if n in LANDMARK_DEFINITIONS or n.startswith("mp68_")]
+    out = np.tile(np.eye(3), (len(names), 1, 1))
+    if known:
+        frames, sds = annotation_frames(face, template, tuple(names[k] for k in known))
+        s = model_sd_mm ** 2 / (sds ** 2 + model_sd_mm ** 2)
+        out[known] = frames * np.sqrt(s)[:, :, None]
+    return out
+
+
+def landmark_term(term, model: MultilinearModel, indices: np.ndarray, targets: np.ndarray,
+                  weight: float, directions: np.ndarray | None = None):
+    """The landmark energy as a quadratic term of the fit: ``(w/L) Σ_l ‖f_l − q_l‖²`` or, with
+    ``directions`` (L, 3, 3) from :func:`landmark_directions`,
+    ``(w/L) Σ_l Σ_j ((f_l − q_l)·d_lj)²``.
+
+    ``term`` is :class:`~facespace.fitting.energies.BilinearQuadraticTerm.point_plane` or
+    :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``indices`` (L,) the model
+    vertices, ``targets`` (L, 3) the annotated points in the model frame, mm.
+    """
+    idx = np.asarray(indices)
+    if directions is None:
+        rows = MultilinearRows.of_model(model, idx)
+        return term(rows, np.ones(len(idx), bool), targets, None, None, 1.0, weight, "landmarks")
+    # one plane-type residual per direction (the directions carry their weights): 3L rows,
+    # so the weight is tripled to keep the 1/L normalisation of the isotropic term
+    rows = MultilinearRows.of_model(model, np.repeat(idx, 3))
+    return term(rows, np.ones(3 * len(idx), bool), np.repeat(targets, 3, axis=0),
+                np.asarray(directions).reshape(-1, 3), None, 0.0, 3.0 * weight, "landmarks")
 
 
 def scan_sample(surface: ScanSurface, count: int, seed: int = 0) -> np.ndarray:
@@ -351,7 +414,8 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             rigid_region |= tpl.region_mask(r)
     if not rigid_region.any():
         rigid_region[:] = True
-    lm_rows = MultilinearRows.of_model(model, lm_idx) if len(lm_idx) else None
+    lm_dirs = (landmark_directions(mean_face, tpl, tuple(lm_names), opt.landmark_model_sd_mm)
+               if len(lm_idx) and opt.landmark_covariance == "annotation" else None)
     calls, valid_fraction = [], 0.0
     d2, d3 = model.training_shape
     prior = GaussianPriorTerm(
@@ -397,9 +461,8 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
             terms = [term(rows, sel, pose.apply(surface.vertices[c.index[sel]]),
                           pose.apply_vectors(surface.normals[c.index[sel]]), targets[sel],
                           opt.tangential_weight)]
-        if lm_rows is not None and w_l > 0:
-            terms.append(term(lm_rows, np.ones(len(lm_idx), bool), pose.apply(lm_scan), None,
-                              None, 1.0, w_l, "landmarks"))
+        if len(lm_idx) and w_l > 0:
+            terms.append(landmark_term(term, model, lm_idx, pose.apply(lm_scan), w_l, lm_dirs))
         if s2m is not None:
             t2 = scan_to_model_term(term, model, face, normals, subset,
                                     pose.apply(surface.vertices[s2m]),
