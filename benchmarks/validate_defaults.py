@@ -26,7 +26,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   pose updates, with predicted and with given landmarks; ``--grid predicted-landmarks``: the
   landmark weight with predicted landmarks alone; ``--grid init-landmarks``: their weight in
   the per-frame initial fits; ``--grid init-covariance``: their landmark term weighted by
-  the annotation uncertainty). Ranked by
+  the annotation uncertainty; ``--grid landmark-covariance``: the predicted landmarks in
+  the optimisation and pose updates so weighted). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 * ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
@@ -304,10 +305,17 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     cov = (("init_landmark_covariance", "annotation"),)
     init_cov_rows = [(), cov, cov + (("init_landmark_weight", 0.5),),
                      cov + (("init_landmark_weight", 1.0),)]
+    # the predicted landmarks in the optimisation and the pose updates, weighted by the
+    # annotation uncertainty (landmark_covariance; the chin and brows count less along their
+    # contours)
+    lcov = (("landmark_covariance", "annotation"),)
+    landmark_cov_rows = [(), (("landmark_weight", 0.1),)] + [
+        lcov + (("landmark_weight", w),) for w in (0.1, 0.3, 1.0)] + [
+        lcov + cov + (("landmark_weight", 0.3),)]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
                 "prior": prior_rows, "around": around, "landmarks": landmark_rows,
                 "predicted-landmarks": predicted_rows, "init-landmarks": init_rows,
-                "init-covariance": init_cov_rows}[grid]
+                "init-covariance": init_cov_rows, "landmark-covariance": landmark_cov_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -667,7 +675,7 @@ def main() -> None:
                     default=[0.5, 2.0, 8.0, 32.0], help="groupwise: the w_R grid")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks",
-                                       "init-covariance", "short",
+                                       "init-covariance", "landmark-covariance", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
                                        "prior-more", "boundary", "pdm-fit",
                                        "pdm-fit-more"],

@@ -208,6 +208,15 @@ def test_pose_step_landmarks_fix_the_slide_that_planes_leave_free(rng):
     assert np.allclose(step.apply(lm_scan), lm_model, atol=1e-6)
     assert np.allclose(_pose_step(targets, model_pts, normals, lm_scan, lm_model, 0.0)
                        .apply(targets), plain.apply(targets))
+    # unit axes as the landmarks' directions: the isotropic step; a direction weighted 0
+    # (a landmark free along x) leaves that slide to the planes, i.e. unresolved
+    axes = np.tile(np.eye(3), (6, 1, 1))
+    assert np.allclose(_pose_step(targets, model_pts, normals, lm_scan, lm_model, 0.3, axes)
+                       .apply(lm_scan), lm_model, atol=1e-6)
+    free_x = axes * np.array([0.0, 1.0, 1.0])[None, :, None]
+    part = _pose_step(targets, model_pts, normals, lm_scan, lm_model, 0.3, free_x)
+    off = part.apply(lm_scan) - lm_model
+    assert np.allclose(off[:, 1:], 0.0, atol=1e-6) and np.abs(off[:, 0]).min() > 1.9
     # weights: duplicating a row equals doubling its weight
     noisy = targets + rng.normal(0, 0.3, (400, 3))
     curved = model_pts + np.c_[np.zeros((400, 2)), 0.01 * model_pts[:, 0] ** 2]
@@ -234,9 +243,12 @@ def test_given_landmarks_in_the_energy_and_the_pose_updates_lower_the_error(shor
               for k, s in enumerate(short_sequence.scans)]
     truths = np.stack([s.ground_truth for s in short_sequence.scans])
     errors = {}
-    for w in (0.0, 0.3):
+    for w, cov in ((0.0, "isotropic"), (0.3, "isotropic"), (0.3, "annotation")):
         opts = SequenceOptions(coarse_iterations=3, fine_iterations=1, temporal_weight=1000.0,
-                               landmark_weight=w)
+                               landmark_weight=w, landmark_covariance=cov)
         reg = register_sequence(model, frames, opts)
-        errors[w] = float(np.median(np.linalg.norm(reg.vertices - truths, axis=2)))
-    assert errors[0.3] < 0.85 * errors[0.0]      # measured 0.70-0.74 on three seeds
+        errors[w, cov] = float(np.median(np.linalg.norm(reg.vertices - truths, axis=2)))
+    # measured 0.70-0.74 on three seeds
+    assert errors[0.3, "isotropic"] < 0.85 * errors[0.0, "isotropic"]
+    # each landmark weighted by its annotation uncertainty: still well below landmark-free
+    assert errors[0.3, "annotation"] < 0.9 * errors[0.0, "isotropic"]

@@ -59,6 +59,8 @@ from .static import (
     FitOptions,
     align_to_reference,
     fit_multilinear_to_scan,
+    landmark_directions,
+    landmark_term,
     rigid_plane_step,
     subsample_vertices,
 )
@@ -86,6 +88,9 @@ class SequenceOptions:
     init_landmark_weight: float = 0.2      # w_L of the per-frame initial fits
     init_landmark_covariance: str = "isotropic"   # their landmark term (FitOptions)
     landmark_weight: float = 0.0           # w_L during the sequence optimisation
+    landmark_covariance: str = "isotropic"   # its landmark term and the pose updates' (or
+    #                                          "annotation": as the static fit's option)
+    landmark_model_sd_mm: float = 2.0      # σ_m of the "annotation" covariance
     temporal_weight: float = 300.0         # w_T (thesis 1e4; 300 measures best on validation)
     neutral_endpoints: bool = True         # E_T pulls frames 1 and F to w3ne; init there
     coarse_iterations: int = 6
@@ -115,14 +120,15 @@ class SequenceOptions:
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise FacespaceError(f"unknown variant {self.variant!r} (known: {', '.join(VARIANTS)})")
-        if self.init_landmark_covariance not in ("isotropic", "annotation"):
-            raise FacespaceError("init_landmark_covariance must be 'isotropic' or 'annotation'")
+        for name in ("init_landmark_covariance", "landmark_covariance"):
+            if getattr(self, name) not in ("isotropic", "annotation"):
+                raise FacespaceError(f"{name} must be 'isotropic' or 'annotation'")
         check_numbers(self, nonnegative=(  # options check themselves when built
             "box_identity", "box_expression", "init_landmark_weight", "landmark_weight",
             "temporal_weight", "coarse_iterations", "fine_iterations", "tangential_weight",
             "init_coarse_iterations", "init_fine_iterations", "block_sweeps",
             "pose_landmark_weight", "prior_identity", "prior_expression"),
-        positive=(
+        positive=("landmark_model_sd_mm",
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations"))
 
     @property
@@ -324,17 +330,20 @@ def landmarks_of_faces(template, faces: np.ndarray) -> list[dict]:
 
 
 def _pose_step(targets: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
-               landmarks: np.ndarray, model_landmarks: np.ndarray, landmark_weight: float
-               ) -> RigidTransform:
+               landmarks: np.ndarray, model_landmarks: np.ndarray, landmark_weight: float,
+               directions: np.ndarray | None = None) -> RigidTransform:
     """One rigid step of a frame's pose: the scan targets (k, 3) onto the model's tangent
     planes (each row weight ``1/k``, as in the data term) and, with ``landmark_weight`` > 0, the
     scan landmarks (l, 3) onto the model's landmark vertices (point to point, weight
-    ``landmark_weight / l``, as in the landmark term). Without the landmarks the step slides
-    the face along its own surface where the fit's shape misfit pulls it (issue #11)."""
+    ``landmark_weight / l``, as in the landmark term; with ``directions`` (l, 3, 3) from
+    :func:`~facespace.fitting.static.landmark_directions`, along those weighted directions).
+    Without the landmarks the step slides the face along its own surface where the fit's
+    shape misfit pulls it (issue #11)."""
     k, n_l = len(targets), len(landmarks)
     if landmark_weight <= 0 or n_l == 0:
         return rigid_plane_step(targets, model_points, model_normals)
-    axes = np.tile(np.eye(3), (n_l, 1))
+    axes = (np.tile(np.eye(3), (n_l, 1)) if directions is None
+            else np.asarray(directions).reshape(-1, 3))
     return rigid_plane_step(
         np.vstack([targets, np.repeat(landmarks, 3, axis=0)]),
         np.vstack([model_points, np.repeat(model_landmarks, 3, axis=0)]),
@@ -456,6 +465,12 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     lm = [_landmark_arrays(tpl, fr.landmarks) for fr in frames]
     lm_rows = [MultilinearRows(model.mean, model.tensor, idx) if w_l > 0 and len(idx) else None
                for idx, _ in lm]                   # built once, not per step
+    lm_dirs: list = [None] * F
+    if opt.landmark_covariance == "annotation":
+        lm_dirs = [landmark_directions(mean_face, tpl, tuple(k for k in fr.landmarks
+                                                             if k in tpl.landmarks),
+                                       opt.landmark_model_sd_mm) if len(idx) else None
+                   for fr, (idx, _) in zip(frames, lm)]
     evaluations = 0
     objective = None
     for step, subset in enumerate(schedule):
@@ -478,7 +493,7 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                 # point-to-plane rows and, with their weights, the landmarks
                 step_t = _pose_step(pose.apply(c.targets[sel]), face[subset][sel],
                                     normals[subset][sel], pose.apply(pts),
-                                    face[idx], w_pose)
+                                    face[idx], w_pose, lm_dirs[f])
                 pose = poses[f] = step_t.compose(pose)
             terms = []
             if sel.sum() >= 10:
@@ -489,7 +504,10 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             else:
                 notes.append(f"frame {frames[f].name or f}, step {step + 1}: fewer than 10 "
                              "valid correspondences")
-            if lm_rows[f] is not None:
+            if lm_rows[f] is not None and lm_dirs[f] is not None:
+                terms.append(landmark_term(BilinearQuadraticTerm.point_plane, model, idx,
+                                           pose.apply(pts), w_l, lm_dirs[f]))
+            elif lm_rows[f] is not None:
                 p = pose.apply(pts)
                 terms.append(BilinearQuadraticTerm.point_plane(
                     lm_rows[f], np.ones(len(idx), bool), p, np.zeros_like(p), p, 1.0, w_l,
