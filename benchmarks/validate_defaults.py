@@ -69,6 +69,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
 
 import facespace as fs  # noqa: E402
 from facespace.fitting.evaluation import oracle_projection, oracle_projections  # noqa: E402
@@ -146,7 +147,7 @@ def static(scans: int) -> None:
         print(f"| {name} | {e:.3f} | {sec:.2f} |")
 
 
-def static_landmarks(scans: int) -> None:
+def static_landmarks(scans: int, grid_name: str = "all") -> None:
     """The landmark term's covariance (issue #11 §5): isotropic against each landmark's
     annotation uncertainty (``landmark_covariance="annotation"``), over the later landmark
     weight and the model's own error at a landmark ``σ_m``, on two validation sets: the
@@ -184,6 +185,11 @@ def static_landmarks(scans: int) -> None:
     oracle = {name: float(np.median([np.median(np.linalg.norm(
         oracle_projection(model, s.ground_truth)[0] - s.ground_truth, axis=1)) for s in ss]))
         for name, ss in sets.items()}
+    # ``--grid references``: the defaults, then the same scans with their *true* landmarks
+    # (no annotation noise), then the complete noise-free true surface (subdivided twice) with
+    # exact landmarks — what the annotations' noise and the scanner cost
+    references = [("default", {}), ("default, the true landmarks", {"_true": True}),
+                  ("default, the complete true surface, exact landmarks", {"_floor": True})]
     grid = [("isotropic (previous default)", {"landmark_covariance": "isotropic"})] + [
         (f"isotropic, w_L later {wl:g}", {"landmark_covariance": "isotropic",
                                           "landmark_weight_later": wl}) for wl in (0.6, 1.2)] + [
@@ -191,12 +197,24 @@ def static_landmarks(scans: int) -> None:
          {"landmark_covariance": "annotation", "landmark_weight_later": wl,
           "landmark_model_sd_mm": sm})
         for wl, sm in itertools.product((0.3, 0.6, 1.0, 1.5, 3.0), (0.5, 1.0, 2.0))]
+    if grid_name == "references":
+        grid = references
     rows = []
+    tri = model.template.triangles
     for name, opts in grid:
         cells = []
         for sname, ss in sets.items():
-            errs = [np.median(np.linalg.norm(fs.fit(model, s, **opts).vertices - s.ground_truth,
-                                             axis=1)) for s in ss]
+            errs = []
+            for s in ss:
+                if opts.get("_floor"):
+                    v2, f2 = trimesh.remesh.subdivide(s.ground_truth, tri)
+                    v2, f2 = trimesh.remesh.subdivide(v2, f2)
+                    r = fs.fit(model, (v2, f2), s.true_landmarks, reject_boundary=False)
+                elif opts.get("_true"):
+                    r = fs.fit(model, s, s.true_landmarks)
+                else:
+                    r = fs.fit(model, s, **opts)
+                errs.append(np.median(np.linalg.norm(r.vertices - s.ground_truth, axis=1)))
             cells.append((float(np.median(errs)), float(np.median(errs)) / oracle[sname]))
         rows.append((name, cells))
         print(f"  {name}: " + ", ".join(f"{e:.3f} ({r:.2f}×)" for e, r in cells), flush=True)
@@ -675,7 +693,8 @@ def main() -> None:
                     default=[0.5, 2.0, 8.0, 32.0], help="groupwise: the w_R grid")
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks",
-                                       "init-covariance", "landmark-covariance", "short",
+                                       "init-covariance", "landmark-covariance",
+                                       "references", "short",
                                        "trim", "prior-only", "pdm", "prior-all",
                                        "prior-more", "boundary", "pdm-fit",
                                        "pdm-fit-more"],
@@ -696,7 +715,7 @@ def main() -> None:
     if a.what in ("static", "all"):
         static(a.scans)
     if a.what == "static-landmarks":
-        static_landmarks(a.scans)
+        static_landmarks(a.scans, a.grid)
     if a.what in ("sequence", "all"):
         sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
     if a.what == "landmarks":

@@ -430,8 +430,7 @@ def test_annotation_covariance_resists_landmarks_slid_along_their_contours():
                          landmark_set="all")
     names = [k for k in scan.true_landmarks if k.startswith("mp68_")
              and int(k[5:]) < 27]                          # jaw 0-16, brows 17-26
-    frames, _ = annotation_frames(scan.pose.apply(scan.ground_truth), model.template,
-                                  tuple(names))                   # in the scan's frame
+    frames, _ = annotation_frames(scan.ground_truth, model.template, tuple(names))
     slid = dict(scan.true_landmarks)
     for k, f in zip(names, frames):
         slid[k] = slid[k] + 5.0 * f[0]
