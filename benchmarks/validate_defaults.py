@@ -27,7 +27,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   landmark weight with predicted landmarks alone; ``--grid init-landmarks``: their weight in
   the per-frame initial fits; ``--grid init-covariance``: their landmark term weighted by
   the annotation uncertainty; ``--grid landmark-covariance``: the predicted landmarks in
-  the optimisation and pose updates so weighted). Ranked by
+  the optimisation and pose updates so weighted; ``landmark-covariance-more``: heavier
+  weights). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 * ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
@@ -197,8 +198,15 @@ def static_landmarks(scans: int, grid_name: str = "all") -> None:
          {"landmark_covariance": "annotation", "landmark_weight_later": wl,
           "landmark_model_sd_mm": sm})
         for wl, sm in itertools.product((0.3, 0.6, 1.0, 1.5, 3.0), (0.5, 1.0, 2.0))]
-    if grid_name == "references":
-        grid = references
+    # ``--grid count``: the landmark term summed, each landmark weighted w/18 however many
+    # are given (``landmark_reference_count``), instead of the thesis's mean over them
+    count = [("default", {})] + [
+        (f"per landmark (L₀ = 18), w_L later {wl:g}, σ_m {sm:g}",
+         {"landmark_reference_count": 18, "landmark_weight_later": wl,
+          "landmark_model_sd_mm": sm})
+        for wl, sm in itertools.product((0.2, 0.3, 0.45), (1.0, 2.0))]
+    if grid_name in ("references", "count"):
+        grid = references if grid_name == "references" else count
     rows = []
     tri = model.template.triangles
     for name, opts in grid:
@@ -330,10 +338,14 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     landmark_cov_rows = [(), (("landmark_weight", 0.1),)] + [
         lcov + (("landmark_weight", w),) for w in (0.1, 0.3, 1.0)] + [
         lcov + cov + (("landmark_weight", 0.3),)]
+    # around the best of those (w_L 1 with the annotation covariance): heavier weights
+    landmark_cov_more = [lcov + (("landmark_weight", w),) for w in (1.0, 3.0, 10.0)] + [
+        (("landmark_weight", 1.0),), lcov + cov + (("landmark_weight", 3.0),)]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
                 "prior": prior_rows, "around": around, "landmarks": landmark_rows,
                 "predicted-landmarks": predicted_rows, "init-landmarks": init_rows,
-                "init-covariance": init_cov_rows, "landmark-covariance": landmark_cov_rows}[grid]
+                "init-covariance": init_cov_rows, "landmark-covariance": landmark_cov_rows,
+                "landmark-covariance-more": landmark_cov_more}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -694,7 +706,8 @@ def main() -> None:
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks",
                                        "init-covariance", "landmark-covariance",
-                                       "references", "short",
+                                       "landmark-covariance-more", "references", "count",
+                                       "short",
                                        "trim", "prior-only", "pdm", "prior-all",
                                        "prior-more", "boundary", "pdm-fit",
                                        "pdm-fit-more"],

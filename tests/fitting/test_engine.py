@@ -38,8 +38,9 @@ def test_every_scan_input_gives_the_same_prepared_scan(world, tmp_path):
 def test_presets_and_overrides():
     m = fs.default_model()
     d, t = fit_options(m), fit_options(m, "thesis")
-    assert d.landmark_weight_later == 0.6 and d.tangential_weight == 0.1 and d.joint_pose
+    assert d.landmark_weight_later == 0.2 and d.tangential_weight == 0.1 and d.joint_pose
     assert (d.landmark_covariance, d.landmark_model_sd_mm) == ("annotation", 2.0)
+    assert (d.landmark_reference_count, t.landmark_reference_count) == (18, 0)
     assert t.landmark_covariance == "isotropic"
     assert (d.box_identity, d.prior_identity) == (2.0, 0.1)
     assert (t.box_identity, t.prior_identity) == (1.0, 0.0)

@@ -442,3 +442,23 @@ def test_annotation_covariance_resists_landmarks_slid_along_their_contours():
         moved = fit_multilinear_to_scan(model, scan.vertices, scan.triangles, slid, opt)
         err[cov] = np.median(vertex_errors(moved.vertices, clean.vertices))
     assert err["annotation"] < 0.5 * err["isotropic"]
+
+
+def test_landmark_reference_count_scales_the_term_with_the_number_of_landmarks(small_db, model):
+    """With as many landmarks as the reference count the summed term is the thesis's mean
+    (the same fit); with a reference count of 1 it is the mean at L times the weight."""
+    db, gt = small_db, small_db.ground_truth
+    j = db.expression_index("happiness_1")
+    scan = simulate_scan(db.shapes[2, j], gt["identity_coefficients"][2],
+                         gt["expression_weights"][2, j], preset="3dmd", seed=4)
+    L = len(scan.landmarks)
+
+    def fit(**kw):
+        return fit_multilinear_to_scan(model, scan.vertices, scan.triangles, scan.landmarks,
+                                       FitOptions(**kw)).vertices
+    mean = fit(landmark_reference_count=0)
+    assert np.allclose(fit(landmark_reference_count=L), mean)
+    assert np.allclose(fit(landmark_reference_count=1),
+                       fit(landmark_reference_count=0, landmark_weight=2.0 * L,
+                           landmark_weight_later=0.2 * L))
+    assert not np.allclose(fit(landmark_reference_count=1), mean, atol=1e-3)

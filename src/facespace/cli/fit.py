@@ -19,7 +19,8 @@ BOX_PRIOR_FLAGS = ("box_identity", "box_expression", "prior_identity", "prior_ex
 #: :class:`~facespace.fitting.wavelet.options.WaveletFitOptions`, whichever the model takes:
 #: a flag the model's fit does not have is an error naming the known ones).
 FIT_FLAGS = (*BOX_PRIOR_FLAGS, "landmark_weight", "landmark_weight_later",
-             "landmark_covariance", "landmark_model_sd_mm", "tangential_weight",
+             "landmark_covariance", "landmark_model_sd_mm", "landmark_reference_count",
+             "tangential_weight",
              "scan_to_model_weight", "coarse_iterations", "fine_iterations", "max_distance_mm",
              "max_angle_deg", "regularization_weight", "box", "init", "group")
 
@@ -101,6 +102,10 @@ def add_fit_options(f: argparse.ArgumentParser) -> None:
                    default=UNSET,
                    help="the model's own error at a landmark, mm, added to the annotation "
                         f"uncertainty (default {d.landmark_model_sd_mm:g})")
+    f.add_argument("--landmark-reference-count", type=int, default=UNSET,
+                   help="each landmark counts w_L / N, however many are given (default "
+                        f"{d.landmark_reference_count}); 0: w_L / (number of landmarks), the "
+                        "thesis's mean")
     data = f.add_mutually_exclusive_group()
     data.add_argument("--tangential-weight", type=float, default=UNSET,
                       help="pull towards the projected targets beside point-to-plane (default "

@@ -47,7 +47,7 @@ THESIS_FIT = {"landmark_weight": 2.0, "landmark_weight_later": 0.0, "tangential_
               "joint_pose": False, "prior_identity": 0.0, "prior_expression": 0.0,
               "box_identity": 1.0, "box_expression": 1.0, "coarse_iterations": 4,
               "fine_iterations": 3, "coarse_pgtol": 1e-3,
-              "landmark_covariance": "isotropic"}
+              "landmark_covariance": "isotropic", "landmark_reference_count": 0}
 
 #: The thesis's constants of the wavelet fit (§5.2.2): landmark initialisation on the coarse
 #: levels, ``E_R`` on ``U²(f)``, the data term on every grid point.

@@ -402,7 +402,8 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
                          tangential_weight=opt.tangential_weight, rigid_from_iteration=1,
                          prior_identity=opt.prior_identity,
                          prior_expression=opt.prior_expression,
-                         landmark_covariance=opt.init_landmark_covariance)
+                         landmark_covariance=opt.init_landmark_covariance,
+                         landmark_reference_count=0)
     poses: list[RigidTransform] = []
     w2s, w3s = [], []
     start = (model.identity_mean, model.neutral_expression if opt.neutral_endpoints

@@ -20,16 +20,18 @@ Departures from the author's tool, each an option: from the third iteration the 
 optimised *jointly* with the coefficients (six linearised rigid unknowns inside the same
 quadratic form, :class:`~facespace.fitting.energies.JointPoseQuadraticTerm`; ``joint_pose``),
 which removed most of the 1-3° pose error that noisy landmarks leave; the landmark term
-(weight 2 in the first iteration, as the author's tool) stays on with weight 0.6 afterwards
-(``landmark_weight_later``; thesis 0), which reduces tangential sliding, and weights each
+(weight 2 in the first iteration, as the author's tool) stays on with weight 0.2 afterwards
+(``landmark_weight_later``; thesis 0), which reduces tangential sliding; it weights each
 landmark's residual by the inverse of its covariance — the annotation uncertainty along its
 contour, across it and along the normal (:data:`~facespace.data.landmarks.ANNOTATION_NOISE`)
 plus the model's own error at a landmark, σ_m = 2 mm (``landmark_covariance="annotation"``,
 :func:`landmark_directions`; the thesis: ``"isotropic"``), so jaw-line, chin and eyebrow
 points, whose position along their contour an annotator cannot fix, guide the fit across
-their contour and not along it (issue #11; on validation people 1.36 → 1.33 × the vertex
-oracle for a training person with 68 + named landmarks, 1.19 → 1.15 × for an unseen one);
-the data term is
+their contour and not along it; and it is a sum in which each landmark counts ``w/18``
+(``landmark_reference_count = 18``; the thesis's Eq. 4.4 averages, ``w/L``), so 86 landmarks
+guide the fit more than 18 (issue #11; on validation people 1.36 → 1.32 × the vertex oracle
+for a training person with 68 + named landmarks, 1.64 → 1.52 × with the 18 named, 1.19 →
+1.14 × for an unseen one with 68 + named); the data term is
 point-to-plane with a pull to the projected targets (``tangential_weight``, 0.1; ``None`` =
 the author's projected-target form). The coefficients live in a ±2σ box (thesis ±1σ) with a
 weak Gaussian (Mahalanobis) prior of weight 0.1 per mode (thesis: the box only). All chosen on
@@ -93,7 +95,7 @@ class FitOptions:
     coarse_fraction: float = 0.1
     landmark_weight: float = 2.0
     landmark_iterations: int = 1
-    landmark_weight_later: float = 0.6   # facespace: a weak landmark term afterwards (thesis 0)
+    landmark_weight_later: float = 0.2   # facespace: a weak landmark term afterwards (thesis 0)
     box_identity: float = 2.0            # c2 (thesis 1; chosen on validation, issue #11)
     box_expression: float = 2.0          # c3 (thesis 1)
     max_distance_mm: float = 10.0
@@ -117,13 +119,15 @@ class FitOptions:
     landmark_covariance: str = "annotation"  # facespace: each landmark's uncertainty (thesis:
     #                                          "isotropic", every landmark alike)
     landmark_model_sd_mm: float = 2.0     # the model's own error at a landmark (with "annotation")
+    landmark_reference_count: int = 18    # facespace: E_L = (w/L₀)·Σ_l (each landmark w/18);
+    #                                       0: the thesis's mean (w/L)·Σ_l
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=(  # options check themselves when built
             "box_identity", "box_expression", "coarse_iterations", "fine_iterations",
             "landmark_weight", "landmark_iterations", "landmark_weight_later",
             "rigid_from_iteration", "tangential_weight", "prior_identity", "prior_expression",
-            "scan_to_model_weight"),
+            "scan_to_model_weight", "landmark_reference_count"),
         positive=("scan_to_model_points", "landmark_model_sd_mm",
             "coarse_fraction", "max_distance_mm", "max_angle_deg", "max_evaluations", "factr",
             "pgtol", "coarse_pgtol"))
@@ -442,6 +446,8 @@ def fit_multilinear_to_scan(model: MultilinearModel, vertices: np.ndarray,
         targets = pose.apply(c.targets)               # model frame
         sel = c.valid
         w_l = opt.landmark_weight if it < opt.landmark_iterations else opt.landmark_weight_later
+        if opt.landmark_reference_count > 0:   # each landmark counts w/L₀, however many
+            w_l *= len(lm_idx) / opt.landmark_reference_count
         # pose and shape together from the third iteration: 6 more unknowns, bounded per step
         joint = (opt.joint_pose and it >= opt.rigid_from_iteration
                  and opt.tangential_weight is not None)

@@ -58,14 +58,15 @@ def global_options(opt: WaveletFitOptions) -> FitOptions:
     """Options of the embedded global model's fit (facespace initialisation).
 
     Pinned to the settings this initialisation was validated with (issue #5/#10: landmark
-    weight later 0.05, tangential pull 0.03, no Gaussian prior, an isotropic landmark term),
+    weight later 0.05, tangential pull 0.03, no Gaussian prior, an isotropic landmark term
+    averaged over the landmarks),
     independent of the static
     fit's defaults, which were re-chosen for the global fit alone (issue #11)."""
     return FitOptions(estimate_scale=opt.estimate_scale, box_identity=opt.global_box,
                       box_expression=opt.global_box, max_distance_mm=opt.max_distance_mm,
                       max_angle_deg=opt.max_angle_deg, landmark_weight_later=0.05,
                       tangential_weight=0.03, prior_identity=0.0, prior_expression=0.0,
-                      landmark_covariance="isotropic")
+                      landmark_covariance="isotropic", landmark_reference_count=0)
 
 
 def fit_static(model, surface: ScanSurface, landmarks: dict | None, opt: WaveletFitOptions,
