@@ -118,7 +118,8 @@ def add_parser(sub) -> None:
 
 
 #: The registration flags that override the preset's options (their ``dest`` names).
-REGISTRATION_FLAGS = ("variant", "temporal_weight", "landmark_weight", "pose_landmark_weight",
+REGISTRATION_FLAGS = ("variant", "temporal_weight", "landmark_weight", "landmark_covariance",
+                      "pose_landmark_weight",
                       "init_landmark_weight", "neutral_endpoints", "refine_poses",
                       "coarse_iterations", "fine_iterations", *BOX_PRIOR_FLAGS)
 
@@ -136,6 +137,11 @@ def _registration_options(r, variant: bool = True) -> None:
                    help="w_L during the sequence optimisation; the landmarks then also steer "
                    "each frame's pose update (default 0, the best with predicted landmarks; "
                    "0.1 measures best with accurate, e.g. annotated, landmarks)")
+    r.add_argument("--landmark-covariance", choices=["isotropic", "annotation"], default=UNSET,
+                   help="the landmark term of the optimisation and the pose updates: every "
+                   "landmark alike (isotropic, thesis) or weighted by the inverse of its "
+                   "annotation uncertainty along its contour, across it and the normal "
+                   f"(annotation; global models; default {SequenceOptions().landmark_covariance})")
     r.add_argument("--pose-landmark-weight", type=float, default=UNSET,
                    help="landmark weight of the pose updates alone, when --landmark-weight "
                    "is 0 (global models; default 0)")

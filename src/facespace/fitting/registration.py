@@ -34,7 +34,8 @@ from .wavelet import WaveletFitOptions, register_sequence_wavelet
 THESIS_SEQUENCE = {"temporal_weight": 1e4, "landmark_weight": 0.0, "init_landmark_weight": 0.2,
                    "coarse_iterations": 6, "fine_iterations": 3, "refine_poses": False,
                    "block_sweeps": 0, "max_evaluations": 200, "prior_identity": 0.0,
-                   "prior_expression": 0.0, "box_identity": 1.0, "box_expression": 1.0}
+                   "prior_expression": 0.0, "box_identity": 1.0, "box_expression": 1.0,
+                   "landmark_covariance": "isotropic", "init_landmark_covariance": "isotropic"}
 
 #: The thesis's constants of the wavelet sequence tracking (§5.2.2: w_T = 1, landmark init).
 THESIS_WAVELET_SEQUENCE = {"temporal_weight": 1.0, "init": "landmarks",
