@@ -32,12 +32,18 @@ def test_register_sequence_defaults_to_the_simulated_landmarks(seq_dir):
     r0, r1 = (json.loads((d / f"r{i}.json").read_text()) for i in (0, 1))
     assert r0["preset"] == "default"
     assert r0["expression_coefficients"] == r1["expression_coefficients"]
-    # the landmarks in the pose updates alone: recorded, and a different registration
+    # the landmarks in the pose updates alone (no landmark term in the optimisation): recorded,
+    # and a different registration from the one without any landmarks after the initial fits
     assert main(["register-sequence", "default", str(d / "seq"), "--out", str(d / "r2"),
-                 "--json", str(d / "r2.json"), "--pose-landmark-weight", "0.3", *common]) == 0
-    r2 = json.loads((d / "r2.json").read_text())
+                 "--json", str(d / "r2.json"), "--landmark-weight", "0",
+                 "--pose-landmark-weight", "0.3", *common]) == 0
+    assert main(["register-sequence", "default", str(d / "seq"), "--out", str(d / "r3"),
+                 "--json", str(d / "r3.json"), "--landmark-weight", "0", *common]) == 0
+    r2, r3 = (json.loads((d / f"r{i}.json").read_text()) for i in (2, 3))
     assert r2["options"]["pose_landmark_weight"] == 0.3
-    assert r2["expression_coefficients"] != r0["expression_coefficients"]
+    assert (r0["options"]["landmark_weight"], r3["options"]["landmark_weight"]) == (0.1, 0.0)
+    assert r2["expression_coefficients"] != r3["expression_coefficients"]
+    assert r3["expression_coefficients"] != r0["expression_coefficients"]
 
 
 def test_synth_sequence_layout(seq_dir):

@@ -127,8 +127,12 @@ def test_sequence_registration_is_accurate_and_temporally_coherent(short_sequenc
     model = load_model("default")
     frames = [SequenceFrame(s.vertices, s.triangles, s.landmarks, f"{k}")
               for k, s in enumerate(short_sequence.scans)]
-    # 8 frames for a whole expression is fast motion: a lighter temporal weight than w_T = 1e4
-    opts = SequenceOptions(coarse_iterations=3, fine_iterations=1, temporal_weight=1000.0)
+    # 8 frames for a whole expression is fast motion: a lighter temporal weight than w_T = 1e4.
+    # No landmark term in the optimisation (default 0.1): this scan's annotations carry noise
+    # drawn anew in every frame, which such a term turns into jitter (0.44 mm where the face
+    # stands still, against 0.38 mm for the per-frame fits); the test is of the temporal term
+    opts = SequenceOptions(coarse_iterations=3, fine_iterations=1, temporal_weight=1000.0,
+                           landmark_weight=0.0)
     reg = register_sequence(model, frames, opts)
     err = np.array([np.linalg.norm(reg.vertices[f] - s.ground_truth, axis=1)
                     for f, s in enumerate(short_sequence.scans)])

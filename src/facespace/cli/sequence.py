@@ -135,8 +135,8 @@ def _registration_options(r, variant: bool = True) -> None:
                    "eq. 4.5; wavelet models: 1, eq. 5.8)")
     r.add_argument("--landmark-weight", type=float, default=UNSET,
                    help="w_L during the sequence optimisation; the landmarks then also steer "
-                   "each frame's pose update (default 0, the best with predicted landmarks; "
-                   "0.1 measures best with accurate, e.g. annotated, landmarks)")
+                   "each frame's pose update (default 0.1, the best on two validation sets "
+                   "with predicted landmarks and with accurate, e.g. annotated, ones; thesis 0)")
     r.add_argument("--landmark-covariance", choices=["isotropic", "annotation"], default=UNSET,
                    help="the landmark term of the optimisation and the pose updates: every "
                    "landmark alike (isotropic, thesis) or weighted by the inverse of its "

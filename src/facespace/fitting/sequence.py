@@ -87,7 +87,8 @@ class SequenceOptions:
     variant: str = "combined"
     init_landmark_weight: float = 0.2      # w_L of the per-frame initial fits
     init_landmark_covariance: str = "isotropic"   # their landmark term (FitOptions)
-    landmark_weight: float = 0.0           # w_L during the sequence optimisation
+    landmark_weight: float = 0.1           # w_L during the sequence optimisation (facespace;
+    #                                        thesis 0: landmarks in the initial fits only)
     landmark_covariance: str = "isotropic"   # its landmark term and the pose updates' (or
     #                                          "annotation": as the static fit's option)
     landmark_model_sd_mm: float = 2.0      # σ_m of the "annotation" covariance
