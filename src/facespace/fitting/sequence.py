@@ -465,8 +465,6 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     w_l = opt.landmark_weight if opt.uses_landmarks else 0.0
     w_pose = (w_l or opt.pose_landmark_weight) if opt.uses_landmarks else 0.0
     lm = [_landmark_arrays(tpl, fr.landmarks) for fr in frames]
-    lm_rows = [MultilinearRows(model.mean, model.tensor, idx) if w_l > 0 and len(idx) else None
-               for idx, _ in lm]                   # built once, not per step
     lm_dirs: list = [None] * F
     if opt.landmark_covariance == "annotation":
         lm_dirs = [landmark_directions(mean_face, tpl, tuple(k for k in fr.landmarks
@@ -506,14 +504,9 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
             else:
                 notes.append(f"frame {frames[f].name or f}, step {step + 1}: fewer than 10 "
                              "valid correspondences")
-            if lm_rows[f] is not None and lm_dirs[f] is not None:
+            if w_l > 0 and len(idx):
                 terms.append(landmark_term(BilinearQuadraticTerm.point_plane, model, idx,
                                            pose.apply(pts), w_l, lm_dirs[f]))
-            elif lm_rows[f] is not None:
-                p = pose.apply(pts)
-                terms.append(BilinearQuadraticTerm.point_plane(
-                    lm_rows[f], np.ones(len(idx), bool), p, np.zeros_like(p), p, 1.0, w_l,
-                    "landmarks"))
             per_frame.append(terms)
         data = SequenceDataTerm.from_terms(per_frame, m2, m3)
         objective = Objective([data, temporal] + ([prior] if prior is not None else []))
