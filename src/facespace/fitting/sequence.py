@@ -467,10 +467,13 @@ def register_sequence(model: MultilinearModel, frames: Sequence[SequenceFrame],
     lm = [_landmark_arrays(tpl, fr.landmarks) for fr in frames]
     lm_dirs: list = [None] * F
     if opt.landmark_covariance == "annotation":
-        lm_dirs = [landmark_directions(mean_face, tpl, tuple(k for k in fr.landmarks
-                                                             if k in tpl.landmarks),
-                                       opt.landmark_model_sd_mm) if len(idx) else None
-                   for fr, (idx, _) in zip(frames, lm)]
+        by_names: dict = {}           # frames mostly share their landmark names: once per set
+        for f, (fr, (idx, _)) in enumerate(zip(frames, lm)):
+            names = tuple(k for k in fr.landmarks if k in tpl.landmarks)
+            if len(idx) and names not in by_names:
+                by_names[names] = landmark_directions(mean_face, tpl, names,
+                                                      opt.landmark_model_sd_mm)
+            lm_dirs[f] = by_names.get(names) if len(idx) else None
     evaluations = 0
     objective = None
     for step, subset in enumerate(schedule):
