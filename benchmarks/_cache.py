@@ -13,6 +13,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 import facespace.synth
+from facespace.batch import landmark_corrected_population
+from facespace.models import default_model_path
 from facespace.synth.population import PopulationSpec
 
 CACHE = Path(__file__).parent / ".cache"
@@ -33,6 +35,21 @@ def source_key(package) -> str:
     for p in sorted(Path(package.__file__).parent.glob("*.py")):
         h.update(p.read_bytes())
     return h.hexdigest()[:8]
+
+
+def training_database():
+    """The shipped default model's training database, as ``tools/build_default_model.py``
+    makes it: 100 people of seed 2016 × 25 faces with the world's registration drift, each
+    registration corrected at its 86 annotated landmarks. The landmark model and the
+    expression classifier of the benchmarks are trained on it too. (Its true faces are those
+    of ``synthesize_population(100, 4, seed=2016)``.)"""
+    return cached("train_pop_100_landmarks.pkl",
+                  lambda: landmark_corrected_population(100, 4, seed=2016))
+
+
+def model_key() -> str:
+    """A short hash of the shipped default model file: for cached results of fits with it."""
+    return hashlib.sha1(default_model_path().read_bytes()).hexdigest()[:8]
 
 
 def cached(name: str, make):

@@ -58,7 +58,7 @@ from facespace.models import load_model  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-from _cache import cached  # noqa: E402
+from _cache import cached, training_database  # noqa: E402
 
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
 ORACLE_FACTOR = 1.5       # registered: median vertex error ≤ 1.5 × the per-frame oracle's
@@ -213,8 +213,8 @@ def main() -> None:
     # landmark model and tracking
     from facespace.landmarks import LandmarkModel, predict_sequence_landmarks
     from facespace.landmarks.tracking import tracking_options
-    train_db = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
-    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    train_db = training_database()          # the shipped model's (landmark-corrected)
+    lmk = cached("lmk_model_landmarks.pkl", lambda: LandmarkModel.train(train_db))
     if a.only == "timing":                  # one 100-frame sequence, alone
         timing_rows(model, lmk, test_db)
         return

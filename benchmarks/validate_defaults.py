@@ -47,13 +47,20 @@ default 30 × 7 model, errors against the ground truth in template topology.
   variance, absolute positions, the named landmarks, the neutral face) on ``--sequences``
   validation sequences registered with the defaults from predicted landmarks, for the two
   triplets of Table 4.1.
+* ``drift-correction``: the landmark-guided drift correction of registered databases
+  (:func:`facespace.groupwise.correct_drift`, issue #11 §5: what the shipped model is trained
+  on) on the validation population (seed 555, 10 people × 25 faces, annotated with the
+  documented annotation noise, seed 555): its kernel width, the drift's prior sd, the
+  annotation covariance (anisotropic or isotropic), ranked by the mean true correspondence
+  error after the correction.
 * ``groupwise``: the correspondence optimisation's regularisation weight w_R (issue #14) on the
   thesis's §6.2.3 experiment with ``--identities`` validation people of seed 11 (neither the
   groupwise benchmark's test seed 21 nor the seeds above), both noise factors, the true
   correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|static-landmarks|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|groupwise|all]``.
+[static|static-landmarks|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|
+drift-correction|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -82,12 +89,18 @@ from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
-from facespace.groupwise import noisy_start, optimize_correspondence  # noqa: E402
+from facespace.groupwise import (  # noqa: E402
+    DriftCorrectionOptions,
+    correct_drift,
+    noisy_start,
+    optimize_correspondence,
+)
+from facespace.synth.annotation import annotate_database  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 import facespace.fitting  # noqa: E402
 import facespace.landmarks  # noqa: E402
-from _cache import cached, source_key  # noqa: E402
+from _cache import cached, model_key, source_key, training_database  # noqa: E402
 
 SEED = 555
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
@@ -234,6 +247,40 @@ def static_landmarks(scans: int, grid_name: str = "all") -> None:
         print(f"| {name} | " + " | ".join(f"{e:.3f} mm ({r:.2f} ×)" for e, r in cells) + " |")
 
 
+def drift_correction() -> None:
+    """The landmark-guided drift correction's options on the validation population: the true
+    correspondence error (mm) of its 250 registered faces before and after, with the 68 +
+    named and with the named landmarks annotated."""
+    db = cached(f"val_pop_{SEED}_10.pkl", lambda: fs.synthesize_population(10, 4, seed=SEED))
+    truth = db.true_shapes
+    before = np.linalg.norm(db.shapes - truth, axis=-1)
+    print(f"registered (drift): median {np.median(before):.3f} mm, mean {before.mean():.3f}")
+    grid = [("default", "all", {}),
+            ("annotation covariance", "all", {"covariance": "annotation"})]
+    grid += [(f"isotropic, annotation sd {s:g} mm", "all",
+              {"covariance": "isotropic", "annotation_sd_mm": s}) for s in (1.0, 2.0, 3.0)]
+    grid += [(f"kernel {k:g} mm", "all", {"kernel_mm": k}) for k in (25.0, 50.0)]
+    grid += [(f"drift sd {d:g} mm", "all", {"drift_sd_mm": d}) for d in (1.0, 2.5)]
+    grid += [("default, named landmarks only", "named", {})]
+    annotations = {lset: annotate_database(db, lset, seed=SEED) for lset in ("all", "named")}
+    rows = []
+    for name, lset, opts in grid:
+        t = time.perf_counter()
+        names, lm = annotations[lset]
+        fixed = correct_drift(db, names, lm, DriftCorrectionOptions(**opts))
+        after = np.linalg.norm(fixed.shapes - truth, axis=-1)
+        dt = (time.perf_counter() - t) / int(db.present.sum())
+        rows.append((name, float(np.median(after)), float(after.mean()),
+                     float(np.percentile(after, 90)), dt))
+        print(f"  {name}: median {rows[-1][1]:.3f}, mean {rows[-1][2]:.3f} mm", flush=True)
+    print(f"\nLandmark-guided drift correction, validation population seed {SEED} "
+          f"({int(db.present.sum())} faces; registered: median {np.median(before):.3f} mm, "
+          f"mean {before.mean():.3f}, p90 {np.percentile(before, 90):.3f}):")
+    print("| setting | median mm | mean mm | p90 mm | s/face |\n|---|---:|---:|---:|---:|")
+    for name, med, mean, p90, dt in sorted(rows, key=lambda r: r[2]):
+        print(f"| {name} | {med:.3f} | {mean:.3f} | {p90:.3f} | {dt:.3f} |")
+
+
 _JOB = None
 
 
@@ -266,8 +313,8 @@ def validation_sequences(count: int, frames: int):
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
                 lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
-    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
-    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    train_db = training_database()
+    lmk = cached("lmk_model_landmarks.pkl", lambda: LandmarkModel.train(train_db))
     cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
     seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
@@ -278,7 +325,8 @@ def validation_sequences(count: int, frames: int):
 
 def predicted_landmarks(lmk, seqs, frames: int) -> list:
     """The default tracker's landmarks of every sequence, cached per tracker source code."""
-    tracker = source_key(facespace.landmarks)          # predictions of this tracker code
+    # predictions of this tracker code and the landmark model of the corrected training data
+    tracker = source_key(facespace.landmarks) + "_landmarks"
     return [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
                    lambda s=s: predict_sequence_landmarks(
                        [(f.vertices, f.triangles) for f in s.scans], lmk))
@@ -416,17 +464,15 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
         grid = [(), (("prior_only", ("chin",)),),
                 (("prior_only", ("chin", "right_brow_outer", "left_brow_outer")),)]
     elif grid_name == "pdm":                 # the point-distribution model's size
-        train_db = cached("train_pop_100.pkl",
-                          lambda: fs.synthesize_population(100, 4, seed=2016))
+        train_db = training_database()
         for c in (120, 250):
-            _MODELS[c] = cached(f"lmk_model_pdm{c}.pkl",
+            _MODELS[c] = cached(f"lmk_model_landmarks_pdm{c}.pkl",
                                 lambda c=c: LandmarkModel.train(train_db, pdm_components=c))
         grid = [(), (("pdm_components", 120),), (("pdm_components", 250),),
                 (("pdm_components", 250), ("pdm_noise_mm", 1.5))]
     elif grid_name in ("prior-all", "prior-more"):   # every landmark at the PDM's position
-        train_db = cached("train_pop_100.pkl",
-                          lambda: fs.synthesize_population(100, 4, seed=2016))
-        _MODELS[250] = cached("lmk_model_pdm250.pkl",
+        train_db = training_database()
+        _MODELS[250] = cached("lmk_model_landmarks_pdm250.pkl",
                               lambda: LandmarkModel.train(train_db, pdm_components=250))
         every = (("prior_only", tuple(lmk.names)),)
         grid = [every, every + (("pdm_components", 250),), every + (("pdm_noise_mm", 4.0),),
@@ -598,14 +644,14 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     predicted = predicted_landmarks(lmk, seqs, frames)
     global _JOB
     _JOB = (model, seqs, predicted)
-    key = source_key(facespace.fitting) + source_key(facespace.landmarks)
+    key = source_key(facespace.fitting) + source_key(facespace.landmarks) + model_key()
 
     def register_all() -> list:
         with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
             return list(ex.map(_recognition_job, range(count)))
 
     regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", register_all)
-    train_db = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    train_db = training_database()
     truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
     faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]
              for nb in ("first-frame", "model")}
@@ -692,7 +738,8 @@ def main() -> None:
     ap.add_argument("what", nargs="?", default="all",
                     choices=["static", "static-landmarks", "sequence", "landmarks",
                              "landmark-bias", "pdm-surface",
-                             "alignment", "recognition", "groupwise", "all"])
+                             "alignment", "recognition", "drift-correction", "groupwise",
+                             "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
@@ -741,6 +788,8 @@ def main() -> None:
         landmark_bias(a.sequences, a.frames)
     if a.what == "pdm-surface":
         pdm_surface(a.sequences, a.frames)
+    if a.what == "drift-correction":
+        drift_correction()
     if a.what == "groupwise":
         groupwise(a.identities, a.iterations, a.noise_factors, a.regularization_weights,
                   a.processes)

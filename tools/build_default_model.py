@@ -2,9 +2,13 @@
 """Build the package's default multilinear model (``facespace fit default ...``).
 
 Reproducible: a synthetic BU-3DFE-sized population of the embedded kit (100 identities ×
-(neutral + 6 expressions × 4 intensities), seed 2016), a 30 × 7 HOSVD model as chosen in the
-thesis (§4.2.2), stored with an int16-quantised tensor in
-``src/facespace/data/kit/default_model.npz``. Run from the repository root.
+(neutral + 6 expressions × 4 intensities), seed 2016) with the calibrated world's registration
+drift, each face's registration corrected with its 86 annotated landmarks (68 Multi-PIE +
+18 named, the documented annotation noise; ``facespace.batch.landmark_corrected_population``,
+as one would use a real database's manual landmarks; ``--registered-by drift`` builds from
+the drifted registrations as before), a 30 × 7 HOSVD model as chosen in the thesis (§4.2.2),
+stored with an int16-quantised tensor in ``src/facespace/data/kit/default_model.npz``. Run
+from the repository root (about 5 minutes).
 
 ``--convert`` rewrites the shipped file in the current model file format instead (e.g. version
 2: the tensor vertex-major with its Gram matrix) without rebuilding: the quantised tensor
@@ -21,6 +25,7 @@ root = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(root / "src"))
 
 from facespace.models import MultilinearModel  # noqa: E402
+from facespace.batch import landmark_corrected_population  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 
 
@@ -28,12 +33,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--convert", action="store_true",
                     help="rewrite the shipped model in the current file format, no rebuild")
+    ap.add_argument("--registered-by", choices=("landmarks", "drift"), default="landmarks",
+                    help="training data: the drift corrected at annotated landmarks "
+                    "(default) or the drifted registrations")
     a = ap.parse_args()
     out = root / "src/facespace/data/kit/default_model.npz"
     if a.convert:
         model = MultilinearModel.load(out)
     else:
-        db = synthesize_population(100, 4, seed=2016)
+        db = (landmark_corrected_population(100, 4, seed=2016)
+              if a.registered_by == "landmarks" else synthesize_population(100, 4, seed=2016))
         model = MultilinearModel.from_database(db, 30, 7)
     model.save(out, quantize=True)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")

@@ -14,7 +14,13 @@ Everything the command line does is a call here::
 """
 __version__ = "0.1.0"
 
-from .batch import fit_batch, register_batch, register_scans, registered_population  # noqa: E402,E501
+from .batch import (  # noqa: E402
+    fit_batch,
+    landmark_corrected_population,
+    register_batch,
+    register_scans,
+    registered_population,
+)
 from .data import (  # noqa: E402
     FaceDatabase,
     Template,
@@ -79,7 +85,8 @@ __all__ = ["AdditiveModel", "AlignResult", "FaceDatabase", "FacespaceError", "Fi
            "LinearWaveletModel", "MultilinearModel", "MultilinearWaveletModel", "PCAModel",
            "SequenceResult", "Template", "__version__", "align", "build_model", "default_model",
            "default_template", "evaluate_fit", "evaluate_model", "evaluate_sequences",
-           "export_database", "export_model", "fit", "fit_batch", "fit_options", "import_database", "import_model", "load_database", "load_kit",
+           "export_database", "export_model", "fit", "fit_batch", "fit_options", "import_database", "import_model", "landmark_corrected_population",
+           "load_database", "load_kit",
            "load_model", "optimize_correspondence", "population_stats", "prepare_scan", "read_landmarks", "read_mesh",
            "register", "register_batch", "register_scans", "register_sequence",
            "registered_population", "simulate_scan", "simulate_sequence",

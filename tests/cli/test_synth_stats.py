@@ -48,3 +48,20 @@ def test_model_build_additive(tmp_path):
     ref = fs.build_model(fs.load_database(db), kind="additive", identity_components=4,
                          expression_components=6)
     assert np.allclose(m.expression_basis, ref.expression_basis)
+
+
+def test_population_registered_by_landmarks_drifts_less(tmp_path):
+    """``--registered-by landmarks``: the drift corrected at annotated landmarks, measured by
+    ``synth stats`` against the stored true correspondence."""
+    for kind in ("drift", "landmarks"):
+        assert main(["synth", "population", "--identities", "2", "--intensities", "1",
+                     "--seed", "3", "--registered-by", kind,
+                     "--out", str(tmp_path / f"{kind}.npz")]) == 0
+        assert main(["synth", "stats", str(tmp_path / f"{kind}.npz"), "--json",
+                     str(tmp_path / f"{kind}.json"), "--no-comparison",
+                     "--identity-components", "1", "--expression-components", "2"]) == 0
+    drift, fixed = (json.loads((tmp_path / f"{k}.json").read_text())["drift_mm"]
+                    for k in ("drift", "landmarks"))
+    assert fixed["mean"] < 0.9 * drift["mean"]
+    assert str(fs.load_database(tmp_path / "landmarks.npz").ground_truth["registered_by"]) \
+        == "landmarks"

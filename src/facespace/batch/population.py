@@ -1,4 +1,9 @@
-"""A synthetic database registered the real way: scan every face, fit the template to the scan.
+"""Synthetic databases registered the real way.
+
+:func:`registered_population`: scan every face, fit the template to the scan.
+:func:`landmark_corrected_population`: the drifted registrations corrected with the faces'
+annotated landmarks (what the shipped default model is trained on).
+
 
 ``facespace synth population --registered-by nicp``: every true face of a
 :func:`~facespace.synth.population.synthesize_population` (made without artificial drift) is
@@ -19,6 +24,8 @@ import numpy as np
 from ..data.database import FaceDatabase
 from ..data.kit import default_template
 from ..fitting.engine import register_template
+from ..groupwise.landmark_drift import DriftCorrectionOptions, correct_drift
+from ..synth.annotation import annotate_database
 from ..synth.population import synthesize_population
 from ..synth.scans import simulate_scan
 
@@ -86,3 +93,54 @@ def registered_population(identities: int = 30, intensities: int = 4, seed: int 
     gt["population_spec"] = np.array(json.dumps(spec))
     return FaceDatabase(shapes, truth.present, truth.identity_ids, truth.expression_names,
                         truth.expression_intensities, truth.template, gt)
+
+
+def landmark_corrected_population(identities: int = 30, intensities: int = 4, seed: int = 0, *,
+                                  landmark_set: str = "all", annotation_seed: int | None = None,
+                                  correction: DriftCorrectionOptions | None = None,
+                                  progress: Callable[[int, int], None] | None = None,
+                                  **options) -> FaceDatabase:
+    """A drifted population whose registrations were corrected with annotated landmarks.
+
+    Every face of :func:`~facespace.synth.population.synthesize_population` (with its
+    registration drift) gets manual-style landmark annotations
+    (:func:`~facespace.synth.annotation.annotate_database`: the true landmarks plus the
+    documented annotation noise), and :func:`~facespace.groupwise.correct_drift` slides the
+    drift they reveal out of the registration — what one does with a real database that comes
+    with landmarks (BU-3DFE: 83 per scan). About 0.1 s per face.
+
+    Parameters
+    ----------
+    identities, intensities, seed : int
+        As in :func:`~facespace.synth.population.synthesize_population`.
+    landmark_set : {"all", "named", "mp68"}
+        The annotated landmarks.
+    annotation_seed : int, optional
+        Seed of the annotation noise (default ``seed``).
+    correction : DriftCorrectionOptions, optional
+    progress : callable(done, total), optional
+        Called after each corrected face.
+    **options
+        Further :class:`~facespace.synth.population.PopulationSpec` fields (``drift_mm`` …).
+
+    Returns
+    -------
+    FaceDatabase
+        Corrected shapes (I, E, n, 3) mm; ground truth as the population's (``gt_shapes`` the
+        true faces) plus ``registered_by = "landmarks"``, ``annotated_landmarks``
+        (I, E, L, 3) mm and ``annotated_landmark_names`` (L,).
+    """
+    db = synthesize_population(identities, intensities, seed, **options)
+    base = seed if annotation_seed is None else annotation_seed
+    names, annotated = annotate_database(db, landmark_set, seed=base)
+    fixed = correct_drift(db, names, annotated, correction, progress)
+    gt = dict(fixed.ground_truth)
+    gt["registered_by"] = np.array("landmarks")
+    gt["annotated_landmarks"] = annotated.astype(np.float32)
+    gt["annotated_landmark_names"] = np.array(names)
+    spec = json.loads(str(gt["population_spec"]))
+    spec.update(registered_by="landmarks", landmark_set=landmark_set, annotation_seed=base)
+    gt["population_spec"] = np.array(json.dumps(spec))
+    return FaceDatabase(fixed.shapes, fixed.present, fixed.identity_ids,
+                        fixed.expression_names, fixed.expression_intensities, fixed.template,
+                        gt)

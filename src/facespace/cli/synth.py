@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ..batch.population import registered_population
+from ..batch.population import landmark_corrected_population, registered_population
 from ..errors import FacespaceError
 from ..synth.population import PopulationSpec, synthesize_population
 from ..synth.recipes import PROTOTYPICAL
@@ -52,9 +52,11 @@ def add_parser(sub) -> None:
                      help="mean registration drift (mm) of every shape within its surface; "
                      "the true correspondence is stored as ground truth (default "
                      f"{d.drift_mm}; 0 = perfect correspondence)")
-    pop.add_argument("--registered-by", choices=("drift", "nicp"), default="drift",
+    pop.add_argument("--registered-by", choices=("drift", "nicp", "landmarks"), default="drift",
                      help="'drift': the true faces slid by --drift-mm (fast); 'nicp': every face "
-                     "scanned and registered with our NICP (slow, the real thing)")
+                     "scanned and registered with our NICP (slow, the real thing); "
+                     "'landmarks': the drift, then corrected with each face's annotated "
+                     "landmarks (how the shipped model's training data are made)")
     pop.add_argument("--scan-preset", default="3dmd",
                      help="scanner of --registered-by nicp (default 3dmd)")
     pop.add_argument("--expressions", type=_expression_list, default=None,
@@ -98,6 +100,10 @@ def run_population(a: argparse.Namespace) -> int:
                                        preset=a.scan_preset,
                                        progress=simple(update, "scanning and registering"),
                                        **spec)
+        elif a.registered_by == "landmarks":
+            db = landmark_corrected_population(
+                a.identities, a.intensities, a.seed, drift_mm=a.drift_mm,
+                progress=simple(update, "correcting the drift at annotated landmarks"), **spec)
         else:
             db = synthesize_population(a.identities, a.intensities, a.seed,
                                        drift_mm=a.drift_mm,

@@ -59,17 +59,14 @@ from ..data.database import FaceDatabase
 from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError, check_numbers
 from .deformation_transfer import DeformationTransfer, _frames, deformation_gradients
+from ..geometry.sliding import UVLocator, apply_sliding, slide, uv_jacobians
 from .fields import (
     Smoother,
-    UVLocator,
-    apply_sliding,
     drift_fields,
     drift_profile,
     identity_detail,
     ring_distance,
-    slide,
     smoothstep,
-    uv_jacobians,
 )
 from .recipes import (
     PROTOTYPICAL,

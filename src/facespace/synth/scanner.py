@@ -590,8 +590,8 @@ def _shadowed(cam: Camera, baseline_mm: float, scene_v: np.ndarray, scene_t: np.
     return ~inside | (pc[:, 2] > z_seen + 2.0 + 2.0 * cam.pitch)
 
 
-def _noisy_landmarks(face: np.ndarray, template, names: tuple[str, ...], scale: float,
-                     rng: np.random.Generator) -> dict[str, np.ndarray]:
+def annotate_landmarks(face: np.ndarray, template, names: tuple[str, ...], scale: float,
+                       rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Annotated landmarks: true positions moved in the tangent plane (anisotropic sds of
     :data:`facespace.data.landmarks.ANNOTATION_NOISE`), projected back onto the true surface,
     then moved by the small normal sd (mm)."""
@@ -800,7 +800,7 @@ def simulate_scan(face: np.ndarray, identity: np.ndarray | None = None,
     # landmarks: visible if the scan has a point near the true landmark
     names = landmark_set_names(tpl, opt.landmark_set)
     true_lm = {k: face[tpl.landmark_index(k)] for k in names}
-    noisy = _noisy_landmarks(face, tpl, names, opt.landmark_noise_mm, rng)
+    noisy = annotate_landmarks(face, tpl, names, opt.landmark_noise_mm, rng)
     vt = cKDTree(verts) if len(verts) else None
     reach = 2.5 + 2 * float(preset.noise_sd(np.array(preset.distance_mm))) * opt.noise_scale
     occluded, landmarks = [], {}
