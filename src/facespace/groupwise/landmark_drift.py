@@ -55,6 +55,8 @@ class DriftCorrectionOptions:
     ----------
     kernel_mm : float
         Correlation length ℓ of the drift (mm): the squared-exponential kernel's width.
+        The defaults (ℓ 25 mm, σ_d 1.5 mm, isotropic 1.5 mm) measured best on the validation
+        population (BENCHMARKS.md; ``validate_defaults.py drift-correction``).
     drift_sd_mm : float
         Prior standard deviation σ_d of each tangential drift component (mm).
     covariance : {"isotropic", "annotation"}
@@ -72,7 +74,7 @@ class DriftCorrectionOptions:
         annotation errors and left out (mm).
     """
 
-    kernel_mm: float = 35.0
+    kernel_mm: float = 25.0
     drift_sd_mm: float = 1.5
     covariance: str = "isotropic"
     annotation_sd_mm: float = 1.5
