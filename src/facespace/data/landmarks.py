@@ -212,6 +212,13 @@ def mp68_number(template: Template, name: str) -> int:
     raise FacespaceError(f"landmark {name!r} has no Multi-PIE number")
 
 
+def documented_noise(names: tuple[str, ...]) -> list[int]:
+    """Positions of the names among ``names`` whose annotation uncertainty is documented (the
+    named landmarks of :data:`LANDMARK_DEFINITIONS` and the ``mp68_XX`` points), i.e. those
+    :func:`annotation_frames` can be asked for; a landmark of one's own template is not."""
+    return [k for k, n in enumerate(names) if n in LANDMARK_DEFINITIONS or n.startswith("mp68_")]
+
+
 def annotation_frames(face: np.ndarray, template: Template, names: tuple[str, ...]
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Local frames and noise sds of landmarks on a face.
@@ -365,5 +372,6 @@ def definition_vertices(face: np.ndarray, template: Template) -> dict[str, int]:
 
 
 __all__ = ["ANNOTATION_NOISE", "AnnotationNoise", "LANDMARK_DEFINITIONS", "LandmarkDefinition",
+           "documented_noise",
            "MP68_CHAINS", "annotation_frames", "definition_vertices", "landmark_set_names",
            "mp68_number"]

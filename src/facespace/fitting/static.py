@@ -53,7 +53,7 @@ from scipy.spatial import cKDTree
 
 from .._threads import single_threaded
 from ..errors import FacespaceError, check_numbers
-from ..data.landmarks import LANDMARK_DEFINITIONS, annotation_frames
+from ..data.landmarks import annotation_frames, documented_noise
 from ..geometry.mesh import vertex_normals
 from ..geometry.rigid import (
     RigidTransform,
@@ -206,8 +206,7 @@ def landmark_directions(face: np.ndarray, template, names: tuple[str, ...],
     i.e. the isotropic term.
     """
     names = tuple(names)
-    known = [k for k, n in enumerate(names)
-             if n in LANDMARK_DEFINITIONS or n.startswith("mp68_")]
+    known = documented_noise(names)
     out = np.tile(np.eye(3), (len(names), 1, 1))
     if known:
         frames, sds = annotation_frames(face, template, tuple(names[k] for k in known))

@@ -39,7 +39,7 @@ from scipy.spatial.distance import cdist
 
 from .._threads import single_threaded
 from ..data.database import FaceDatabase
-from ..data.landmarks import LANDMARK_DEFINITIONS, annotation_frames
+from ..data.landmarks import annotation_frames, documented_noise
 from ..errors import FacespaceError
 from ..geometry.mesh import edges, vertex_normals
 from ..geometry.sliding import UVLocator, apply_sliding, slide, uv_jacobians
@@ -102,8 +102,7 @@ def _noise_covariances(face: np.ndarray, normals: np.ndarray, template, names: S
     nrm = normals[np.asarray(template.landmark_indices(names))]
     cov = (np.eye(3) - nrm[:, :, None] * nrm[:, None, :]) * opt.annotation_sd_mm ** 2
     if opt.covariance == "annotation":
-        known = [k for k, n in enumerate(names)
-                 if n in LANDMARK_DEFINITIONS or n.startswith("mp68_")]
+        known = documented_noise(names)
         if known:
             frames, sds = annotation_frames(face, template, tuple(names[k] for k in known))
             cov[known] = np.einsum("lji,lj,ljk->lik", frames[:, :2], sds[:, :2] ** 2,
