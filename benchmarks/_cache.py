@@ -13,9 +13,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 import facespace.synth
-from facespace.batch import landmark_corrected_population
 from facespace.models import default_model_path
-from facespace.synth.population import PopulationSpec
+from facespace.synth.population import PopulationSpec, synthesize_population
 
 CACHE = Path(__file__).parent / ".cache"
 
@@ -39,12 +38,9 @@ def source_key(package) -> str:
 
 def training_database():
     """The shipped default model's training database, as ``tools/build_default_model.py``
-    makes it: 100 people of seed 2016 × 25 faces with the world's registration drift, each
-    registration corrected at its 86 annotated landmarks. The landmark model and the
-    expression classifier of the benchmarks are trained on it too. (Its true faces are those
-    of ``synthesize_population(100, 4, seed=2016)``.)"""
-    return cached("train_pop_100_landmarks.pkl",
-                  lambda: landmark_corrected_population(100, 4, seed=2016))
+    makes it: 100 people of seed 2016 × 25 faces, registered with the world's drift. The
+    landmark model and the expression classifier of the benchmarks are trained on it too."""
+    return cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
 
 
 def model_key() -> str:

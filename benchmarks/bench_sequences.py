@@ -213,8 +213,8 @@ def main() -> None:
     # landmark model and tracking
     from facespace.landmarks import LandmarkModel, predict_sequence_landmarks
     from facespace.landmarks.tracking import tracking_options
-    train_db = training_database()          # the shipped model's (landmark-corrected)
-    lmk = cached("lmk_model_landmarks.pkl", lambda: LandmarkModel.train(train_db))
+    train_db = training_database()          # the shipped model's
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
     if a.only == "timing":                  # one 100-frame sequence, alone
         timing_rows(model, lmk, test_db)
         return

@@ -48,11 +48,11 @@ default 30 × 7 model, errors against the ground truth in template topology.
   validation sequences registered with the defaults from predicted landmarks, for the two
   triplets of Table 4.1.
 * ``drift-correction``: the landmark-guided drift correction of registered databases
-  (:func:`facespace.groupwise.correct_drift`, issue #11 §5: what the shipped model is trained
-  on) on the validation population (seed 555, 10 people × 25 faces, annotated with the
-  documented annotation noise, seed 555): its kernel width, the drift's prior sd, the
-  annotation covariance (anisotropic or isotropic), ranked by the mean true correspondence
-  error after the correction.
+  (:func:`facespace.groupwise.correct_drift`, issue #11 §5: a candidate for the shipped
+  model's training data) on the validation population (seed 555, 10 people × 25 faces,
+  annotated with the documented annotation noise, seed 555): its kernel width, the drift's
+  prior sd, the annotation covariance (anisotropic or isotropic), ranked by the mean true
+  correspondence error after the correction.
 * ``groupwise``: the correspondence optimisation's regularisation weight w_R (issue #14) on the
   thesis's §6.2.3 experiment with ``--identities`` validation people of seed 11 (neither the
   groupwise benchmark's test seed 21 nor the seeds above), both noise factors, the true
@@ -66,6 +66,7 @@ Data are cached in ``benchmarks/.cache/``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import os
 import platform
@@ -161,16 +162,11 @@ def static(scans: int) -> None:
         print(f"| {name} | {e:.3f} | {sec:.2f} |")
 
 
-def static_landmarks(scans: int, grid_name: str = "all") -> None:
-    """The landmark term's covariance (issue #11 §5): isotropic against each landmark's
-    annotation uncertainty (``landmark_covariance="annotation"``), over the later landmark
-    weight and the model's own error at a landmark ``σ_m``, on two validation sets: the
-    ``static`` scans of unseen validation people (seed 555; 18 named, and 68 + named
-    landmarks) and scans of validation people *of the model's own training population*
-    (seed 2016; the people ``bench_fitting.py`` reports are left out), for the
-    training-person target. Reported as the median vertex error and its ratio to the
-    median per-scan vertex oracle."""
-    model = fs.default_model()
+def static_landmark_sets(scans: int) -> dict:
+    """The four validation scan sets of ``static-landmarks``: ``scans`` 3dmd scans of unseen
+    validation people (seed 555) with the 18 named and with the 68 + named landmarks, and of
+    validation people of the default model's own training population (seed 2016; those
+    ``bench_fitting.py`` reports left out), each with both landmark sets."""
     db = cached(f"val_pop_{SEED}_10.pkl", lambda: fs.synthesize_population(10, 4, seed=SEED))
     labels = [lab for lab in db.expression_labels]
     rng = np.random.default_rng(SEED)
@@ -196,6 +192,20 @@ def static_landmarks(scans: int, grid_name: str = "all") -> None:
                    fs.simulate_scan(train, i, e, preset="3dmd", seed=1900 + k,
                                     landmark_set=lset))
             for k, (i, e) in enumerate(tpicks)]
+    return sets
+
+
+def static_landmarks(scans: int, grid_name: str = "all") -> None:
+    """The landmark term's covariance (issue #11 §5): isotropic against each landmark's
+    annotation uncertainty (``landmark_covariance="annotation"``), over the later landmark
+    weight and the model's own error at a landmark ``σ_m``, on two validation sets: the
+    ``static`` scans of unseen validation people (seed 555; 18 named, and 68 + named
+    landmarks) and scans of validation people *of the model's own training population*
+    (seed 2016; the people ``bench_fitting.py`` reports are left out), for the
+    training-person target. Reported as the median vertex error and its ratio to the
+    median per-scan vertex oracle."""
+    model = fs.default_model()
+    sets = static_landmark_sets(scans)
     oracle = {name: float(np.median([np.median(np.linalg.norm(
         oracle_projection(model, s.ground_truth)[0] - s.ground_truth, axis=1)) for s in ss]))
         for name, ss in sets.items()}
@@ -247,10 +257,16 @@ def static_landmarks(scans: int, grid_name: str = "all") -> None:
         print(f"| {name} | " + " | ".join(f"{e:.3f} mm ({r:.2f} ×)" for e, r in cells) + " |")
 
 
-def drift_correction() -> None:
+def drift_correction(grid_name: str = "all", scans: int = 20) -> None:
     """The landmark-guided drift correction's options on the validation population: the true
     correspondence error (mm) of its 250 registered faces before and after, with the 68 +
-    named and with the named landmarks annotated."""
+    named and with the named landmarks annotated. ``--grid models``: instead, 30 × 7 models
+    trained on the default model's training faces as registered (drifted), corrected with the
+    default options, and in true correspondence, their vertex oracles and default fits on the
+    ``static-landmarks`` validation scans with 68 + named landmarks."""
+    if grid_name == "models":
+        _training_data_models(scans)
+        return
     db = cached(f"val_pop_{SEED}_10.pkl", lambda: fs.synthesize_population(10, 4, seed=SEED))
     truth = db.true_shapes
     before = np.linalg.norm(db.shapes - truth, axis=-1)
@@ -279,6 +295,30 @@ def drift_correction() -> None:
     print("| setting | median mm | mean mm | p90 mm | s/face |\n|---|---:|---:|---:|---:|")
     for name, med, mean, p90, dt in sorted(rows, key=lambda r: r[2]):
         print(f"| {name} | {med:.3f} | {mean:.3f} | {p90:.3f} | {dt:.3f} |")
+
+
+def _training_data_models(scans: int) -> None:
+    train = training_database()
+    fixed = cached("train_pop_100_landmarks.pkl",
+                   lambda: fs.landmark_corrected_population(100, 4, seed=2016))
+    true = dataclasses.replace(train, shapes=np.asarray(train.true_shapes, np.float32))
+    sets = {k: v for k, v in static_landmark_sets(scans).items() if k.endswith("all")}
+    print("| training data | drift mean mm | " + " | ".join(
+        f"{k}: oracle mm | fit mm (ratio)" for k in sets) + " |\n|---|---:|"
+        + "---:|---:|" * len(sets))
+    for name, db in (("as registered (drift; the shipped model's data)", train),
+                     ("drift corrected at 86 annotated landmarks", fixed),
+                     ("true correspondence (not available for real data)", true)):
+        model = fs.build_model(db, identity_components=30, expression_components=7)
+        drift = float(np.linalg.norm(db.shapes - train.true_shapes, axis=-1).mean())
+        cells = []
+        for ss in sets.values():
+            o = float(np.median([np.median(np.linalg.norm(oracle_projection(
+                model, s.ground_truth)[0] - s.ground_truth, axis=1)) for s in ss]))
+            e = float(np.median([np.median(np.linalg.norm(
+                fs.fit(model, s).vertices - s.ground_truth, axis=1)) for s in ss]))
+            cells.append(f"{o:.3f} | {e:.3f} ({e / o:.2f} ×)")
+        print(f"| {name} | {drift:.3f} | " + " | ".join(cells) + " |", flush=True)
 
 
 _JOB = None
@@ -314,7 +354,7 @@ def validation_sequences(count: int, frames: int):
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
                 lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
     train_db = training_database()
-    lmk = cached("lmk_model_landmarks.pkl", lambda: LandmarkModel.train(train_db))
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
     cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
     seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
@@ -325,8 +365,7 @@ def validation_sequences(count: int, frames: int):
 
 def predicted_landmarks(lmk, seqs, frames: int) -> list:
     """The default tracker's landmarks of every sequence, cached per tracker source code."""
-    # predictions of this tracker code and the landmark model of the corrected training data
-    tracker = source_key(facespace.landmarks) + "_landmarks"
+    tracker = source_key(facespace.landmarks)          # predictions of this tracker code
     return [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
                    lambda s=s: predict_sequence_landmarks(
                        [(f.vertices, f.triangles) for f in s.scans], lmk))
@@ -466,13 +505,13 @@ def landmarks(count: int, frames: int, processes: int = 2, grid_name: str = "all
     elif grid_name == "pdm":                 # the point-distribution model's size
         train_db = training_database()
         for c in (120, 250):
-            _MODELS[c] = cached(f"lmk_model_landmarks_pdm{c}.pkl",
+            _MODELS[c] = cached(f"lmk_model_pdm{c}.pkl",
                                 lambda c=c: LandmarkModel.train(train_db, pdm_components=c))
         grid = [(), (("pdm_components", 120),), (("pdm_components", 250),),
                 (("pdm_components", 250), ("pdm_noise_mm", 1.5))]
     elif grid_name in ("prior-all", "prior-more"):   # every landmark at the PDM's position
         train_db = training_database()
-        _MODELS[250] = cached("lmk_model_landmarks_pdm250.pkl",
+        _MODELS[250] = cached("lmk_model_pdm250.pkl",
                               lambda: LandmarkModel.train(train_db, pdm_components=250))
         every = (("prior_only", tuple(lmk.names)),)
         grid = [every, every + (("pdm_components", 250),), every + (("pdm_noise_mm", 4.0),),
@@ -754,6 +793,7 @@ def main() -> None:
                                        "predicted-landmarks", "init-landmarks",
                                        "init-covariance", "landmark-covariance",
                                        "landmark-covariance-more", "references", "count",
+                                       "models",
                                        "short",
                                        "trim", "prior-only", "pdm", "prior-all",
                                        "prior-more", "boundary", "pdm-fit",
@@ -789,7 +829,7 @@ def main() -> None:
     if a.what == "pdm-surface":
         pdm_surface(a.sequences, a.frames)
     if a.what == "drift-correction":
-        drift_correction()
+        drift_correction(a.grid, a.scans)
     if a.what == "groupwise":
         groupwise(a.identities, a.iterations, a.noise_factors, a.regularization_weights,
                   a.processes)

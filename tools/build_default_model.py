@@ -3,12 +3,12 @@
 
 Reproducible: a synthetic BU-3DFE-sized population of the embedded kit (100 identities ×
 (neutral + 6 expressions × 4 intensities), seed 2016) with the calibrated world's registration
-drift, each face's registration corrected with its 86 annotated landmarks (68 Multi-PIE +
-18 named, the documented annotation noise; ``facespace.batch.landmark_corrected_population``,
-as one would use a real database's manual landmarks; ``--registered-by drift`` builds from
-the drifted registrations as before), a 30 × 7 HOSVD model as chosen in the thesis (§4.2.2),
-stored with an int16-quantised tensor in ``src/facespace/data/kit/default_model.npz``. Run
-from the repository root (about 5 minutes).
+drift, a 30 × 7 HOSVD model as chosen in the thesis (§4.2.2), stored with an int16-quantised
+tensor in ``src/facespace/data/kit/default_model.npz``. Run from the repository root.
+``--registered-by landmarks`` first corrects each registration with its 86 annotated
+landmarks (``facespace.batch.landmark_corrected_population``; about 5 minutes): measured on
+validation and test people such a model fits no better (BENCHMARKS.md), so it is not the one
+shipped.
 
 ``--convert`` rewrites the shipped file in the current model file format instead (e.g. version
 2: the tensor vertex-major with its Gram matrix) without rebuilding: the quantised tensor
@@ -33,9 +33,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--convert", action="store_true",
                     help="rewrite the shipped model in the current file format, no rebuild")
-    ap.add_argument("--registered-by", choices=("landmarks", "drift"), default="landmarks",
-                    help="training data: the drift corrected at annotated landmarks "
-                    "(default) or the drifted registrations")
+    ap.add_argument("--registered-by", choices=("drift", "landmarks"), default="drift",
+                    help="training data: the drifted registrations (default) or the drift "
+                    "corrected at annotated landmarks")
     a = ap.parse_args()
     out = root / "src/facespace/data/kit/default_model.npz"
     if a.convert:

@@ -2,7 +2,7 @@
 
 :func:`registered_population`: scan every face, fit the template to the scan.
 :func:`landmark_corrected_population`: the drifted registrations corrected with the faces'
-annotated landmarks (what the shipped default model is trained on).
+annotated landmarks.
 
 
 ``facespace synth population --registered-by nicp``: every true face of a

@@ -56,7 +56,7 @@ def add_parser(sub) -> None:
                      help="'drift': the true faces slid by --drift-mm (fast); 'nicp': every face "
                      "scanned and registered with our NICP (slow, the real thing); "
                      "'landmarks': the drift, then corrected with each face's annotated "
-                     "landmarks (how the shipped model's training data are made)")
+                     "landmarks")
     pop.add_argument("--scan-preset", default="3dmd",
                      help="scanner of --registered-by nicp (default 3dmd)")
     pop.add_argument("--expressions", type=_expression_list, default=None,

@@ -20,8 +20,7 @@ def default_model_path():
 
 def default_model() -> MultilinearModel:
     """The shipped default multilinear model (30 identity × 7 expression components, trained on
-    100 × 25 synthetic faces of the embedded kit, registered with the calibrated world's drift
-    and corrected at 86 annotated landmarks; template topology, mm).
+    100 × 25 synthetic faces of the embedded kit; template topology, mm).
 
     Examples
     --------
