@@ -4,7 +4,6 @@
 :func:`landmark_corrected_population`: the drifted registrations corrected with the faces'
 annotated landmarks.
 
-
 ``facespace synth population --registered-by nicp``: every true face of a
 :func:`~facespace.synth.population.synthesize_population` (made without artificial drift) is
 scanned with the virtual scanner (:func:`~facespace.synth.scans.simulate_scan`) and registered

@@ -1,4 +1,5 @@
-"""Groupwise correspondence optimisation of registered databases (thesis chapter 6)."""
+"""Correspondence of registered databases: groupwise optimisation (thesis chapter 6) and the
+landmark-guided drift correction (:mod:`.landmark_drift`)."""
 from .energy import BiLaplacianEnergy, CompactnessEnergy
 from .optimize import CorrespondenceOptions, CorrespondenceResult, optimize_correspondence
 from .landmark_drift import DriftCorrectionOptions, correct_drift, drift_field

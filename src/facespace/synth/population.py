@@ -58,8 +58,8 @@ import numpy as np
 from ..data.database import FaceDatabase
 from ..data.kit import FaceKit, load_kit
 from ..errors import FacespaceError, check_numbers
-from .deformation_transfer import DeformationTransfer, _frames, deformation_gradients
 from ..geometry.sliding import UVLocator, apply_sliding, slide, uv_jacobians
+from .deformation_transfer import DeformationTransfer, _frames, deformation_gradients
 from .fields import (
     Smoother,
     drift_fields,
