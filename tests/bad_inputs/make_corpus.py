@@ -67,6 +67,8 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "db import": ("db", "import", "@SOURCE", "--out", "{out}/db.npz"),
     "db export": ("db", "export", "@DB", "--out", "{out}/exp"),
     "db info": ("db", "info", "@DB"),
+    "db correct-drift": ("db", "correct-drift", "@DB", "--landmarks", "@DBLMKS", "--out",
+                         "{out}/fixed.npz", "--json", "{out}/fix.json"),
     "align": ("align", "@SCAN", "--landmarks", "@LMK", "--model", "@MODEL", "--out",
               "{out}/a.ply", "--json", "{out}/a.json"),
     "fit": ("fit", "@MODEL", "@SCAN", "--landmarks", "@LMK", "--out", "{out}/f.ply", "--json",
@@ -110,7 +112,7 @@ DEFAULTS: dict[str, str] = {
     "FITMANIFEST": "valid/fits.csv", "REGMANIFEST": "valid/reg.csv",
     "SEQMANIFEST": "valid/seqs.csv", "SEQ": "valid/seq", "LMKDIR": "valid/seq/simulated_landmarks",
     "LMKMODEL": "valid/lmk.npz", "REG": "valid/reg", "REG2": "valid/reg2", "GTSEQ": "valid/seq",
-    "MWM": "valid/mwm.npz", "LMPCA": "valid/lmpca.npz",
+    "MWM": "valid/mwm.npz", "LMPCA": "valid/lmpca.npz", "DBLMKS": "valid/lmks.csv",
 }
 
 #: Commands that read each role.
@@ -1147,6 +1149,18 @@ def _bads() -> list[Bad]:
     add("manifest/reg-intensity-not-int.csv", "REGMANIFEST", "shape-dtype",
         _manifest([["scan", "landmarks", "identity", "expression", "intensity"],
                    [f"{v}/scan.ply", f"{v}/scan.lmk.txt", "S001", "happiness", "high"]]))
+    # ---- a database's landmark manifest (db correct-drift) ----
+    lm_header = ["identity", "expression", "intensity", "path"]
+    lm_row = ["S001", "neutral", "0", "lmks/S001_0.lmk.txt"]
+    add("manifest/lmks-binary.csv", "DBLMKS", "garbage", _garbage("lmks", 2000))
+    add("manifest/lmks-zero-bytes.csv", "DBLMKS", "empty", _literal(b""))
+    add("manifest/lmks-header-only.csv", "DBLMKS", "empty", _manifest([lm_header]))
+    add("manifest/lmks-missing-column.csv", "DBLMKS", "missing-key",
+        _manifest([lm_header[:3], lm_row[:3]]))
+    add("manifest/lmks-unknown-identity.csv", "DBLMKS", "counts",
+        _manifest([lm_header, ["nobody"] + lm_row[1:]]))
+    add("manifest/lmks-no-file-exists.csv", "DBLMKS", "empty",
+        _manifest([lm_header, lm_row[:3] + ["nowhere.lmk.txt"]]))
     add("manifest/fits-empty-scan.csv", "FITMANIFEST", "empty",
         _manifest([["id", "scan", "landmarks"], ["a", "", f"{v}/scan.lmk.txt"]]))
 
@@ -1388,6 +1402,19 @@ def build_valid(root: str | os.PathLike) -> Path:
     (v / "reg.csv").write_text("scan,landmarks,identity,expression,intensity\n"
                                "scan.ply,scan.lmk.txt,S001,happiness,1\n")
     (v / "seqs.csv").write_text("id,sequence\nA,seq\n")
+    from facespace.io import write_landmarks
+    names = db.template.landmark_names
+    rows = ["identity,expression,intensity,path"]
+    for i in range(2):
+        for j in (0, 3):
+            shape = db.shapes[i, j]
+            rel = f"lmks/{db.identity_ids[i]}_{j}.lmk.txt"
+            (v / "lmks").mkdir(exist_ok=True)
+            write_landmarks(v / rel, {n: shape[db.template.landmark_index(n)] + 0.5
+                                      for n in names})
+            rows.append(f"{db.identity_ids[i]},{db.expression_names[j]},"
+                        f"{int(db.expression_intensities[j])},{rel}")
+    (v / "lmks.csv").write_text("\n".join(rows) + "\n")
     (v / "DONE").write_text("")
     return v
 

@@ -5,6 +5,9 @@ import argparse
 
 from ..data.database import FaceDatabase
 from ..data.exchange import export_database, import_database
+from ..groupwise.landmark_drift import DriftCorrectionOptions
+from ..reports.groupwise import write_drift_correction
+from ..reports.summaries import drift_correction_line
 from ._common import console, out, progress_bar, simple
 
 
@@ -35,6 +38,34 @@ def add_parser(sub) -> None:
     exp.add_argument("--out", required=True, help="output folder")
     exp.add_argument("--format", default="off", choices=["off", "obj", "ply"])
     exp.set_defaults(func=run_export)
+    d = DriftCorrectionOptions()
+    cor = s.add_parser("correct-drift", help="remove registration drift at annotated landmarks",
+                       description="Slide the drift that template fitting left in each "
+                       "registered face out of it, as its annotated landmarks reveal it "
+                       "(Gaussian-process interpolation of the tangential offsets; surfaces "
+                       "unchanged). LANDMARKS lists one landmark file per face like a mesh "
+                       "manifest: manifest.csv (identity,expression,intensity,path) or the "
+                       "author's FileCollection.txt; files give template landmark names in mm.")
+    cor.add_argument("database")
+    cor.add_argument("--landmarks", required=True,
+                     help="manifest of the faces' landmark files (or a folder holding one)")
+    cor.add_argument("--out", required=True, help="output database (.npz)")
+    cor.add_argument("--json", help="report: landmarks used, how far vertices moved, and the "
+                     "correspondence error before/after where the database knows it")
+    cor.add_argument("--plots", help="folder for PNGs: mean move per vertex (and the "
+                     "correspondence error before/after)")
+    cor.add_argument("--kernel-mm", type=float, default=d.kernel_mm,
+                     help=f"correlation length of the drift (default {d.kernel_mm})")
+    cor.add_argument("--drift-sd-mm", type=float, default=d.drift_sd_mm,
+                     help=f"prior sd of the drift (default {d.drift_sd_mm})")
+    cor.add_argument("--covariance", choices=("isotropic", "annotation"), default=d.covariance,
+                     help="annotation noise: isotropic (default) or the documented "
+                     "anisotropic one")
+    cor.add_argument("--annotation-sd-mm", type=float, default=d.annotation_sd_mm,
+                     help=f"isotropic annotation sd (default {d.annotation_sd_mm})")
+    cor.add_argument("--max-offset-mm", type=float, default=d.max_offset_mm,
+                     help=f"landmarks farther off are ignored (default {d.max_offset_mm})")
+    cor.set_defaults(func=run_correct_drift)
     info = s.add_parser("info", help="print what a database holds")
     info.add_argument("database")
     info.set_defaults(func=run_info)
@@ -58,6 +89,19 @@ def run_export(a: argparse.Namespace) -> int:
     with progress_bar() as update:
         manifest = export_database(db, a.out, a.format, progress=simple(update, "writing meshes"))
     console.print(f"wrote {int(db.present.sum())} meshes and {manifest}")
+    return 0
+
+
+def run_correct_drift(a: argparse.Namespace) -> int:
+    db = FaceDatabase.load(a.database)
+    opt = DriftCorrectionOptions(kernel_mm=a.kernel_mm, drift_sd_mm=a.drift_sd_mm,
+                                 covariance=a.covariance, annotation_sd_mm=a.annotation_sd_mm,
+                                 max_offset_mm=a.max_offset_mm)
+    with progress_bar() as update:
+        _, rep = write_drift_correction(db, a.landmarks, a.out, opt, json_path=a.json,
+                                        plots=a.plots, source=a.database,
+                                        progress=simple(update, "correcting the drift"))
+    console.print(drift_correction_line(rep))
     return 0
 
 

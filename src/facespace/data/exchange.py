@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import FacespaceError
 from ..io.atomic import write_text
 from ..io.collections import MANIFEST_COLUMNS, collection_rows, listing_file
+from ..io.landmarks import read_landmarks
 from ..io.meshes import MESH_SUFFIXES, check_millimetres, read_mesh, write_mesh
 from .database import FaceDatabase, expression_label
 from .kit import default_template
@@ -100,6 +101,73 @@ def import_database(source: str | os.PathLike,
         raise FacespaceError("none of the listed mesh files exists", source)
     return FaceDatabase(shapes, present, ids, [e[0] for e in exps], [e[1] for e in exps],
                         template)
+
+
+#: Median distance (mm) beyond which a face's landmark file is taken to be in another frame or
+#: unit than its registered shape (annotations lie within millimetres of the registration).
+_LANDMARK_REACH_MM = 40.0
+
+
+def import_database_landmarks(source: str | os.PathLike, db: FaceDatabase
+                              ) -> tuple[tuple[str, ...], np.ndarray]:
+    """Read the annotated landmarks of a database's faces, listed like its meshes.
+
+    Parameters
+    ----------
+    source : path
+        A ``manifest.csv`` (columns ``identity,expression,intensity,path``, paths relative to
+        the manifest), a folder holding one, or the author's ``FileCollection.txt`` — whose
+        files are landmark files (``name x y z`` lines or any format of
+        :func:`facespace.io.read_landmarks`; names of the database's template, mm, in the
+        frame of the registered shapes).
+    db : FaceDatabase
+        The database the landmarks belong to (rows are matched by identity and expression).
+
+    Returns
+    -------
+    names : tuple of str
+        The landmarks any file gives, in the template's order, (L,).
+    landmarks : ndarray, shape (I, E, L, 3)
+        mm; NaN where a face has no file or its file lacks that landmark.
+    """
+    source = Path(source)
+    if not source.exists():
+        raise FacespaceError("no such file or folder", source)
+    rows = collection_rows(source)
+    ids = {ident: i for i, ident in enumerate(db.identity_ids)}
+    exps = {(name, int(inten)): j for j, (name, inten) in
+            enumerate(zip(db.expression_names, db.expression_intensities))}
+    known = db.template.landmark_names
+    read: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+    for ident, name, inten, p in rows:
+        if ident not in ids or (name, inten) not in exps:
+            raise FacespaceError(f"lists {ident} / {expression_label(name, inten)}, which the "
+                                 "database does not have", listing_file(source))
+        key = ids[ident], exps[(name, inten)]
+        if key in read:
+            raise FacespaceError(f"{ident} / {expression_label(name, inten)} is listed twice",
+                                 listing_file(source))
+        if p.exists():
+            lm = read_landmarks(p, known)
+            if db.present[key]:
+                shape = db.shapes[key]
+                far = np.median([np.linalg.norm(v - shape[db.template.landmark_index(n)])
+                                 for n, v in lm.items()])
+                if far > _LANDMARK_REACH_MM:
+                    raise FacespaceError(
+                        f"landmarks lie {far:.0f} mm (median) from the registered face's "
+                        "landmark vertices: another frame or not millimetres", p)
+            read[key] = lm
+    if not read:
+        raise FacespaceError("none of the listed landmark files exists", source)
+    given = set().union(*read.values())
+    names = tuple(n for n in known if n in given)
+    out = np.full((db.n_identities, db.n_expressions, len(names), 3), np.nan)
+    for (i, j), lm in read.items():
+        for k, n in enumerate(names):
+            if n in lm:
+                out[i, j, k] = lm[n]
+    return names, out
 
 
 #: files of the author's data folders that describe the template (thesis tools' names first),

@@ -3,11 +3,14 @@ database knows it) the true correspondence error, before and after (issue #14's 
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import Sequence
+
 import numpy as np
 
 from ..data.database import FaceDatabase
 from ..geometry.mesh import edges
 from ..models.build import build_model, evaluate_model
+from .landmark_drift import DriftCorrectionOptions
 from .optimize import CorrespondenceResult
 
 
@@ -80,4 +83,26 @@ def correspondence_report(before: FaceDatabase, result: CorrespondenceResult,
     return rep
 
 
-__all__ = ["correspondence_errors", "correspondence_report", "mesh_regularity"]
+def drift_correction_report(before: FaceDatabase, after: FaceDatabase, names: Sequence[str],
+                            landmarks: np.ndarray, options: DriftCorrectionOptions) -> dict:
+    """What a landmark-guided drift correction (:func:`~.landmark_drift.correct_drift`) did:
+    the landmarks used, how far the vertices moved (mm; ``median``, ``mean``, ``p90`` over the
+    present faces' vertices) and, where the database knows its true correspondence, the
+    correspondence error before and after (mm), with the options."""
+    present = before.present
+    moved = np.linalg.norm(np.asarray(after.shapes, float) - np.asarray(before.shapes, float),
+                           axis=-1)[present]
+    annotated = np.isfinite(np.asarray(landmarks, float)).all(-1)          # (I, E, L)
+    rep = {"landmark_names": list(names), "faces": int(present.sum()),
+           "annotated_faces": int((annotated.any(-1) & present).sum()),
+           "landmarks_per_face": float(annotated[present].sum(-1).mean()),
+           "moved_mm": _summary(moved), "options": asdict(options)}
+    eb, ea = correspondence_errors(before), correspondence_errors(after)
+    if eb is not None:
+        rep["correspondence_error_mm"] = {"before": _summary(eb[present]),
+                                          "after": _summary(ea[present])}
+    return rep
+
+
+__all__ = ["correspondence_errors", "correspondence_report", "drift_correction_report",
+           "mesh_regularity"]

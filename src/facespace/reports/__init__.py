@@ -10,6 +10,7 @@ from .groupwise import (
     correspondence_pictures,
     write_correspondence_optimization,
     write_correspondence_report,
+    write_drift_correction,
 )
 from .models import write_model_evaluation, write_variation_pictures
 from .motion import Pictures, write_animation, write_morph, write_recognition, write_synthesis
@@ -19,6 +20,7 @@ from .sequences import write_sequence_evaluation
 __all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "summaries",
            "write_animation",
            "write_correspondence_optimization", "write_correspondence_report",
+           "write_drift_correction",
            "write_model_evaluation", "write_morph",
            "write_population_stats", "write_recognition", "write_sequence_evaluation",
            "write_synthesis", "write_variation_pictures"]

@@ -6,17 +6,26 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from ..data.database import FaceDatabase
+from ..data.exchange import import_database_landmarks
+from ..groupwise.landmark_drift import DriftCorrectionOptions, correct_drift
 from ..groupwise.noise import noisy_start
 from ..groupwise.optimize import (
     CorrespondenceOptions,
     CorrespondenceResult,
     optimize_correspondence,
 )
-from ..groupwise.report import correspondence_errors, correspondence_report
+from ..groupwise.report import (
+    correspondence_errors,
+    correspondence_report,
+    drift_correction_report,
+)
 from ..io.atomic import write_json
 from ..viz.groupwise import (
     plot_correspondence_error,
+    plot_drift_correction,
     plot_energy,
     plot_parameter_lines,
     plot_quality_comparison,
@@ -130,5 +139,50 @@ def write_correspondence_optimization(db: FaceDatabase, out: str | os.PathLike,
     return result, report
 
 
+def write_drift_correction(db: FaceDatabase, landmarks: str | os.PathLike,
+                           out: str | os.PathLike,
+                           options: DriftCorrectionOptions | None = None, *,
+                           json_path: str | os.PathLike | None = None,
+                           plots: str | os.PathLike | None = None,
+                           source: str | os.PathLike | None = None,
+                           progress: Callable | None = None) -> tuple[FaceDatabase, dict]:
+    """What ``facespace db correct-drift`` does: read the faces' annotated landmarks
+    (``landmarks``: a manifest listed like the meshes,
+    :func:`~facespace.data.exchange.import_database_landmarks`), slide the drift they reveal
+    out of every registration (:func:`~facespace.groupwise.correct_drift`), write the corrected
+    database to ``out`` and its report (:func:`~facespace.groupwise.report.drift_correction_report`)
+    as JSON (``json_path``) and, with ``plots``, PNGs there: the mean move per vertex and, with
+    a true correspondence, the correspondence error before / after.
+
+    Returns
+    -------
+    database : FaceDatabase
+        The corrected database.
+    report : dict
+    """
+    opt = options or DriftCorrectionOptions()
+    names, lm = import_database_landmarks(landmarks, db)
+    fixed = correct_drift(db, names, lm, opt, progress)
+    fixed.save(out)
+    report = {"database": None if source is None else str(source),
+              "landmarks": str(landmarks), "out": str(out),
+              **drift_correction_report(db, fixed, names, lm, opt)}
+    if plots is not None:
+        folder, tpl = Path(plots), db.template
+        moved = np.linalg.norm(np.asarray(fixed.shapes, float) - np.asarray(db.shapes, float),
+                               axis=-1)[db.present].mean(0)
+        paths = [plot_drift_correction(tpl.vertices, tpl.triangles, moved,
+                                       folder / "drift_correction.png")]
+        eb, ea = correspondence_errors(db), correspondence_errors(fixed)
+        if eb is not None:
+            paths.append(plot_correspondence_error(
+                tpl.vertices, tpl.triangles, eb[db.present].mean(0), ea[db.present].mean(0),
+                folder / "correspondence_error.png"))
+        report["plots"] = [str(p) for p in paths]
+    if json_path is not None:
+        write_json(json_path, report)
+    return fixed, report
+
+
 __all__ = ["correspondence_pictures", "write_correspondence_optimization",
-           "write_correspondence_report"]
+           "write_correspondence_report", "write_drift_correction"]

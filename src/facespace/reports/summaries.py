@@ -123,6 +123,18 @@ def landmark_prediction_line(report: Mapping, threshold_mm: float) -> str:
     return line
 
 
+def drift_correction_line(report: Mapping) -> str:
+    """One line of a drift correction's report (``facespace db correct-drift``)."""
+    line = (f"wrote {report['out']}: {report['annotated_faces']} of {report['faces']} faces "
+            f"annotated ({report['landmarks_per_face']:.0f} landmarks each), vertices moved "
+            f"{report['moved_mm']['median']:.2f} mm (median)")
+    c = report.get("correspondence_error_mm")
+    if c:
+        line += (f"; correspondence error {c['before']['mean']:.3f} → "
+                 f"{c['after']['mean']:.3f} mm (mean)")
+    return line
+
+
 def correspondence_lines(iterations: Sequence[Mapping], report: Mapping | None = None) -> list[str]:
     """Lines from a correspondence optimisation: the iterations and energies
     (:class:`~facespace.groupwise.optimize.CorrespondenceResult` ``.iterations``) and, from
@@ -183,7 +195,8 @@ def population_table(report: Mapping) -> Table:
                  rows)
 
 
-__all__ = ["Table", "batch_table", "correspondence_lines", "fit_evaluation_line",
+__all__ = ["Table", "batch_table", "correspondence_lines", "drift_correction_line",
+           "fit_evaluation_line",
            "landmark_prediction_line",
            "model_quality_table", "population_table", "raise_for_failures",
            "sequence_batch_lines", "sequence_batch_table", "sequence_evaluation_line"]

@@ -89,5 +89,15 @@ def plot_parameter_lines(uv: np.ndarray, parameters: np.ndarray, triangles: np.n
     return _save(fig, path)
 
 
-__all__ = ["plot_correspondence_error", "plot_energy", "plot_parameter_lines",
+def plot_drift_correction(vertices: np.ndarray, triangles: np.ndarray, moved: np.ndarray,
+                          path: str | os.PathLike) -> Path:
+    """A face coloured by how far a drift correction moved its vertices on average (mm)."""
+    vmax = float(np.percentile(moved, 98))
+    return render_panels([Panel(vertices, triangles, moved, "mean move")], path, vmin=0.0,
+                         vmax=max(vmax, 1e-3), colorbar_label="vertex moved within the "
+                         "surface [mm]", title="drift removed at the annotated landmarks")
+
+
+__all__ = ["plot_correspondence_error", "plot_drift_correction", "plot_energy",
+           "plot_parameter_lines",
            "plot_quality_comparison"]
