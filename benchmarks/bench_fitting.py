@@ -40,7 +40,7 @@ from facespace.synth import synthesize_population
 from facespace.synth.scanner import simulate_scan
 
 sys.path.insert(0, os.path.dirname(__file__))
-from _cache import cached  # noqa: E402
+from _cache import training_database  # noqa: E402
 
 
 def main() -> None:
@@ -61,7 +61,7 @@ def main() -> None:
     cases = [(i, int(rng.integers(1, db.n_expressions))) for i in range(a.scans)]
     gt = db.ground_truth
     # the default model's training people (seed 2016), scanned on their true surfaces
-    train_db = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
+    train_db = training_database()
     rng = np.random.default_rng(1)
     train_cases = [(int(i), int(rng.integers(1, train_db.n_expressions)))
                    for i in rng.choice(train_db.n_identities, a.scans, replace=False)]

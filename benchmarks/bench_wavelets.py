@@ -36,7 +36,7 @@ from facespace.models.wavelet import MultilinearWaveletModel  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-from _cache import CACHE, cached, world_key  # noqa: E402
+from _cache import CACHE, cached, training_database, world_key  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--skip-table", action="store_true")
     a = ap.parse_args()
-    train = cached("train_pop_100.pkl", lambda: synthesize_population(100, 4, seed=2016))
+    train = training_database()
     db_path = CACHE / f"world-{world_key()}" / "train_pop_100.npz"
     if not db_path.exists():
         train.save(db_path)

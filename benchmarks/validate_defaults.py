@@ -178,7 +178,7 @@ def static_landmark_sets(scans: int) -> dict:
             cached(f"{tag}_{SEED}_{k}.pkl", lambda i=i, e=e, k=k, lset=lset: fs.simulate_scan(
                 db, i, e, preset="3dmd", seed=900 + k, landmark_set=lset))
             for k, (i, e) in enumerate(picks)]
-    train = cached("train_pop_100.pkl", lambda: fs.synthesize_population(100, 4, seed=2016))
+    train = training_database()
     # bench_fitting.py's training people: rng 1's draw of `scans` of the 100; the others here
     rng = np.random.default_rng(1)
     reported = set(int(i) for i in rng.choice(train.n_identities, scans, replace=False))

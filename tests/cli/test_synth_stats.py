@@ -6,6 +6,7 @@ import pytest
 
 import facespace as fs
 from facespace.cli.main import main
+from facespace.synth.population import PopulationSpec
 
 
 def test_synth_stats_writes_json_and_plots(tmp_path):
@@ -65,3 +66,16 @@ def test_population_registered_by_landmarks_drifts_less(tmp_path):
     assert fixed["mean"] < 0.9 * drift["mean"]
     assert str(fs.load_database(tmp_path / "landmarks.npz").ground_truth["registered_by"]) \
         == "landmarks"
+
+
+def test_population_spec_flags_reach_the_library(tmp_path):
+    """The ``PopulationSpec`` flags (declared from the dataclass) land in the spec the
+    database records; flags not given keep the library's defaults."""
+    out = tmp_path / "p.npz"
+    assert main(["synth", "population", "--identities", "1", "--intensities", "1", "--seed",
+                 "2", "--style-sd", "0", "--identity-df", "inf", "--onset-max", "0.1",
+                 "--out", str(out)]) == 0
+    spec = json.loads(str(fs.load_database(out).ground_truth["population_spec"]))
+    assert spec["style_sd"] == 0 and spec["onset_max"] == 0.1
+    assert spec["identity_df"] == float("inf")
+    assert spec["gain_sd"] == PopulationSpec().gain_sd

@@ -14,6 +14,7 @@ from facespace.cli.main import main
 from facespace.data.database import FaceDatabase
 from facespace.data.exchange import import_database_landmarks
 from facespace.errors import FacespaceError
+from facespace.groupwise import DriftCorrectionOptions
 from facespace.io import write_landmarks
 from facespace.synth import synthesize_population
 from facespace.synth.annotation import annotate_database
@@ -126,7 +127,7 @@ def test_cli_correct_drift_writes_database_report_and_pictures(world, tmp_path):
     assert err == pytest.approx(c["after"]["mean"], rel=1e-4)
     for name in ("drift_correction.png", "correspondence_error.png"):
         assert (plots / name).stat().st_size > 10_000
-    assert rep["options"]["kernel_mm"] == 25.0
+    assert rep["options"]["kernel_mm"] == DriftCorrectionOptions().kernel_mm
     # options reach the library
     assert main(["db", "correct-drift", str(root / "db.npz"), "--landmarks",
                  str(root / "lmks.csv"), "--out", str(tmp_path / "f2.npz"), "--json",

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import os
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -26,6 +27,26 @@ def given(a: argparse.Namespace, names: Iterable[str]) -> dict:
     """The options among ``names`` given on the command line (declared with
     ``default=UNSET`` and ``dest`` = the library's keyword), as keywords for the library."""
     return {k: getattr(a, k) for k in names if hasattr(a, k)}
+
+
+_FLAG_TYPES = {"float": float, "int": int, "str": str}
+
+
+def option_flags(parser: argparse.ArgumentParser, options_class: type,
+                 helps: Mapping[str, str],
+                 choices: Mapping[str, Sequence[str]] | None = None) -> None:
+    """Declare ``--field-name`` flags for the fields of an options dataclass named in
+    ``helps`` (``dest`` the field, type its annotation's — ``float``, ``int`` or ``str`` —
+    ``default=UNSET``; each help ends with the class's default), so
+    ``options_class(**given(a, helps))`` builds the options."""
+    defaults = options_class()
+    annotations = {f.name: str(f.type) for f in dataclasses.fields(options_class)}
+    for name, text in helps.items():
+        value = getattr(defaults, name)
+        kind = {"choices": tuple(choices[name])} if choices and name in choices \
+            else {"type": _FLAG_TYPES.get(annotations[name], type(value))}
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, default=UNSET,
+                            help=f"{text} (default {value})", **kind)
 
 
 @contextlib.contextmanager

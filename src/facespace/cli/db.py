@@ -8,7 +8,15 @@ from ..data.exchange import export_database, import_database
 from ..groupwise.landmark_drift import DriftCorrectionOptions
 from ..reports.groupwise import write_drift_correction
 from ..reports.summaries import drift_correction_line
-from ._common import console, out, progress_bar, simple
+from ._common import console, given, option_flags, out, progress_bar, simple
+
+#: The ``db correct-drift`` flags: fields of :class:`DriftCorrectionOptions`.
+DRIFT_FLAGS = {"kernel_mm": "correlation length of the drift, mm",
+               "drift_sd_mm": "prior sd of the drift, mm",
+               "covariance": "annotation noise in the tangent plane: isotropic, or the "
+                             "documented anisotropic one",
+               "annotation_sd_mm": "isotropic annotation sd, mm",
+               "max_offset_mm": "landmarks farther off the registration are ignored, mm"}
 
 
 def add_parser(sub) -> None:
@@ -38,7 +46,6 @@ def add_parser(sub) -> None:
     exp.add_argument("--out", required=True, help="output folder")
     exp.add_argument("--format", default="off", choices=["off", "obj", "ply"])
     exp.set_defaults(func=run_export)
-    d = DriftCorrectionOptions()
     cor = s.add_parser("correct-drift", help="remove registration drift at annotated landmarks",
                        description="Slide the drift that template fitting left in each "
                        "registered face out of it, as its annotated landmarks reveal it "
@@ -54,17 +61,8 @@ def add_parser(sub) -> None:
                      "correspondence error before/after where the database knows it")
     cor.add_argument("--plots", help="folder for PNGs: mean move per vertex (and the "
                      "correspondence error before/after)")
-    cor.add_argument("--kernel-mm", type=float, default=d.kernel_mm,
-                     help=f"correlation length of the drift (default {d.kernel_mm})")
-    cor.add_argument("--drift-sd-mm", type=float, default=d.drift_sd_mm,
-                     help=f"prior sd of the drift (default {d.drift_sd_mm})")
-    cor.add_argument("--covariance", choices=("isotropic", "annotation"), default=d.covariance,
-                     help="annotation noise: isotropic (default) or the documented "
-                     "anisotropic one")
-    cor.add_argument("--annotation-sd-mm", type=float, default=d.annotation_sd_mm,
-                     help=f"isotropic annotation sd (default {d.annotation_sd_mm})")
-    cor.add_argument("--max-offset-mm", type=float, default=d.max_offset_mm,
-                     help=f"landmarks farther off are ignored (default {d.max_offset_mm})")
+    option_flags(cor, DriftCorrectionOptions, DRIFT_FLAGS,
+                 choices={"covariance": ("isotropic", "annotation")})
     cor.set_defaults(func=run_correct_drift)
     info = s.add_parser("info", help="print what a database holds")
     info.add_argument("database")
@@ -94,9 +92,7 @@ def run_export(a: argparse.Namespace) -> int:
 
 def run_correct_drift(a: argparse.Namespace) -> int:
     db = FaceDatabase.load(a.database)
-    opt = DriftCorrectionOptions(kernel_mm=a.kernel_mm, drift_sd_mm=a.drift_sd_mm,
-                                 covariance=a.covariance, annotation_sd_mm=a.annotation_sd_mm,
-                                 max_offset_mm=a.max_offset_mm)
+    opt = DriftCorrectionOptions(**given(a, DRIFT_FLAGS))
     with progress_bar() as update:
         _, rep = write_drift_correction(db, a.landmarks, a.out, opt, json_path=a.json,
                                         plots=a.plots, source=a.database,

@@ -9,7 +9,21 @@ from ..errors import FacespaceError
 from ..synth.population import PopulationSpec, synthesize_population
 from ..synth.recipes import PROTOTYPICAL
 from . import scan, sequence, synth_stats
-from ._common import console, progress_bar, simple
+from ._common import console, given, option_flags, progress_bar, simple
+
+#: ``synth population`` flags: fields of :class:`PopulationSpec`.
+SPEC_FLAGS = {
+    "identity_scale": "scale of the identity weights",
+    "identity_df": "degrees of freedom of the Student-t identity weights (heavier tails than "
+                   "Gaussian; 'inf' = Gaussian)",
+    "style_sd": "per-person log-normal gain of each action unit",
+    "asymmetry_sd": "per-person left/right asymmetry",
+    "gain_sd": "per-person expression gain, log-normal sd",
+    "onset_max": "largest AU onset threshold over the intensity levels (0 and --curve-sd 0 "
+                 "--timing-sd 0 give near-proportional levels)",
+    "curve_sd": "log-normal sd of each AU's activation exponent",
+    "timing_sd": "per-person shift of the levels' intensities",
+}
 
 
 def add_parser(sub) -> None:
@@ -24,27 +38,9 @@ def add_parser(sub) -> None:
                      help="intensity levels per expression, 1..4 (default 4, as BU-3DFE)")
     pop.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     d = PopulationSpec()
-    pop.add_argument("--identity-scale", type=float, default=d.identity_scale,
-                     help=f"scale of the identity weights (default {d.identity_scale})")
-    pop.add_argument("--identity-df", type=float, default=d.identity_df,
-                     help="degrees of freedom of the Student-t identity weights (heavier tails "
-                     f"than Gaussian; 'inf' = Gaussian; default {d.identity_df})")
-    pop.add_argument("--style-sd", type=float, default=d.style_sd,
-                     help=f"per-person log-normal gain of each action unit (default {d.style_sd})")
-    pop.add_argument("--asymmetry-sd", type=float, default=d.asymmetry_sd,
-                     help=f"per-person left/right asymmetry (default {d.asymmetry_sd})")
-    pop.add_argument("--gain-sd", type=float, default=d.gain_sd,
-                     help=f"per-person expression gain, log-normal sd (default {d.gain_sd})")
+    option_flags(pop, PopulationSpec, SPEC_FLAGS)
     pop.add_argument("--no-optional-aus", dest="optional_aus", action="store_false",
                      help="everyone shows every AU of a recipe (no secondary AUs that some omit)")
-    pop.add_argument("--onset-max", type=float, default=d.onset_max,
-                     help="largest AU onset threshold over the intensity levels "
-                     f"(default {d.onset_max}; 0 and --curve-sd 0 --timing-sd 0 give "
-                     "near-proportional levels)")
-    pop.add_argument("--curve-sd", type=float, default=d.curve_sd,
-                     help=f"log-normal sd of each AU's activation exponent (default {d.curve_sd})")
-    pop.add_argument("--timing-sd", type=float, default=d.timing_sd,
-                     help=f"per-person shift of the levels' intensities (default {d.timing_sd})")
     pop.add_argument("--detail-mm", type=_floats, default=d.detail_mm,
                      help="RMS (mm) of the identity detail beyond the kit's span at the coarse, "
                      f"medium and fine scale (default {','.join(map(str, d.detail_mm))})")
@@ -86,10 +82,8 @@ def _floats(text: str) -> tuple[float, ...]:
 def run_population(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     expressions = PROTOTYPICAL if a.expressions is None else a.expressions
-    spec = dict(identity_scale=a.identity_scale, identity_df=a.identity_df,
-                style_sd=a.style_sd, asymmetry_sd=a.asymmetry_sd, gain_sd=a.gain_sd,
-                optional_aus=a.optional_aus, onset_max=a.onset_max, curve_sd=a.curve_sd,
-                timing_sd=a.timing_sd, detail_mm=a.detail_mm, expressions=expressions)
+    spec = dict(given(a, SPEC_FLAGS), optional_aus=a.optional_aus, detail_mm=a.detail_mm,
+                expressions=expressions)
     d = PopulationSpec()
     if len(a.detail_mm) != len(d.detail_iterations):
         raise FacespaceError(f"--detail-mm needs {len(d.detail_iterations)} numbers "

@@ -94,12 +94,12 @@ class DriftCorrectionOptions:
 _UNOBSERVED_MM2 = 1e4
 
 
-def _noise_covariances(face: np.ndarray, normals: np.ndarray, template, names: Sequence[str],
+def _noise_covariances(face: np.ndarray, nrm: np.ndarray, template, names: Sequence[str],
                        opt: DriftCorrectionOptions) -> np.ndarray:
-    """Noise covariance of each landmark's tangential offset, (L, 3, 3) mm²: the annotation's
-    in the tangent plane, unobserved along the normal."""
+    """Noise covariance of each landmark's tangential offset, (L, 3, 3) mm², given the
+    normals (L, 3) at the landmarks: the annotation's in the tangent plane, unobserved along
+    the normal."""
     names = tuple(names)
-    nrm = normals[np.asarray(template.landmark_indices(names))]
     cov = (np.eye(3) - nrm[:, :, None] * nrm[:, None, :]) * opt.annotation_sd_mm ** 2
     if opt.covariance == "annotation":
         known = documented_noise(names)
@@ -146,12 +146,13 @@ def drift_field(shape: np.ndarray, template, names: Sequence[str], landmarks: np
     if not ok.any():
         return np.zeros_like(x)
     p, d = x[idx[ok]], d[ok]
-    cov = _noise_covariances(x, nrm, template, [n for n, k in zip(names, ok) if k], opt)
+    cov = _noise_covariances(x, nrm[idx[ok]], template,
+                             [n for n, k in zip(names, ok) if k], opt)
     m = len(p)
     k_ll = np.exp(-cdist(p, p, "sqeuclidean") / (2 * opt.kernel_mm ** 2))
     big = np.kron(k_ll * opt.drift_sd_mm ** 2, np.eye(3))
-    for j in range(m):
-        big[3 * j:3 * j + 3, 3 * j:3 * j + 3] += cov[j]
+    blocks = big.reshape(m, 3, m, 3)                           # a view: (l, ·, l', ·)
+    blocks[np.arange(m), :, np.arange(m), :] += cov
     alpha = solve(big, d.reshape(-1), assume_a="pos").reshape(m, 3)
     k_xl = np.exp(-cdist(x, p, "sqeuclidean") / (2 * opt.kernel_mm ** 2))
     f = opt.drift_sd_mm ** 2 * (k_xl @ alpha)
