@@ -27,11 +27,20 @@ trained on the default model's training population, its landmarks at the true co
 * expression recognition at the apex for {anger, happiness, surprise} and
   {happiness, sadness, surprise}, trained on the static training population.
 
+With ``--only recognition``, expression recognition alone on a test set of the thesis's size
+(Tables 4.1–4.2 classify about 230 BU-4DFE sequences per triplet; the 15 per triplet above
+leave a binomial standard error of ±8 points): ``--recognition-people`` test people of seed
+777 (default 30; the first five are the people above), each performing the four expressions of
+the two triplets (anger, happiness, sadness, surprise) in ``--recognition-frames``-frame di3d
+sequences (default 20, neutral → apex → neutral; sequence seeds 10 000 + k), landmarks
+tracked, registered with the defaults and with the thesis's preset, classified at the apex;
+rates with 95 % Wilson intervals and the confusion matrices.
+
 Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
 (``--only tracking``: the landmark tracking rows alone; ``--only registration``: those, the
 default's and the thesis's registration rows and recognition; ``--only timing``: the 100-frame
-sequence's timing rows). Sequences are
-cached in ``benchmarks/.cache/``.
+sequence's timing rows; ``--only recognition``: the thesis-sized recognition test). Sequences
+are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
 
@@ -183,19 +192,105 @@ def timing_rows(model, lmk, test_db) -> None:
     print(f"| landmark tracking, 100 frames | {t_lm100:.1f} | ≤ 10 s |")
 
 
+TRIPLETS = (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise"))
+RECOGNITION_EXPRESSIONS = ("anger", "happiness", "sadness", "surprise")
+
+
+def _recognition_job(k):
+    """Worker (forked; data from the parent's globals): sequence k of the recognition test set
+    (simulated, cached), its landmarks tracked, registered with the defaults and with the
+    thesis's preset; returns each registration's identity and expression curve."""
+    from facespace.landmarks import predict_sequence_landmarks
+    model, lmk, test_db, cases, frames = _JOB
+    i, e = cases[k]
+    seq = cached(f"recog_seq_{i}_{e}_{frames}.pkl", lambda: synthesize_sequence(
+        test_db, i, e, frames=frames, seed=10_000 + k))
+    lms = predict_sequence_landmarks([(s.vertices, s.triangles) for s in seq.scans], lmk)
+    out = {}
+    for setting in ("default", "thesis (preset thesis)"):
+        r = register_sequence(model, frames_of(seq, lms), options_for(model, setting))
+        out[setting] = (r.identity, r.expression)
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a rate k / n."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def recognition_rows(model, people: int, frames: int, processes: int) -> None:
+    """Expression recognition (thesis §4.5.7) on ``people`` test people × the four expressions
+    of the two triplets: rates with Wilson intervals and confusion matrices, default
+    registrations and the thesis's preset."""
+    from facespace.landmarks import LandmarkModel
+    from facespace.motion import LandmarkExpressionClassifier, sequence_apex
+    test_db = cached(f"seq_pop_{people}.pkl",
+                     lambda: synthesize_population(people, 4, seed=777))
+    train_db = training_database()
+    lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
+    cases = [(i, e) for i in range(people) for e in RECOGNITION_EXPRESSIONS]
+    global _JOB
+    _JOB = (model, lmk, test_db, cases, frames)
+    t = time.perf_counter()
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        regs = list(ex.map(_recognition_job, range(len(cases))))
+    seconds = time.perf_counter() - t
+    print(f"\nfacespace expression recognition (thesis §4.5.7): {people} test people (seed 777) "
+          f"× {len(RECOGNITION_EXPRESSIONS)} expressions, di3d sequences of {frames} frames, "
+          f"tracked landmarks, default 30 × 7 model, classifier trained on the static training "
+          f"population with its defaults; {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, {processes} processes, {seconds:.0f} s\n")
+    print("| triplet | registrations | sequences | recognised | 95 % interval |\n"
+          "|---|---|---:|---:|---|")
+    confusions = {}
+    for classes in TRIPLETS:
+        clf = LandmarkExpressionClassifier.fit(train_db, classes)
+        pick = [k for k, (_, e) in enumerate(cases) if e in classes]
+        for setting in ("thesis (preset thesis)", "default"):
+            apex, neutral = zip(*(sequence_apex(model, *regs[k][setting]) for k in pick))
+            pred = clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
+                               clf.landmarks_of(model.template, np.stack(neutral)))
+            truth = [cases[k][1] for k in pick]
+            hits = int(sum(p == t for p, t in zip(pred, truth)))
+            lo, hi = wilson(hits, len(pick))
+            print(f"| {'/'.join(classes)} | {setting} | {len(pick)} | "
+                  f"{100 * hits / len(pick):.1f} % | {100 * lo:.1f}–{100 * hi:.1f} % |")
+            confusions[("/".join(classes), setting)] = (classes, truth, pred)
+    for (name, setting), (classes, truth, pred) in confusions.items():
+        print(f"\nconfusion, {name}, {setting} registrations (rows: true, % of the row)\n")
+        print("| true \\ recognised | " + " | ".join(classes) + " |\n|---|"
+              + "---:|" * len(classes))
+        for c in classes:
+            row = [p for p, t in zip(pred, truth) if t == c]
+            print(f"| {c} | " + " | ".join(f"{100 * np.mean([p == d for p in row]):.1f}"
+                                           for d in classes) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sequences", type=int, default=30)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
-    ap.add_argument("--only", choices=["tracking", "registration", "timing"], default=None,
+    ap.add_argument("--recognition-people", type=int, default=30,
+                    help="--only recognition: test people (four sequences each)")
+    ap.add_argument("--recognition-frames", type=int, default=20,
+                    help="--only recognition: frames per sequence")
+    ap.add_argument("--only", choices=["tracking", "registration", "timing", "recognition"],
+                    default=None,
                     help="tracking: the landmark tracking rows alone (no registrations); "
                     "registration: those and the default's and the thesis's registration rows "
                     "and recognition (no variants, NICP, 100-frame timing); timing: the "
-                    "100-frame sequence's timing rows alone")
+                    "100-frame sequence's timing rows alone; recognition: the thesis-sized "
+                    "recognition test alone")
     a = ap.parse_args()
     model = load_model("default")
+    if a.only == "recognition":
+        recognition_rows(model, a.recognition_people, a.recognition_frames, a.processes)
+        return
     n_ids = int(np.ceil(a.sequences / len(EXPRESSIONS)))
     test_db = cached(f"seq_pop_{n_ids}.pkl", lambda: synthesize_population(n_ids, 4, seed=777))
     cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)])
