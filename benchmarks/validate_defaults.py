@@ -40,6 +40,11 @@ default 30 × 7 model, errors against the ground truth in template topology.
   ``pdm-surface``: the landmark PDM fitted (as the tracker fits it) to the first frame's scan
   and to the complete true surface, against the least-squares projection of the true vertices
   onto the PDM, per validation person: whether a landmark error is the scan's or the PDM's.
+  ``sequence-floor``: the per-frame static fits of the ``sequence`` sequences to the
+  complete noise-free true surface with exact landmarks, to the scans with the simulated
+  annotations and with the tracker's landmarks, and the sequence registration from tracked
+  and given landmarks, each as a ratio to the sequence's per-frame vertex oracle (where the
+  issue's 1.5 × stands against what a surface fit can reach).
   ``alignment``: the first frame's spin-image alignment (restarts, sequential RANSAC
   hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
   suffices: only frame 0 is used).
@@ -59,7 +64,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|static-landmarks|sequence|landmarks|landmark-bias|pdm-surface|alignment|recognition|
+[static|static-landmarks|sequence|sequence-floor|landmarks|landmark-bias|pdm-surface|alignment|
+recognition|
 drift-correction|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
@@ -664,6 +670,68 @@ def pdm_surface(count: int, frames: int) -> None:
                   + f" | {np.median(e):.2f} |", flush=True)
 
 
+def _floor_job(job):
+    """Worker (forked): sequence k's per-frame vertex oracle, then on every ``step``-th frame
+    a static fit (defaults) to the complete noise-free true surface with the exact landmarks,
+    to the scan with the simulated annotations and to the scan with the tracker's landmarks,
+    and the sequence registration (defaults) from the tracker's and from the given landmarks
+    (w_L 0.1): the median vertex error of each (mm)."""
+    k, step = job
+    model, seqs, predicted = _JOB
+    s, tpl = seqs[k], model.template
+    truths = np.stack([f.ground_truth for f in s.scans])
+    proj = oracle_projections(model, truths)[0]
+    out = {"oracle": float(np.median(np.linalg.norm(proj - truths, axis=2)))}
+    picks = range(0, len(s.scans), step)
+    fits = {"true surface, exact landmarks": [], "scan, given landmarks": [],
+            "scan, tracked landmarks": []}
+    for j in picks:
+        f, gt = s.scans[j], truths[j]
+        exact = {n: gt[i] for n, i in tpl.landmarks.items()}
+        for name, scan, lm in (("true surface, exact landmarks", (gt, tpl.triangles), exact),
+                               ("scan, given landmarks", (f.vertices, f.triangles),
+                                f.landmarks),
+                               ("scan, tracked landmarks", (f.vertices, f.triangles),
+                                predicted[k][j])):
+            r = fs.fit(model, scan, landmarks=lm)
+            fits[name].append(np.median(np.linalg.norm(r.vertices - gt, axis=1)))
+    out.update({f"static fit: {n}": float(np.median(e)) for n, e in fits.items()})
+    for name, lms in (("sequence registration, tracked landmarks", predicted[k]),
+                      ("sequence registration, given landmarks",
+                       [f.landmarks for f in s.scans])):
+        fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
+              for j, (f, p) in enumerate(zip(s.scans, lms))]
+        reg = fs.register_sequence(model, fr)
+        out[name] = float(np.median(np.linalg.norm(reg.vertices - truths, axis=2)))
+    return out
+
+
+def sequence_floor(count: int, frames: int, step: int = 5, processes: int = 2) -> None:
+    """Where the sequence target's 1.5 × oracle stands (issue #11): per validation sequence,
+    the median vertex error, and its ratio to the per-frame vertex oracle, of static fits of every
+    ``step``-th frame — to the complete noise-free true surface with the exact landmarks (what
+    a surface fit cannot beat), to the scan with the simulated annotations, to the scan with
+    the tracker's landmarks — and of the sequence registration from tracked and from given
+    landmarks."""
+    model = fs.default_model()
+    lmk, seqs = validation_sequences(count, frames)
+    predicted = predicted_landmarks(lmk, seqs, frames)
+    global _JOB
+    _JOB = (model, seqs, predicted)
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        res = list(ex.map(_floor_job, [(k, step) for k in range(len(seqs))]))
+    print(f"\nThe sequence target's floor, validation ({count} sequences × {frames} frames, "
+          f"seed {SEED}; static fits of every {step}th frame; default 30 × 7 model):")
+    print(f"per-frame vertex oracle: median over sequences "
+          f"{np.median([r['oracle'] for r in res]):.3f} mm\n")
+    print("| fit | median vertex error mm | ratio to the oracle (median over sequences) | "
+          "range | within 1.5 × |\n|---|---:|---:|---|---:|")
+    for name in [n for n in res[0] if n != "oracle"]:
+        ratio = np.array([r[name] / r["oracle"] for r in res])
+        print(f"| {name} | {np.median([r[name] for r in res]):.3f} | {np.median(ratio):.2f} × "
+              f"| {ratio.min():.2f}–{ratio.max():.2f} × | {100 * np.mean(ratio <= 1.5):.0f} % |")
+
+
 def _recognition_job(k):
     """Worker (forked): sequence k registered with the defaults from its predicted landmarks;
     its identity and expression curve."""
@@ -776,7 +844,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="all",
                     choices=["static", "static-landmarks", "sequence", "landmarks",
-                             "landmark-bias", "pdm-surface",
+                             "landmark-bias", "pdm-surface", "sequence-floor",
                              "alignment", "recognition", "drift-correction", "groupwise",
                              "all"])
     ap.add_argument("--scans", type=int, default=20)
@@ -826,6 +894,8 @@ def main() -> None:
         recognition(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
         landmark_bias(a.sequences, a.frames)
+    if a.what == "sequence-floor":
+        sequence_floor(a.sequences, a.frames, processes=a.processes)
     if a.what == "pdm-surface":
         pdm_surface(a.sequences, a.frames)
     if a.what == "drift-correction":
