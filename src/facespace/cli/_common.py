@@ -32,21 +32,26 @@ def given(a: argparse.Namespace, names: Iterable[str]) -> dict:
 _FLAG_TYPES = {"float": float, "int": int, "str": str}
 
 
-def option_flags(parser: argparse.ArgumentParser, options_class: type,
-                 helps: Mapping[str, str],
-                 choices: Mapping[str, Sequence[str]] | None = None) -> None:
+def option_flags(parser, options_class: type, helps: Mapping[str, str],
+                 choices: Mapping[str, Sequence[str]] | None = None,
+                 flags: Mapping[str, str] | None = None) -> None:
     """Declare ``--field-name`` flags for the fields of an options dataclass named in
-    ``helps`` (``dest`` the field, type its annotation's — ``float``, ``int`` or ``str`` —
-    ``default=UNSET``; each help ends with the class's default), so
-    ``options_class(**given(a, helps))`` builds the options."""
+    ``helps`` (``dest`` the field, type its annotation's — ``float``, ``int`` or ``str``,
+    optionally ``| None`` — ``default=UNSET``; each help ends with the class's default), so
+    ``options_class(**given(a, helps))`` builds the options. ``flags`` renames a field's flag
+    (e.g. ``{"max_distance_mm": "--max-distance"}``); ``parser`` may be an argument group."""
     defaults = options_class()
-    annotations = {f.name: str(f.type) for f in dataclasses.fields(options_class)}
+    annotations = {f.name: str(f.type).removesuffix(" | None")
+                   for f in dataclasses.fields(options_class)}
     for name, text in helps.items():
         value = getattr(defaults, name)
         kind = {"choices": tuple(choices[name])} if choices and name in choices \
             else {"type": _FLAG_TYPES.get(annotations[name], type(value))}
-        parser.add_argument("--" + name.replace("_", "-"), dest=name, default=UNSET,
-                            help=f"{text} (default {value})", **kind)
+        shown = "none" if value is None else f"{value:g}" if isinstance(value, float) \
+            else value
+        flag = (flags or {}).get(name, "--" + name.replace("_", "-"))
+        parser.add_argument(flag, dest=name, default=UNSET, help=f"{text} (default {shown})",
+                            **kind)
 
 
 @contextlib.contextmanager

@@ -6,23 +6,54 @@ import argparse
 from ..fitting.align import align
 from ..fitting.engine import fit
 from ..fitting.static import FitOptions
+from ..fitting.wavelet.options import WaveletFitOptions
 from ..io import write_mesh
 from ..models import load_model
 from ..reports.fits import write_fit_evaluation
 from ..reports.summaries import fit_evaluation_line
-from ._common import UNSET, console, given, out, write_json
+from ._common import UNSET, console, given, option_flags, out, write_json
 
-#: Flags of the coefficient box and Gaussian prior (their ``dest`` names = option fields).
-BOX_PRIOR_FLAGS = ("box_identity", "box_expression", "prior_identity", "prior_expression")
+#: Flags of the coefficient box and Gaussian prior (``dest`` = the option field: help).
+BOX_PRIOR_FLAGS = {
+    "box_identity": "c2 of the coefficient box w̄ ± c/√d{scope} (thesis 1)",
+    "box_expression": "c3{scope} (thesis 1)",
+    "prior_identity": "weight of a Gaussian (Mahalanobis) prior on the identity{scope} "
+                      "(thesis 0: the box only)",
+    "prior_expression": "the same on the expression{scope} (thesis 0)"}
+#: The ``fit`` flags of :class:`~facespace.fitting.static.FitOptions` (``dest`` = field: help).
+GLOBAL_FIT_FLAGS = {
+    "landmark_weight": "w_L in the first iteration (as the author's tool; wavelet models: 0.5 "
+                       "in a level's first pass)",
+    "landmark_weight_later": "w_L in later iterations (thesis 0)",
+    "landmark_covariance": "isotropic: every landmark counts alike (thesis); annotation: each "
+                           "landmark weighted by the inverse of its annotation uncertainty "
+                           "along its contour, across it and along the normal, so a jaw-line "
+                           "point slides",
+    "landmark_model_sd_mm": "the model's own error at a landmark, mm, added to the annotation "
+                            "uncertainty",
+    "landmark_reference_count": "each landmark counts w_L / N, however many are given; 0: "
+                                "w_L / (number of landmarks), the thesis's mean",
+    "scan_to_model_weight": "weight of the scan-to-model half of a symmetric data term (0: "
+                            "off; measured worse on validation)",
+    "coarse_iterations": "iterations on the coarse vertex subset",
+    "fine_iterations": "iterations on all vertices",
+    "max_distance_mm": "correspondences farther than this are rejected, mm",
+    "max_angle_deg": "correspondences whose normals differ more are rejected, degrees"}
+#: The wavelet fit's flags (:class:`~facespace.fitting.wavelet.options.WaveletFitOptions`).
+WAVELET_FIT_FLAGS = {
+    "regularization_weight": "w_R of the bi-Laplacian term (thesis 100 or 0)",
+    "box": "c2 = c3 of the refinement (thesis 0.5)",
+    "init": "global: fit the embedded global model and project it onto the local models "
+            "(facespace); landmarks: the thesis's landmark-only stage",
+    "group": "local multiple PCA: the expression model to use (e.g. happiness)"}
+_FIT_FLAG_NAMES = {"landmark_model_sd_mm": "--landmark-model-sd",
+                   "max_distance_mm": "--max-distance", "max_angle_deg": "--max-angle",
+                   "box": "--wavelet-box", "init": "--wavelet-init", "group": "--expression-group"}
 #: The ``fit`` flags that override the preset's options (``dest`` names = the fields of
 #: :class:`~facespace.fitting.static.FitOptions` or
 #: :class:`~facespace.fitting.wavelet.options.WaveletFitOptions`, whichever the model takes:
 #: a flag the model's fit does not have is an error naming the known ones).
-FIT_FLAGS = (*BOX_PRIOR_FLAGS, "landmark_weight", "landmark_weight_later",
-             "landmark_covariance", "landmark_model_sd_mm", "landmark_reference_count",
-             "tangential_weight",
-             "scan_to_model_weight", "coarse_iterations", "fine_iterations", "max_distance_mm",
-             "max_angle_deg", "regularization_weight", "box", "init", "group")
+FIT_FLAGS = (*BOX_PRIOR_FLAGS, *GLOBAL_FIT_FLAGS, "tangential_weight", *WAVELET_FIT_FLAGS)
 
 
 def add_parser(sub) -> None:
@@ -84,73 +115,27 @@ def add_parser(sub) -> None:
 
 def add_fit_options(f: argparse.ArgumentParser) -> None:
     """The options of one fit (:data:`FIT_FLAGS`), for ``fit`` and ``fit-batch``."""
-    d = FitOptions()
-    add_box_prior_options(f, d)
-    f.add_argument("--landmark-weight", type=float, default=UNSET,
-                   help="w_L in the first iteration (default 2, as the author's tool; wavelet "
-                   "models: 0.5 in a level's first pass)")
-    f.add_argument("--landmark-weight-later", type=float, default=UNSET,
-                   help=f"w_L in later iterations (default {d.landmark_weight_later:g}; "
-                        "thesis 0)")
-    f.add_argument("--landmark-covariance", choices=["isotropic", "annotation"],
-                   default=UNSET,
-                   help="isotropic: every landmark counts alike (thesis); annotation: each "
-                        "landmark weighted by the inverse of its annotation uncertainty along "
-                        "its contour, across it and along the normal, so a jaw-line point slides "
-                        f"(default {d.landmark_covariance})")
-    f.add_argument("--landmark-model-sd", dest="landmark_model_sd_mm", type=float,
-                   default=UNSET,
-                   help="the model's own error at a landmark, mm, added to the annotation "
-                        f"uncertainty (default {d.landmark_model_sd_mm:g})")
-    f.add_argument("--landmark-reference-count", type=int, default=UNSET,
-                   help="each landmark counts w_L / N, however many are given (default "
-                        f"{d.landmark_reference_count}); 0: w_L / (number of landmarks), the "
-                        "thesis's mean")
+    add_box_prior_options(f, FitOptions)
+    option_flags(f, FitOptions, GLOBAL_FIT_FLAGS, flags=_FIT_FLAG_NAMES,
+                 choices={"landmark_covariance": ("isotropic", "annotation")})
     data = f.add_mutually_exclusive_group()
     data.add_argument("--tangential-weight", type=float, default=UNSET,
                       help="pull towards the projected targets beside point-to-plane (default "
-                           f"{d.tangential_weight:g})")
+                           f"{FitOptions().tangential_weight:g})")
     data.add_argument("--point-to-point", dest="tangential_weight", action="store_const",
                       const=None, default=UNSET,
                       help="the author's projected-target data term instead of point-to-plane")
-    f.add_argument("--scan-to-model-weight", type=float, default=UNSET,
-                   help="weight of the scan-to-model half of a symmetric data term (default "
-                        f"{d.scan_to_model_weight:g}: off; measured worse on validation)")
-    f.add_argument("--coarse-iterations", type=int, default=UNSET, help="default 4")
-    f.add_argument("--fine-iterations", type=int, default=UNSET, help="default 3")
-    f.add_argument("--max-distance", dest="max_distance_mm", type=float, default=UNSET,
-                   help="mm (default 10)")
-    f.add_argument("--max-angle", dest="max_angle_deg", type=float, default=UNSET,
-                   help="degrees (default 45)")
-    w = f.add_argument_group("wavelet models (thesis §5.2)")
-    w.add_argument("--regularization-weight", type=float, default=UNSET,
-                   help="w_R of the bi-Laplacian term (default 100; thesis 100 or 0)")
-    w.add_argument("--wavelet-box", dest="box", type=float, default=UNSET,
-                   help="c2 = c3 of the refinement (default 0.5, thesis)")
-    w.add_argument("--wavelet-init", dest="init", choices=["global", "landmarks"],
-                   default=UNSET,
-                   help="global: fit the embedded global model and project it onto the local "
-                   "models (facespace, default); landmarks: the thesis's landmark-only stage")
-    w.add_argument("--expression-group", dest="group", default=UNSET,
-                   help="local multiple PCA: the expression model to use (e.g. happiness)")
+    option_flags(f.add_argument_group("wavelet models (thesis §5.2)"), WaveletFitOptions,
+                 WAVELET_FIT_FLAGS, flags=_FIT_FLAG_NAMES,
+                 choices={"init": ("global", "landmarks")})
 
 
-def add_box_prior_options(p: argparse.ArgumentParser, defaults, scope: str = "") -> None:
+def add_box_prior_options(p: argparse.ArgumentParser, options_class: type,
+                          scope: str = "") -> None:
     """``--box-identity/--box-expression`` (the coefficient box ``w̄ ± c/√d``) and
     ``--prior-identity/--prior-expression`` (Gaussian prior weights), their help showing the
-    defaults of the option object ``defaults``; ``scope`` qualifies them (e.g. ", global
-    models")."""
-    d = defaults
-    p.add_argument("--box-identity", type=float, default=UNSET,
-                   help=f"c2 of the coefficient box{scope} (default {d.box_identity:g}; thesis 1)")
-    p.add_argument("--box-expression", type=float, default=UNSET,
-                   help=f"c3{scope} (default {d.box_expression:g}; thesis 1)")
-    p.add_argument("--prior-identity", type=float, default=UNSET,
-                   help=f"weight of a Gaussian (Mahalanobis) prior on the identity{scope} "
-                        f"(default {d.prior_identity:g}; thesis 0: the box only)")
-    p.add_argument("--prior-expression", type=float, default=UNSET,
-                   help=f"the same on the expression{scope} (default "
-                        f"{d.prior_expression:g}; thesis 0)")
+    defaults of ``options_class``; ``scope`` qualifies them (e.g. ", global models")."""
+    option_flags(p, options_class, {k: v.format(scope=scope) for k, v in BOX_PRIOR_FLAGS.items()})
 
 
 def add_preset_option(p) -> None:

@@ -11,10 +11,11 @@ from ..reports.sequences import write_sequence_evaluation
 from ..reports.summaries import (raise_for_failures, sequence_batch_lines, sequence_batch_table,
                                  sequence_evaluation_line)
 from ..fitting.registration import register_sequence
-from ..fitting.sequence import SequenceOptions
+from ..fitting.sequence import VARIANTS, SequenceOptions
 from ..models import default_model_path, load_model
 from ..synth.scans import simulate_sequence
-from ._common import UNSET, console, given, out, print_table, progress_bar, simple
+from ._common import (UNSET, console, given, option_flags, out, print_table, progress_bar,
+                      simple)
 from .fit import BOX_PRIOR_FLAGS, add_box_prior_options, add_preset_option
 
 
@@ -117,44 +118,41 @@ def add_parser(sub) -> None:
     e.set_defaults(func=run_evaluate_sequences)
 
 
+#: The registration flags of :class:`~facespace.fitting.sequence.SequenceOptions` declared
+#: from it (``dest`` = field: help).
+SEQUENCE_FLAGS = {
+    "temporal_weight": "w_T (the best on validation sequences; thesis 10 000, eq. 4.5; wavelet "
+                       "models: 1, eq. 5.8)",
+    "landmark_weight": "w_L during the sequence optimisation; the landmarks then also steer "
+                       "each frame's pose update (the best on two validation sets with "
+                       "predicted landmarks and with accurate, e.g. annotated, ones; thesis 0)",
+    "landmark_covariance": "the landmark term of the optimisation and the pose updates: every "
+                           "landmark alike (isotropic, thesis) or weighted by the inverse of "
+                           "its annotation uncertainty along its contour, across it and the "
+                           "normal (annotation; global models)",
+    "pose_landmark_weight": "landmark weight of the pose updates alone, when --landmark-weight "
+                            "is 0 (global models)",
+    "init_landmark_weight": "w_L of the per-frame initial fits",
+    "coarse_iterations": "iterations on the coarse vertex subset",
+    "fine_iterations": "iterations on all vertices"}
 #: The registration flags that override the preset's options (their ``dest`` names).
-REGISTRATION_FLAGS = ("variant", "temporal_weight", "landmark_weight", "landmark_covariance",
-                      "pose_landmark_weight",
-                      "init_landmark_weight", "neutral_endpoints", "refine_poses",
-                      "coarse_iterations", "fine_iterations", *BOX_PRIOR_FLAGS)
+REGISTRATION_FLAGS = ("variant", *SEQUENCE_FLAGS, "neutral_endpoints", "refine_poses",
+                      *BOX_PRIOR_FLAGS)
 
 
 def _registration_options(r, variant: bool = True) -> None:
     add_preset_option(r)
     if variant:
-        r.add_argument("--variant", choices=["base", "base-multires", "base-lmks", "combined"],
-                       default=UNSET, help="Table 4.3 variant (default combined: landmarks + "
-                       "multi-resolution)")
-    r.add_argument("--temporal-weight", type=float, default=UNSET,
-                   help="w_T (default 300, the best on validation sequences; thesis 10 000, "
-                   "eq. 4.5; wavelet models: 1, eq. 5.8)")
-    r.add_argument("--landmark-weight", type=float, default=UNSET,
-                   help="w_L during the sequence optimisation; the landmarks then also steer "
-                   "each frame's pose update (default 0.1, the best on two validation sets "
-                   "with predicted landmarks and with accurate, e.g. annotated, ones; thesis 0)")
-    r.add_argument("--landmark-covariance", choices=["isotropic", "annotation"], default=UNSET,
-                   help="the landmark term of the optimisation and the pose updates: every "
-                   "landmark alike (isotropic, thesis) or weighted by the inverse of its "
-                   "annotation uncertainty along its contour, across it and the normal "
-                   f"(annotation; global models; default {SequenceOptions().landmark_covariance})")
-    r.add_argument("--pose-landmark-weight", type=float, default=UNSET,
-                   help="landmark weight of the pose updates alone, when --landmark-weight "
-                   "is 0 (global models; default 0)")
-    r.add_argument("--init-landmark-weight", type=float, default=UNSET,
-                   help="w_L of the per-frame initial fits (default 0.2)")
+        option_flags(r, SequenceOptions, {"variant": "Table 4.3 variant (combined: landmarks "
+                                          "+ multi-resolution)"}, choices={"variant": VARIANTS})
+    option_flags(r, SequenceOptions, SEQUENCE_FLAGS,
+                 choices={"landmark_covariance": ("isotropic", "annotation")})
     r.add_argument("--no-neutral-endpoints", dest="neutral_endpoints", action="store_false",
                    default=UNSET, help="the sequence need not start and end neutral")
     r.add_argument("--fixed-poses", dest="refine_poses", action="store_false", default=UNSET,
                    help="keep each frame's pose from the initialisation (thesis); default: "
                    "a rigid update per frame and step")
-    r.add_argument("--coarse-iterations", type=int, default=UNSET, help="default 6")
-    r.add_argument("--fine-iterations", type=int, default=UNSET, help="default 3")
-    add_box_prior_options(r, SequenceOptions(), ", global models")
+    add_box_prior_options(r, SequenceOptions, ", global models")
 
 
 def run_synth_sequence(a: argparse.Namespace) -> int:
