@@ -27,7 +27,7 @@ trained on the default model's training population, its landmarks at the true co
 * expression recognition at the apex for {anger, happiness, surprise} and
   {happiness, sadness, surprise}, trained on the static training population.
 
-With ``--only recognition``, expression recognition alone on a test set of the thesis's size
+With ``--only recognition``, expression recognition alone on a test set closer to the thesis's
 (Tables 4.1–4.2 classify about 230 BU-4DFE sequences per triplet; the 15 per triplet above
 leave a binomial standard error of ±8 points): ``--recognition-people`` test people of seed
 777 (default 30; the first five are the people above), each performing the four expressions of
@@ -39,7 +39,7 @@ rates with 95 % Wilson intervals and the confusion matrices.
 Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
 (``--only tracking``: the landmark tracking rows alone; ``--only registration``: those, the
 default's and the thesis's registration rows and recognition; ``--only timing``: the 100-frame
-sequence's timing rows; ``--only recognition``: the thesis-sized recognition test). Sequences
+sequence's timing rows; ``--only recognition``: the larger recognition test). Sequences
 are cached in ``benchmarks/.cache/``.
 """
 from __future__ import annotations
@@ -276,7 +276,7 @@ def main() -> None:
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--recognition-people", type=int, default=30,
-                    help="--only recognition: test people (four sequences each)")
+                    help="--only recognition: test people (four sequences each; 30: 90 per triplet)")
     ap.add_argument("--recognition-frames", type=int, default=20,
                     help="--only recognition: frames per sequence")
     ap.add_argument("--only", choices=["tracking", "registration", "timing", "recognition"],
@@ -284,7 +284,7 @@ def main() -> None:
                     help="tracking: the landmark tracking rows alone (no registrations); "
                     "registration: those and the default's and the thesis's registration rows "
                     "and recognition (no variants, NICP, 100-frame timing); timing: the "
-                    "100-frame sequence's timing rows alone; recognition: the thesis-sized "
+                    "100-frame sequence's timing rows alone; recognition: the larger "
                     "recognition test alone")
     a = ap.parse_args()
     model = load_model("default")
