@@ -96,6 +96,7 @@ from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
+from facespace.motion.recognition import APEX_RULES  # noqa: E402
 from facespace.groupwise import (  # noqa: E402
     DriftCorrectionOptions,
     correct_drift,
@@ -353,15 +354,37 @@ def _sequence_job(job):
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
 
 
-def validation_sequences(count: int, frames: int):
+def _validation_sequence(k):
+    """Worker (forked): validation sequence k, simulated and cached (see
+    :func:`validation_sequences`)."""
+    db, frames, cases = _JOB
+    i, e = cases[k]
+    cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
+           lambda: fs.simulate_sequence(db, i, e, frames=frames, seed=500 + k))
+
+
+def _validation_landmarks(job):
+    """Worker (forked): the default tracker's landmarks of one validation sequence, cached."""
+    name, scans = job
+    lmk = _JOB
+    cached(name, lambda: predict_sequence_landmarks(scans, lmk))
+
+
+def validation_sequences(count: int, frames: int, processes: int = 1):
     """The landmark model (of the default model's training people) and ``count`` validation
-    di3d sequences (``frames`` frames, the six expressions in turn), cached."""
+    di3d sequences (``frames`` frames, the six expressions in turn), cached; those not yet
+    cached are simulated in ``processes`` processes."""
+    global _JOB
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
                 lambda: fs.synthesize_population(n_ids, 4, seed=SEED))
     train_db = training_database()
     lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
     cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
+    if processes > 1:
+        _JOB = (db, frames, cases)
+        with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+            list(ex.map(_validation_sequence, range(count)))
     seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
                    lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
                                                               seed=500 + k))
@@ -369,13 +392,20 @@ def validation_sequences(count: int, frames: int):
     return lmk, seqs
 
 
-def predicted_landmarks(lmk, seqs, frames: int) -> list:
-    """The default tracker's landmarks of every sequence, cached per tracker source code."""
+def predicted_landmarks(lmk, seqs, frames: int, processes: int = 1) -> list:
+    """The default tracker's landmarks of every sequence, cached per tracker source code
+    (those not yet cached predicted in ``processes`` processes)."""
+    global _JOB
     tracker = source_key(facespace.landmarks)          # predictions of this tracker code
-    return [cached(f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl",
-                   lambda s=s: predict_sequence_landmarks(
-                       [(f.vertices, f.triangles) for f in s.scans], lmk))
-            for k, s in enumerate(seqs)]
+    names = [f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl" for k in range(len(seqs))]
+    if processes > 1:
+        _JOB = lmk
+        with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+            list(ex.map(_validation_landmarks, [
+                (n, [(f.vertices, f.triangles) for f in s.scans]) for n, s in zip(names, seqs)]))
+    return [cached(n, lambda s=s: predict_sequence_landmarks(
+                [(f.vertices, f.triangles) for f in s.scans], lmk))
+            for n, s in zip(names, seqs)]
 
 
 def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2,
@@ -747,8 +777,8 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     with the defaults from predicted landmarks, classified at the apex of their curves, trained
     on the default model's training population (as ``bench_sequences.py``)."""
     model = fs.default_model()
-    lmk, seqs = validation_sequences(count, frames)
-    predicted = predicted_landmarks(lmk, seqs, frames)
+    lmk, seqs = validation_sequences(count, frames, processes)
+    predicted = predicted_landmarks(lmk, seqs, frames, processes)
     global _JOB
     _JOB = (model, seqs, predicted)
     key = source_key(facespace.fitting) + source_key(facespace.landmarks) + model_key()
@@ -760,8 +790,8 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", register_all)
     train_db = training_database()
     truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
-    faces = {nb: [sequence_apex(model, w2, c, neutral=nb) for w2, c in regs]
-             for nb in ("first-frame", "model")}
+    faces = {(nb, ap): [sequence_apex(model, w2, c, neutral=nb, apex=ap) for w2, c in regs]
+             for nb in ("first-frame", "model") for ap in APEX_RULES}
     # the defaults before pooling: per-class variance, one for all landmarks, apex only
     old = {"pooled_variance": False, "intensities": None, "per_landmark_variance": False}
     pooled = {"pooled_variance": True, "intensities": None, "per_landmark_variance": False}
@@ -788,6 +818,12 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
             ("per-class variance, intensities all, the model's neutral, one variance per "
              "landmark", {**old, "intensities": "all", "per_landmark_variance": True},
              "model")]
+    # the apex frame: the frame farthest from the neutral face instead of the arc-length
+    # midpoint (thesis), which blinks and uneven onsets and offsets shift
+    defaults = {**pooled, "intensities": "all", "per_landmark_variance": False}
+    grid += [("defaults, apex the frame farthest from neutral", defaults, ("model", "farthest")),
+             ("defaults, the first frame as neutral, apex the farthest frame from it", defaults,
+              ("first-frame", "farthest"))]
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")
@@ -797,8 +833,9 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
                         ("happiness", "sadness", "surprise")):
             clf = LandmarkExpressionClassifier.fit(train_db, classes, **opts)
             pick = [k for k in range(count) if truth[k] in classes]
-            apex = np.stack([faces[nb][k][0] for k in pick])
-            neutral = np.stack([faces[nb][k][1] for k in pick])
+            key = nb if isinstance(nb, tuple) else (nb, "arc-length")
+            apex = np.stack([faces[key][k][0] for k in pick])
+            neutral = np.stack([faces[key][k][1] for k in pick])
             pred = clf.predict(clf.landmarks_of(model.template, apex),
                                clf.landmarks_of(model.template, neutral))
             accs.append(np.mean([p == truth[k] for p, k in zip(pred, pick)]))

@@ -37,7 +37,8 @@ from .synthesis import _check_coefficients, apex_expression
 
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
-           "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES"]
+           "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES",
+           "APEX_RULES"]
 
 #: The expression subset of thesis Table 4.1.
 DEFAULT_CLASSES = ("anger", "happiness", "surprise")
@@ -383,12 +384,14 @@ def _procrustes_mean(x: np.ndarray, a: np.ndarray, iterations: int = 5) -> np.nd
     return ref
 
 
-def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarray,
-                  neutral: str = "model") -> tuple[np.ndarray, np.ndarray]:
-    """Apex face and neutral face of a registered sequence, in mm (model frame).
+#: How :func:`sequence_apex` picks a sequence's apex frame.
+APEX_RULES = ("arc-length", "farthest")
 
-    The apex frame is the midpoint of the arc-length-resampled expression curve (thesis
-    §4.4.4, :func:`facespace.motion.synthesis.apex_expression`), reconstructed by the model.
+
+def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarray,
+                  neutral: str = "model", apex: str = "arc-length"
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Apex face and neutral face of a registered sequence, in mm (model frame).
 
     Parameters
     ----------
@@ -398,6 +401,12 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
     neutral : {'model', 'first-frame'}
         The subject's neutral face: the model's neutral expression ``w3^ne`` with the sequence's
         identity, or the sequence's first frame.
+    apex : {'arc-length', 'farthest'}
+        ``arc-length`` (thesis §4.4.4): the midpoint of the arc-length-resampled expression
+        curve (:func:`facespace.motion.synthesis.apex_expression`); ``farthest``: the frame
+        whose face lies farthest from the neutral face (root-mean-square over the vertices),
+        which a blink or an uneven onset and offset — arc length that is not the expression's
+        — do not shift.
 
     Returns
     -------
@@ -411,8 +420,15 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
         w3n = c[0]
     else:
         raise FacespaceError(f"neutral must be 'model' or 'first-frame', got {neutral!r}")
-    faces = model.reconstruct(w2, np.stack([apex_expression(c), w3n]))
-    return faces[0], faces[1]
+    if apex == "arc-length":
+        faces = model.reconstruct(w2, np.stack([apex_expression(c), w3n]))
+        return faces[0], faces[1]
+    if apex != "farthest":
+        raise FacespaceError(f"apex must be one of {', '.join(APEX_RULES)}, got {apex!r}")
+    frames = model.reconstruct(w2, c)                                  # (F, n, 3)
+    face0 = model.reconstruct(w2, w3n)
+    far = int(np.argmax(np.square(frames - face0).sum(axis=(1, 2))))
+    return frames[far], face0
 
 
 def confusion_matrix(true: Sequence[str], predicted: Sequence[str],
