@@ -270,6 +270,26 @@ def test_recognizer_on_held_out_identities(train_db, held_out, model):
         LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[3])
 
 
+def test_sequence_apex_rules(model):
+    """A blink-like detour early in the sequence shifts the arc-length midpoint (thesis) off
+    the apex; the farthest frame from the neutral face stays on it."""
+    w2 = model.identity_coefficients[1]
+    w3n, w3a = model.neutral_expression, expression_row(model, "surprise")
+    curve = sequence_curve(w3n, w3a, rise=7, fall=7)                  # apex at frame 6
+    apex_truth = model.reconstruct(w2, w3a)
+    other = expression_row(model, "happiness")
+    blink = np.r_[[w3n + 0.8 * (other - w3n)] * 3, [w3n] * 3]         # a detour and back
+    detour = np.r_[[w3n] * 2, blink, curve]                           # apex now at frame 14
+    for c, arc_ok in ((curve, True), (detour, False)):
+        far, neutral = sequence_apex(model, w2, c, apex="farthest")
+        np.testing.assert_allclose(far, apex_truth, atol=1e-9)
+        np.testing.assert_allclose(neutral, model.reconstruct(w2, w3n), atol=1e-9)
+        arc, _ = sequence_apex(model, w2, c)                          # default: arc length
+        assert (np.abs(arc - apex_truth).max() < 1e-6) == arc_ok
+    with pytest.raises(FacespaceError, match="apex must be one of arc-length, farthest"):
+        sequence_apex(model, w2, curve, apex="middle")
+
+
 def test_confusion_matrix_rows():
     cm = confusion_matrix(["a", "a", "b", "b", "b"], ["a", "b", "b", "b", "a"], ["a", "b", "c"])
     np.testing.assert_allclose(cm[:2], [[50, 50, 0], [100 / 3, 200 / 3, 0]])
@@ -357,12 +377,17 @@ def test_cli_recognize(regs, train_db):
                 "apex"]) == 0
     rep = json.loads(js.read_text())
     assert rep["classes"] == list(CLASSES) and rep["evaluated"] == 12
-    assert rep["neutral"] == "first-frame"
+    assert rep["neutral"] == "first-frame" and rep["apex"] == "arc-length"
     assert len(set(rep["classifier"]["class_sigma_mm"].values())) == 3     # one σ per class
     assert rep["accuracy"] >= 90.0
     np.testing.assert_allclose(np.sum(rep["confusion_matrix"], 1), 100.0)
     assert {"true", "predicted", "correct"} <= set(rep["sequences"][0])
     assert (d / "rec" / "recognition_confusion.png").stat().st_size > 1000
+    assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
+                "--no-pooled-variance", "--neutral", "first-frame", "--intensities",
+                "apex", "--apex", "farthest"]) == 0
+    far = json.loads(js.read_text())
+    assert far["apex"] == "farthest" and far["accuracy"] >= 90.0   # sequences peak at the apex
     bad = write_registration(d / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "X")
     with pytest.raises(FacespaceError, match="another model"):
         cli(["recognize", d / "mm.npz", d / "db.npz", bad, "--json", js])

@@ -17,6 +17,7 @@ from ..errors import FacespaceError
 from ..fitting.static import FitOptions
 from ..models import load_model
 from ..motion import expression_name, load_registered_sequence, select_by_expression
+from ..motion.recognition import APEX_RULES
 from ..reports.motion import (
     Pictures,
     write_animation,
@@ -113,6 +114,10 @@ def add_parser(sub) -> None:
     r.add_argument("--neutral", choices=("first-frame", "model"), default="model",
                    help="a sequence's neutral face: its identity in the model's neutral "
                    "expression (default, best on validation) or its first frame")
+    r.add_argument("--apex", choices=APEX_RULES, default="arc-length",
+                   help="a sequence's apex frame: the midpoint of its arc-length-resampled "
+                   "expression curve (default, thesis) or the frame farthest from its neutral "
+                   "face")
     r.add_argument("--pooled-variance", action=argparse.BooleanOptionalAction, default=True,
                    help="one variance for all classes, i.e. the nearest class mean (default); "
                    "--no-pooled-variance: one per class")
@@ -196,7 +201,8 @@ def run_recognize(a: argparse.Namespace) -> int:
     r = write_recognition(model, a.database, a.regdirs, a.json, a.classes, str(a.model),
                           landmarks=a.landmarks, relative_to_neutral=not a.absolute,
                           intensities=a.intensities, pooled_variance=a.pooled_variance,
-                          per_landmark_variance=a.per_landmark_variance, neutral=a.neutral)
+                          per_landmark_variance=a.per_landmark_variance, neutral=a.neutral,
+                          apex=a.apex)
     for note in r["notes"]:
         kind, text = note.split(": ", 1)
         console.print(f"[yellow]{kind}[/yellow]: {text}")

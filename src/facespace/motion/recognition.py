@@ -464,7 +464,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             relative_to_neutral: bool = True,
                             intensities: Sequence[int] | str | None = "all",
                             pooled_variance: bool = True, per_landmark_variance: bool = False,
-                            neutral: str = "model") -> dict:
+                            neutral: str = "model", apex: str = "arc-length") -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
     Trains a :class:`LandmarkExpressionClassifier` on the registered static database ``db``,
@@ -487,13 +487,15 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     neutral : {'model', 'first-frame'}
         A sequence's neutral face (see :func:`sequence_apex`): by default its identity in the
         model's neutral expression (validation: see :meth:`LandmarkExpressionClassifier.fit`).
+    apex : {'arc-length', 'farthest'}
+        How a sequence's apex frame is picked (see :func:`sequence_apex`).
 
     Returns
     -------
     dict
-        JSON-ready: ``classes``, ``classifier`` (training summary), ``neutral``, ``sequences``
-        (per sequence its description, ``true``, ``predicted``, ``correct``, ``included`` and
-        ``log_likelihoods``), ``confusion_matrix`` (C × C percent, rows = true class; rows
+        JSON-ready: ``classes``, ``classifier`` (training summary), ``neutral``, ``apex``,
+        ``sequences`` (per sequence its description, ``true``, ``predicted``, ``correct``,
+        ``included`` and ``log_likelihoods``), ``confusion_matrix`` (C × C percent, rows = true class; rows
         without sequences are None), ``confusion_matrix_rows``, ``accuracy`` (percent, None
         when no sequence has one of the classes), ``evaluated`` (sequences scored) and
         ``notes`` (warnings, each ``'warning: ...'`` or ``'note: ...'``).
@@ -519,9 +521,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
             for r in registrations]
     if not regs:
         raise FacespaceError("no registered sequences to classify")
-    apex, neutrals = zip(*(sequence_apex(model, r.identity, r.expression, neutral)
-                           for r in regs))
-    lm, ln = clf.landmarks_of(tpl, np.stack(apex)), clf.landmarks_of(tpl, np.stack(neutrals))
+    faces, neutrals = zip(*(sequence_apex(model, r.identity, r.expression, neutral, apex)
+                            for r in regs))
+    lm, ln = clf.landmarks_of(tpl, np.stack(faces)), clf.landmarks_of(tpl, np.stack(neutrals))
     ll = clf.log_likelihoods(lm, ln if clf.relative_to_neutral else None)
     pred = np.array(clf.classes)[ll.argmax(1)]
     truth = [expression_name(r.label) for r in regs]
@@ -541,7 +543,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     if (~used).any():
         notes.append(f"note: {int((~used).sum())} sequence(s) with other labels are classified "
                      "but left out of the confusion matrix")
-    return {"classes": classes, "classifier": clf.report(), "neutral": neutral,
+    return {"classes": classes, "classifier": clf.report(), "neutral": neutral, "apex": apex,
             "sequences": rows,
             "confusion_matrix": [[None if np.isnan(x) else float(x) for x in row]
                                  for row in cm],
