@@ -49,7 +49,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
   suffices: only frame 0 is used).
 * ``recognition``: the expression classifier's settings (training intensities, pooled
-  variance, absolute positions, the named landmarks, the neutral face) on ``--sequences``
+  variance, absolute positions, the named landmarks, the neutral face, the apex frame) on the
+  anger, happiness, sadness and surprise sequences among ``--sequences``
   validation sequences registered with the defaults from predicted landmarks, for the two
   triplets of Table 4.1.
 * ``drift-correction``: the landmark-guided drift correction of registered databases
@@ -112,6 +113,8 @@ from _cache import cached, model_key, source_key, training_database  # noqa: E40
 
 SEED = 555
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
+#: The expressions of the two triplets of Tables 4.1-4.2 (recognition uses only these).
+RECOGNITION_EXPRESSIONS = ("anger", "happiness", "sadness", "surprise")
 
 
 def static(scans: int) -> None:
@@ -370,10 +373,12 @@ def _validation_landmarks(job):
     cached(name, lambda: predict_sequence_landmarks(scans, lmk))
 
 
-def validation_sequences(count: int, frames: int, processes: int = 1):
+def validation_sequences(count: int, frames: int, processes: int = 1,
+                         expressions: tuple[str, ...] = EXPRESSIONS):
     """The landmark model (of the default model's training people) and ``count`` validation
-    di3d sequences (``frames`` frames, the six expressions in turn), cached; those not yet
-    cached are simulated in ``processes`` processes."""
+    di3d sequences (``frames`` frames, the six expressions in turn; only those of
+    ``expressions`` are returned, each with the seed it has in the full list), cached; those
+    not yet cached are simulated in ``processes`` processes."""
     global _JOB
     n_ids = int(np.ceil(count / len(EXPRESSIONS)))
     db = cached(f"val_seq_pop_{SEED}_{n_ids}.pkl",
@@ -381,14 +386,15 @@ def validation_sequences(count: int, frames: int, processes: int = 1):
     train_db = training_database()
     lmk = cached("lmk_model.pkl", lambda: LandmarkModel.train(train_db))
     cases = [(k // len(EXPRESSIONS), EXPRESSIONS[k % len(EXPRESSIONS)]) for k in range(count)]
+    keep = [k for k, (_, e) in enumerate(cases) if e in expressions]
     if processes > 1:
         _JOB = (db, frames, cases)
         with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
-            list(ex.map(_validation_sequence, range(count)))
-    seqs = [cached(f"val_seq_{SEED}_{i}_{e}_{frames}.pkl",
-                   lambda i=i, e=e, k=k: fs.simulate_sequence(db, i, e, frames=frames,
-                                                              seed=500 + k))
-            for k, (i, e) in enumerate(cases)]
+            list(ex.map(_validation_sequence, keep))
+    seqs = [cached(f"val_seq_{SEED}_{cases[k][0]}_{cases[k][1]}_{frames}.pkl",
+                   lambda k=k: fs.simulate_sequence(db, *cases[k], frames=frames,
+                                                    seed=500 + k))
+            for k in keep]
     return lmk, seqs
 
 
@@ -398,6 +404,11 @@ def predicted_landmarks(lmk, seqs, frames: int, processes: int = 1) -> list:
     global _JOB
     tracker = source_key(facespace.landmarks)          # predictions of this tracker code
     names = [f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl" for k in range(len(seqs))]
+    # (sequence k of the full six-expression list; a subset by expression is named by its
+    # identity and expression instead)
+    if any(s.expression != EXPRESSIONS[k % len(EXPRESSIONS)] for k, s in enumerate(seqs)):
+        names = [f"val_lmk_{SEED}_{s.identity_id}_{s.expression}_{frames}_{tracker}.pkl"
+                 for s in seqs]
     if processes > 1:
         _JOB = lmk
         with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -777,7 +788,7 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     with the defaults from predicted landmarks, classified at the apex of their curves, trained
     on the default model's training population (as ``bench_sequences.py``)."""
     model = fs.default_model()
-    lmk, seqs = validation_sequences(count, frames, processes)
+    lmk, seqs = validation_sequences(count, frames, processes, RECOGNITION_EXPRESSIONS)
     predicted = predicted_landmarks(lmk, seqs, frames, processes)
     global _JOB
     _JOB = (model, seqs, predicted)
@@ -785,11 +796,12 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
 
     def register_all() -> list:
         with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
-            return list(ex.map(_recognition_job, range(count)))
+            return list(ex.map(_recognition_job, range(len(seqs))))
 
-    regs = cached(f"val_regs_{SEED}_{count}_{frames}_{key}.pkl", register_all)
+    regs = cached(f"val_regs4_{SEED}_{count}_{frames}_{key}.pkl", register_all)
     train_db = training_database()
-    truth = [EXPRESSIONS[k % len(EXPRESSIONS)] for k in range(count)]
+    truth = [s.expression for s in seqs]
+    count = len(seqs)
     faces = {(nb, ap): [sequence_apex(model, w2, c, neutral=nb, apex=ap) for w2, c in regs]
              for nb in ("first-frame", "model") for ap in APEX_RULES}
     # the defaults before pooling: per-class variance, one for all landmarks, apex only
