@@ -836,6 +836,10 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [("defaults, apex the frame farthest from neutral", defaults, ("model", "farthest")),
              ("defaults, the first frame as neutral, apex the farthest frame from it", defaults,
               ("first-frame", "farthest"))]
+    # one full covariance of the landmark coordinates pooled over the classes (LDA), shrunk
+    grid += [(f"defaults, full covariance, shrinkage {lam:g}",
+              {**defaults, "full_covariance": True, "shrinkage": lam}, "model")
+             for lam in (0.03, 0.1, 0.3)]
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")

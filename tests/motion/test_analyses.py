@@ -270,6 +270,34 @@ def test_recognizer_on_held_out_identities(train_db, held_out, model):
         LandmarkExpressionClassifier.fit(train_db, CLASSES, intensities=[3])
 
 
+def test_recognizer_full_covariance(train_db, held_out):
+    """The pooled full covariance (LDA): its Mahalanobis rule on held-out people, the
+    isotropic rule at shrinkage 1, the training features' covariance at shrinkage 0."""
+    iso = LandmarkExpressionClassifier.fit(train_db, CLASSES)
+    lda = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True)
+    assert iso.precision_ is None and lda.precision_.shape == (3 * 68, 3 * 68)
+    assert lda.report()["full_covariance"] is True
+    x, n, y = _grid(lda, held_out)
+    assert (lda.predict(x, n) == y).mean() >= 0.9
+    # λ = 1: the covariance is the isotropic pooled variance, so the same decisions
+    one = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True, shrinkage=1)
+    np.testing.assert_array_equal(one.predict(x, n), iso.predict(x, n))
+    ll = one.log_likelihoods(x, n) - iso.log_likelihoods(x, n)
+    np.testing.assert_allclose(ll - ll[:, :1], 0, atol=1e-4)        # equal up to a constant
+    # λ = 0: the plain pooled covariance of the training features (a direct check)
+    raw = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True, shrinkage=0)
+    f = raw.features(*_grid(raw, train_db)[:2])
+    lab = np.tile(np.arange(3), train_db.n_identities)
+    r = (f - raw.means_[lab]).reshape(len(f), -1)
+    np.testing.assert_allclose(np.linalg.inv(raw.precision_), r.T @ r / len(r), rtol=1e-3,
+                               atol=1e-5)
+    with pytest.raises(FacespaceError, match="needs pooled_variance"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True,
+                                         pooled_variance=False)
+    with pytest.raises(FacespaceError, match="shrinkage must be in"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True, shrinkage=2)
+
+
 def test_sequence_apex_rules(model):
     """A blink-like detour early in the sequence shifts the arc-length midpoint (thesis) off
     the apex; the farthest frame from the neutral face stays on it."""
@@ -388,6 +416,10 @@ def test_cli_recognize(regs, train_db):
                 "apex", "--apex", "farthest"]) == 0
     far = json.loads(js.read_text())
     assert far["apex"] == "farthest" and far["accuracy"] >= 90.0   # sequences peak at the apex
+    assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
+                "--full-covariance", "--shrinkage", "0.3"]) == 0
+    lda = json.loads(js.read_text())
+    assert lda["classifier"]["full_covariance"] is True and lda["accuracy"] >= 70.0
     bad = write_registration(d / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "X")
     with pytest.raises(FacespaceError, match="another model"):
         cli(["recognize", d / "mm.npz", d / "db.npz", bad, "--json", js])

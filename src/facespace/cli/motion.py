@@ -124,6 +124,12 @@ def add_parser(sub) -> None:
     r.add_argument("--per-landmark-variance", action="store_true",
                    help="one variance per landmark (default: one for all landmarks; the two "
                    "tie on validation sequences)")
+    r.add_argument("--full-covariance", action="store_true",
+                   help="one full covariance of all landmark coordinates pooled over the "
+                   "classes (linear discriminant analysis), shrunk towards the isotropic "
+                   "variance by --shrinkage")
+    r.add_argument("--shrinkage", type=float, default=0.1,
+                   help="shrinkage of --full-covariance, 0-1 (default 0.1)")
     r.add_argument("--json", required=True, help="report")
     r.set_defaults(func=run_recognize)
 
@@ -202,7 +208,8 @@ def run_recognize(a: argparse.Namespace) -> int:
                           landmarks=a.landmarks, relative_to_neutral=not a.absolute,
                           intensities=a.intensities, pooled_variance=a.pooled_variance,
                           per_landmark_variance=a.per_landmark_variance, neutral=a.neutral,
-                          apex=a.apex)
+                          apex=a.apex, full_covariance=a.full_covariance,
+                          shrinkage=a.shrinkage)
     for note in r["notes"]:
         kind, text = note.split(": ", 1)
         console.print(f"[yellow]{kind}[/yellow]: {text}")

@@ -124,6 +124,9 @@ class LandmarkExpressionClassifier:
         ``pooled_variance``).
     counts_ : ndarray of int, shape (C,)
         Training faces per class.
+    precision_ : ndarray, shape (3L, 3L), or None
+        With ``full_covariance``: the inverse of the pooled within-class covariance of the
+        flattened features (shrunk towards ``variances_``), 1/mm²; else None.
     """
 
     classes: tuple[str, ...]
@@ -135,6 +138,7 @@ class LandmarkExpressionClassifier:
     means_: np.ndarray
     variances_: np.ndarray
     counts_: np.ndarray
+    precision_: np.ndarray | None = None
 
     # -- training ----------------------------------------------------------------------------
     @classmethod
@@ -144,6 +148,7 @@ class LandmarkExpressionClassifier:
             relative_to_neutral: bool = True,
             intensities: Sequence[int] | str | None = "all",
             pooled_variance: bool = True, per_landmark_variance: bool = False,
+            full_covariance: bool = False, shrinkage: float = 0.1,
             min_variance: float = 1e-8) -> "LandmarkExpressionClassifier":
         """Train on a registered static database (thesis: BU-3DFE).
 
@@ -180,6 +185,14 @@ class LandmarkExpressionClassifier:
             level and the model's neutral: on 72 sequences 88.9 / 94.4 % vs 86.1 / 91.7 %, on
             144 (24 validation people) 86.1 / 86.1 % vs 84.7 / 87.5 % — a tie, so the simpler
             rule stays the default.
+        full_covariance : bool
+            One full covariance of all landmark coordinates, pooled over the classes
+            (linear discriminant analysis: landmarks that move together, e.g. along the jaw,
+            count once), shrunk towards the isotropic pooled variance by ``shrinkage``
+            (Ledoit-Wolf style ``(1 − λ) Σ + λ σ² I``), instead of independent landmarks.
+            Needs ``pooled_variance``.
+        shrinkage : float
+            ``λ`` in [0, 1] of ``full_covariance``.
         min_variance : float
             Floor of ``σ_cl²`` in mm².
 
@@ -195,6 +208,11 @@ class LandmarkExpressionClassifier:
         array(['surprise', 'anger', ...], dtype='<U9')
         """
         classes = tuple(map(str, classes))
+        if full_covariance and not pooled_variance:
+            raise FacespaceError("full_covariance is pooled over the classes: it needs "
+                                 "pooled_variance")
+        if not 0.0 <= shrinkage <= 1.0:
+            raise FacespaceError(f"shrinkage must be in [0, 1], got {shrinkage}")
         if len(classes) < 2 or len(set(classes)) != len(classes):
             raise FacespaceError(f"need at least two distinct classes, got {list(classes)}")
         unknown = [c for c in classes if c not in db.expression_names]
@@ -259,8 +277,15 @@ class LandmarkExpressionClassifier:
         else:
             var = np.stack([sq[y == k].mean(0) / 3 for k in range(len(classes))])
         var = np.maximum(var, min_variance)
+        precision = None
+        if full_covariance:
+            r = (f - means[y]).reshape(len(f), -1)                    # (N, 3L) mm
+            cov = r.T @ r / len(r)
+            target = np.repeat(var[0], 3)                              # σ² per coordinate
+            cov = (1 - shrinkage) * cov + shrinkage * np.diag(target)
+            precision = np.linalg.inv(cov + min_variance * np.eye(len(cov)))
         return cls(classes, names, align, bool(relative_to_neutral), tuple(levels_used),
-                   reference, means, var, counts)
+                   reference, means, var, counts, precision)
 
     # -- features ----------------------------------------------------------------------------
     @property
@@ -313,9 +338,17 @@ class LandmarkExpressionClassifier:
         """Gaussian log-likelihood of each class, shape (N, C).
 
         ``log p(x | c) = Σ_l [−D_cl / (2σ_cl²) − (3/2) log(2πσ_cl²)]`` with ``D_cl`` the
-        squared distance (mm²) of landmark ``l`` of the features from the class mean.
+        squared distance (mm²) of landmark ``l`` of the features from the class mean; with
+        ``full_covariance`` ``−½ (x − μ_c)ᵀ Σ⁻¹ (x − μ_c) − ½ log det(2πΣ)`` over the flattened
+        features.
         """
         f = self.features(landmarks, neutral_landmarks)
+        if self.precision_ is not None:
+            r = (f[:, None] - self.means_[None]).reshape(len(f), len(self.classes), -1)
+            maha = np.einsum("nci,ij,ncj->nc", r, self.precision_, r)
+            logdet = -np.linalg.slogdet(self.precision_)[1] + len(self.precision_) * np.log(
+                2 * np.pi)
+            return -0.5 * maha - 0.5 * logdet
         d = ((f[:, None] - self.means_[None]) ** 2).sum(3)             # (N, C, L) mm²
         var = self.variances_
         return (-(d / (2 * var[None])).sum(2)
@@ -354,7 +387,8 @@ class LandmarkExpressionClassifier:
                 "class_sigma_mm": {c: float(np.sqrt(v.mean())) for c, v in
                                    zip(self.classes, self.variances_)},
                 "landmark_sigma_mm": {n: float(np.sqrt(v)) for n, v in
-                                      zip(self.landmark_names, self.variances_.mean(0))}}
+                                      zip(self.landmark_names, self.variances_.mean(0))},
+                "full_covariance": self.precision_ is not None}
 
 
 def _alignment_names(tpl: Template, names: tuple[str, ...], given) -> tuple[str, ...]:
@@ -464,7 +498,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             relative_to_neutral: bool = True,
                             intensities: Sequence[int] | str | None = "all",
                             pooled_variance: bool = True, per_landmark_variance: bool = False,
-                            neutral: str = "model", apex: str = "arc-length") -> dict:
+                            neutral: str = "model", apex: str = "arc-length",
+                            full_covariance: bool = False, shrinkage: float = 0.1) -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
     Trains a :class:`LandmarkExpressionClassifier` on the registered static database ``db``,
@@ -484,6 +519,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         Expression classes (normalised with :func:`~facespace.motion.expression_name`).
     landmarks, relative_to_neutral, intensities, pooled_variance, per_landmark_variance
         As in :meth:`LandmarkExpressionClassifier.fit`.
+    full_covariance, shrinkage
+        As in :meth:`LandmarkExpressionClassifier.fit`.
     neutral : {'model', 'first-frame'}
         A sequence's neutral face (see :func:`sequence_apex`): by default its identity in the
         model's neutral expression (validation: see :meth:`LandmarkExpressionClassifier.fit`).
@@ -495,10 +532,10 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     dict
         JSON-ready: ``classes``, ``classifier`` (training summary), ``neutral``, ``apex``,
         ``sequences`` (per sequence its description, ``true``, ``predicted``, ``correct``,
-        ``included`` and ``log_likelihoods``), ``confusion_matrix`` (C × C percent, rows = true class; rows
-        without sequences are None), ``confusion_matrix_rows``, ``accuracy`` (percent, None
-        when no sequence has one of the classes), ``evaluated`` (sequences scored) and
-        ``notes`` (warnings, each ``'warning: ...'`` or ``'note: ...'``).
+        ``included`` and ``log_likelihoods``), ``confusion_matrix`` (C × C percent, rows =
+        true class; rows without sequences are None), ``confusion_matrix_rows``, ``accuracy``
+        (percent, None when no sequence has one of the classes), ``evaluated`` (sequences
+        scored) and ``notes`` (warnings, each ``'warning: ...'`` or ``'note: ...'``).
     """
     if not isinstance(model, MultilinearModel):
         raise FacespaceError("expression recognition of registered sequences needs a "
@@ -511,7 +548,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                                            relative_to_neutral=relative_to_neutral,
                                            intensities=intensities,
                                            pooled_variance=pooled_variance,
-                                           per_landmark_variance=per_landmark_variance)
+                                           per_landmark_variance=per_landmark_variance,
+                                           full_covariance=full_covariance,
+                                           shrinkage=shrinkage)
     tpl = model.template
     if tpl.n_vertices != db.n_vertices or not np.array_equal(
             tpl.landmark_indices(clf.landmark_names),
