@@ -97,7 +97,7 @@ from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
-from facespace.motion.recognition import APEX_RULES  # noqa: E402
+from facespace.motion.recognition import APEX_RULES, NEUTRAL_RULES  # noqa: E402
 from facespace.groupwise import (  # noqa: E402
     DriftCorrectionOptions,
     correct_drift,
@@ -803,7 +803,7 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     truth = [s.expression for s in seqs]
     count = len(seqs)
     faces = {(nb, ap): [sequence_apex(model, w2, c, neutral=nb, apex=ap) for w2, c in regs]
-             for nb in ("first-frame", "model") for ap in APEX_RULES}
+             for nb in NEUTRAL_RULES for ap in APEX_RULES}
     # the defaults before pooling: per-class variance, one for all landmarks, apex only
     old = {"pooled_variance": False, "intensities": None, "per_landmark_variance": False}
     pooled = {"pooled_variance": True, "intensities": None, "per_landmark_variance": False}
@@ -836,6 +836,11 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [("defaults, apex the frame farthest from neutral", defaults, ("model", "farthest")),
              ("defaults, the first frame as neutral, apex the farthest frame from it", defaults,
               ("first-frame", "farthest"))]
+    # the neutral face from both ends of the sequence (it starts and ends neutral)
+    grid += [("defaults, the mean of the first and last frames as neutral", defaults,
+              "endpoints"),
+             ("defaults, the mean of the first and last frames as neutral, apex the farthest "
+              "frame from it", defaults, ("endpoints", "farthest"))]
     # one full covariance of the landmark coordinates pooled over the classes (LDA), shrunk
     grid += [(f"defaults, full covariance, shrinkage {lam:g}",
               {**defaults, "full_covariance": True, "shrinkage": lam}, "model")

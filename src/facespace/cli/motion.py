@@ -17,7 +17,7 @@ from ..errors import FacespaceError
 from ..fitting.static import FitOptions
 from ..models import load_model
 from ..motion import expression_name, load_registered_sequence, select_by_expression
-from ..motion.recognition import APEX_RULES
+from ..motion.recognition import APEX_RULES, NEUTRAL_RULES
 from ..reports.motion import (
     Pictures,
     write_animation,
@@ -111,9 +111,10 @@ def add_parser(sub) -> None:
     r.add_argument("--absolute", action="store_true",
                    help="absolute aligned landmark positions (thesis) instead of displacements "
                    "from the subject's neutral face")
-    r.add_argument("--neutral", choices=("first-frame", "model"), default="model",
+    r.add_argument("--neutral", choices=NEUTRAL_RULES, default="model",
                    help="a sequence's neutral face: its identity in the model's neutral "
-                   "expression (default, best on validation) or its first frame")
+                   "expression (default), its first frame, or the mean of its first and last "
+                   "frames (endpoints)")
     r.add_argument("--apex", choices=APEX_RULES, default="arc-length",
                    help="a sequence's apex frame: the midpoint of its arc-length-resampled "
                    "expression curve (default, thesis) or the frame farthest from its neutral "

@@ -38,7 +38,7 @@ from .synthesis import _check_coefficients, apex_expression
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
            "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES",
-           "APEX_RULES"]
+           "APEX_RULES", "NEUTRAL_RULES"]
 
 #: The expression subset of thesis Table 4.1.
 DEFAULT_CLASSES = ("anger", "happiness", "surprise")
@@ -418,8 +418,9 @@ def _procrustes_mean(x: np.ndarray, a: np.ndarray, iterations: int = 5) -> np.nd
     return ref
 
 
-#: How :func:`sequence_apex` picks a sequence's apex frame.
+#: How :func:`sequence_apex` picks a sequence's apex frame and its neutral face.
 APEX_RULES = ("arc-length", "farthest")
+NEUTRAL_RULES = ("model", "first-frame", "endpoints")
 
 
 def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarray,
@@ -432,9 +433,10 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
     model : MultilinearModel
     identity : ndarray, shape (m2,)
     curve : ndarray, shape (F, m3)
-    neutral : {'model', 'first-frame'}
+    neutral : {'model', 'first-frame', 'endpoints'}
         The subject's neutral face: the model's neutral expression ``w3^ne`` with the sequence's
-        identity, or the sequence's first frame.
+        identity, the sequence's first frame, or the mean expression of its first and last
+        frames (a sequence starts and ends neutral).
     apex : {'arc-length', 'farthest'}
         ``arc-length`` (thesis §4.4.4): the midpoint of the arc-length-resampled expression
         curve (:func:`facespace.motion.synthesis.apex_expression`); ``farthest``: the frame
@@ -452,8 +454,11 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
         w3n = model.neutral_expression
     elif neutral == "first-frame":
         w3n = c[0]
+    elif neutral == "endpoints":
+        w3n = 0.5 * (c[0] + c[-1])
     else:
-        raise FacespaceError(f"neutral must be 'model' or 'first-frame', got {neutral!r}")
+        raise FacespaceError(f"neutral must be one of {', '.join(NEUTRAL_RULES)}, got "
+                             f"{neutral!r}")
     if apex == "arc-length":
         faces = model.reconstruct(w2, np.stack([apex_expression(c), w3n]))
         return faces[0], faces[1]
@@ -521,7 +526,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         As in :meth:`LandmarkExpressionClassifier.fit`.
     full_covariance, shrinkage
         As in :meth:`LandmarkExpressionClassifier.fit`.
-    neutral : {'model', 'first-frame'}
+    neutral : {'model', 'first-frame', 'endpoints'}
         A sequence's neutral face (see :func:`sequence_apex`): by default its identity in the
         model's neutral expression (validation: see :meth:`LandmarkExpressionClassifier.fit`).
     apex : {'arc-length', 'farthest'}
