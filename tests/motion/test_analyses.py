@@ -314,8 +314,17 @@ def test_sequence_apex_rules(model):
         np.testing.assert_allclose(neutral, model.reconstruct(w2, w3n), atol=1e-9)
         arc, _ = sequence_apex(model, w2, c)                          # default: arc length
         assert (np.abs(arc - apex_truth).max() < 1e-6) == arc_ok
+    # the endpoints' neutral: the mean of the first and last frames' expressions
+    ends = np.r_[[w3n + 0.1], curve[1:-1], [w3n - 0.1]]
+    _, neutral = sequence_apex(model, w2, ends, neutral="endpoints")
+    np.testing.assert_allclose(neutral, model.reconstruct(w2, w3n), atol=1e-9)
+    _, first = sequence_apex(model, w2, ends, neutral="first-frame")
+    np.testing.assert_allclose(first, model.reconstruct(w2, w3n + 0.1), atol=1e-9)
     with pytest.raises(FacespaceError, match="apex must be one of arc-length, farthest"):
         sequence_apex(model, w2, curve, apex="middle")
+    with pytest.raises(FacespaceError, match="neutral must be one of model, first-frame, "
+                       "endpoints"):
+        sequence_apex(model, w2, curve, neutral="last")
 
 
 def test_confusion_matrix_rows():
