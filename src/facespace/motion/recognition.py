@@ -190,7 +190,10 @@ class LandmarkExpressionClassifier:
             (linear discriminant analysis: landmarks that move together, e.g. along the jaw,
             count once), shrunk towards the isotropic pooled variance by ``shrinkage``
             (Ledoit-Wolf style ``(1 − λ) Σ + λ σ² I``), instead of independent landmarks.
-            Needs ``pooled_variance``.
+            Needs ``pooled_variance``. Measured worse on validation sequences (324 of
+            them, ``benchmarks/validate_defaults.py recognition``: −13 to −20 points on
+            happiness/sadness/surprise): the training faces' within-class covariance, over
+            every intensity level, is mostly how strongly the expression is performed.
         shrinkage : float
             ``λ`` in [0, 1] of ``full_covariance``.
         min_variance : float
@@ -442,7 +445,10 @@ def sequence_apex(model: MultilinearModel, identity: np.ndarray, curve: np.ndarr
         curve (:func:`facespace.motion.synthesis.apex_expression`); ``farthest``: the frame
         whose face lies farthest from the neutral face (root-mean-square over the vertices),
         which a blink or an uneven onset and offset — arc length that is not the expression's
-        — do not shift.
+        — do not shift. On 324 validation sequences (``benchmarks/validate_defaults.py
+        recognition``) the classifier's defaults recognised 292 at the arc-length midpoint,
+        282 at the farthest frame, 295 with the ``endpoints`` neutral (a tie: the defaults
+        stay).
 
     Returns
     -------
