@@ -64,6 +64,7 @@ from facespace.fitting.sequence import (  # noqa: E402
     register_sequence,
 )
 from facespace.models import load_model  # noqa: E402
+from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
@@ -213,6 +214,14 @@ def _recognition_job(k):
     return out
 
 
+def classify_at_apex(clf, model, coefficients) -> np.ndarray:
+    """The classifier's expression of each registration ``(identity, expression curve)`` at
+    its apex, relative to its identity's neutral face (the recogniser's defaults)."""
+    apex, neutral = zip(*(sequence_apex(model, w2, curve) for w2, curve in coefficients))
+    return clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
+                       clf.landmarks_of(model.template, np.stack(neutral)))
+
+
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """The 95 % Wilson score interval of a rate k / n."""
     p = k / n
@@ -226,7 +235,6 @@ def recognition_rows(model, people: int, frames: int, processes: int) -> None:
     of the two triplets: rates with Wilson intervals and confusion matrices, default
     registrations and the thesis's preset."""
     from facespace.landmarks import LandmarkModel
-    from facespace.motion import LandmarkExpressionClassifier, sequence_apex
     test_db = cached(f"seq_pop_{people}.pkl",
                      lambda: synthesize_population(people, 4, seed=777))
     train_db = training_database()
@@ -250,9 +258,7 @@ def recognition_rows(model, people: int, frames: int, processes: int) -> None:
         clf = LandmarkExpressionClassifier.fit(train_db, classes)
         pick = [k for k, (_, e) in enumerate(cases) if e in classes]
         for setting in ("thesis (preset thesis)", "default"):
-            apex, neutral = zip(*(sequence_apex(model, *regs[k][setting]) for k in pick))
-            pred = clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
-                               clf.landmarks_of(model.template, np.stack(neutral)))
+            pred = classify_at_apex(clf, model, [regs[k][setting] for k in pick])
             truth = [cases[k][1] for k in pick]
             hits = int(sum(p == t for p, t in zip(pred, truth)))
             lo, hi = wilson(hits, len(pick))
@@ -276,7 +282,8 @@ def main() -> None:
     ap.add_argument("--variant-sequences", type=int, default=10)
     ap.add_argument("--processes", type=int, default=2, help="registrations in parallel")
     ap.add_argument("--recognition-people", type=int, default=30,
-                    help="--only recognition: test people (four sequences each; 30: 90 per triplet)")
+                    help="--only recognition: test people (four sequences each; 30: 90 per "
+                    "triplet)")
     ap.add_argument("--recognition-frames", type=int, default=20,
                     help="--only recognition: frames per sequence")
     ap.add_argument("--only", choices=["tracking", "registration", "timing", "recognition"],
@@ -393,7 +400,6 @@ def main() -> None:
     # expression recognition at the apex (arc-length middle), trained on the static population;
     # features: landmark displacements from the subject's neutral face (its identity in the
     # model's neutral expression), the classifier's defaults (as `facespace recognize`)
-    from facespace.motion import LandmarkExpressionClassifier, sequence_apex
     recog = {}
     for classes in (("anger", "happiness", "surprise"), ("happiness", "sadness", "surprise")):
         clf = LandmarkExpressionClassifier.fit(train_db, classes)
@@ -402,10 +408,8 @@ def main() -> None:
             if not pick:
                 recog[("/".join(classes), label)] = float("nan")
                 continue
-            apex, neutral = zip(*(sequence_apex(model, regs[k].identity, regs[k].expression)
-                                  for k in pick))
-            pred = clf.predict(clf.landmarks_of(model.template, np.stack(apex)),
-                               clf.landmarks_of(model.template, np.stack(neutral)))
+            pred = classify_at_apex(clf, model, [(regs[k].identity, regs[k].expression)
+                                                 for k in pick])
             recog[("/".join(classes), label)] = float(np.mean(
                 [p == cases[k][1] for p, k in zip(pred, pick)]))
 

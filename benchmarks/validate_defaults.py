@@ -403,12 +403,8 @@ def predicted_landmarks(lmk, seqs, frames: int, processes: int = 1) -> list:
     (those not yet cached predicted in ``processes`` processes)."""
     global _JOB
     tracker = source_key(facespace.landmarks)          # predictions of this tracker code
-    names = [f"val_lmk_{SEED}_{k}_{frames}_{tracker}.pkl" for k in range(len(seqs))]
-    # (sequence k of the full six-expression list; a subset by expression is named by its
-    # identity and expression instead)
-    if any(s.expression != EXPRESSIONS[k % len(EXPRESSIONS)] for k, s in enumerate(seqs)):
-        names = [f"val_lmk_{SEED}_{s.identity_id}_{s.expression}_{frames}_{tracker}.pkl"
-                 for s in seqs]
+    names = [f"val_lmk_{SEED}_{s.identity_id}_{s.expression}_{frames}_{tracker}.pkl"
+             for s in seqs]
     if processes > 1:
         _JOB = lmk
         with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:

@@ -32,7 +32,8 @@ def given(a: argparse.Namespace, names: Iterable[str]) -> dict:
 _FLAG_TYPES = {"float": float, "int": int, "str": str}
 
 
-def option_flags(parser, options_class: type, helps: Mapping[str, str],
+def option_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+                 options_class: type, helps: Mapping[str, str],
                  choices: Mapping[str, Sequence[str]] | None = None,
                  flags: Mapping[str, str] | None = None) -> None:
     """Declare ``--field-name`` flags for the fields of an options dataclass named in

@@ -2,17 +2,15 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from ..data.database import FaceDatabase
 from ..data.kit import load_kit
 from ..errors import FacespaceError
-from ..io import write_landmarks, write_mesh
 from ..synth.scanner import ScanOptions
 from ..synth.scans import scan_from_coefficients
 from ..synth.scans import simulate_scan as simulate_database_scan
-from ..viz.scans import render_scan
-from ._common import console, write_json
+from ..reports.scans import write_simulated_scan
+from ._common import console
 
 
 def add_parser(synth_sub) -> None:
@@ -95,22 +93,9 @@ def _scan_options(a: argparse.Namespace) -> dict:
 
 
 def _write(a, scan, template, source: dict) -> None:
-    write_mesh(a.out, scan.vertices, scan.triangles)
-    if a.landmarks_out:
-        write_landmarks(a.landmarks_out, scan.landmarks)
-    if a.ground_truth_out:
-        write_mesh(a.ground_truth_out, scan.ground_truth, template.triangles)
-    if a.png:
-        back = scan.pose.inverse()
-        render_scan(a.png, back.apply(scan.vertices), scan.triangles,
-                    back.apply(scan.ground_truth), template.triangles,
-                    behind_mm=2.0 if a.preset != "kinect" else 5.0,
-                    title=f"{a.preset}: {scan.info['vertices']} points")
-    pose_out = a.pose_out or str(Path(a.out).with_suffix("")) + ".pose.json"
-    write_json(pose_out, {"model_to_scan": scan.pose.as_dict(), **scan.info, **source,
-                          "occluded_landmarks": list(scan.occluded_landmarks),
-                          "true_landmarks": {k: v.tolist()
-                                             for k, v in scan.true_landmarks.items()}})
+    write_simulated_scan(scan, template, a.out, landmarks_out=a.landmarks_out,
+                         ground_truth_out=a.ground_truth_out, png=a.png, pose_out=a.pose_out,
+                         source=source)
     console.print(f"wrote {a.out}: {scan.info['vertices']} vertices, "
                   f"{scan.info['triangles']} triangles ({a.preset}"
                   + (f", {a.occlusion}" if a.occlusion else "") + f"); {len(scan.landmarks)} "

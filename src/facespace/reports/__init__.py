@@ -15,9 +15,10 @@ from .groupwise import (
 from .models import write_model_evaluation, write_variation_pictures
 from .motion import Pictures, write_animation, write_morph, write_recognition, write_synthesis
 from .population import write_population_stats
+from .scans import write_simulated_scan
 from .sequences import write_sequence_evaluation
 
-__all__ = ["DemoResult", "Pictures", "correspondence_pictures", "run_demo", "summaries",
+__all__ = ["write_simulated_scan", "DemoResult", "Pictures", "correspondence_pictures", "run_demo", "summaries",
            "write_animation",
            "write_correspondence_optimization", "write_correspondence_report",
            "write_drift_correction",
