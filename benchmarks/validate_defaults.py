@@ -96,7 +96,8 @@ from facespace.landmarks.alignment import align_first_frame, mean_face_points  #
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
-from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
+from facespace.motion import (LandmarkExpressionClassifier, model_space_database,  # noqa: E402
+                              sequence_apex)
 from facespace.motion.recognition import APEX_RULES, NEUTRAL_RULES  # noqa: E402
 from facespace.groupwise import (  # noqa: E402
     DriftCorrectionOptions,
@@ -841,6 +842,21 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [(f"defaults, full covariance, shrinkage {lam:g}",
               {**defaults, "full_covariance": True, "shrinkage": lam}, "model")
              for lam in (0.03, 0.1, 0.3)]
+    # the classifier trained where the registered faces lie: the training faces projected onto
+    # the model, one identity per person, the neutral at w3^ne (recognize_registrations'
+    # training="model")
+    grid += [("defaults, trained on the model's projections", {**defaults, "_db": "model"},
+              "model"),
+             ("defaults, trained on the model's projections, one variance per landmark",
+              {**defaults, "per_landmark_variance": True, "_db": "model"}, "model"),
+             ("defaults, trained on the model's projections, endpoints' neutral",
+              {**defaults, "_db": "model"}, "endpoints"),
+             ("defaults, trained on the model's projections, apex only",
+              {**defaults, "intensities": None, "_db": "model"}, "model")]
+    grid += [(f"defaults, trained on the model's projections, full covariance, shrinkage {lam:g}",
+              {**defaults, "full_covariance": True, "shrinkage": lam, "_db": "model"}, "model")
+             for lam in (0.03, 0.1, 0.3)]
+    dbs = {"faces": train_db, "model": model_space_database(model, train_db)}
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
     print("| setting | anger/happiness/surprise | happiness/sadness/surprise |\n|---|---:|---:|")
@@ -848,7 +864,9 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
         accs = []
         for classes in (("anger", "happiness", "surprise"),
                         ("happiness", "sadness", "surprise")):
-            clf = LandmarkExpressionClassifier.fit(train_db, classes, **opts)
+            fit_opts = {k: v for k, v in opts.items() if k != "_db"}
+            clf = LandmarkExpressionClassifier.fit(dbs[opts.get("_db", "faces")], classes,
+                                                   **fit_opts)
             pick = [k for k in range(count) if truth[k] in classes]
             key = nb if isinstance(nb, tuple) else (nb, "arc-length")
             apex = np.stack([faces[key][k][0] for k in pick])

@@ -24,6 +24,30 @@ def test_full_rank_multilinear_reproduces_training(small_db):
     assert np.abs(m.reconstruct(w2p, w3p) - small_db.shapes[3, 5]).max() < 1e-4
 
 
+def test_project_person_shares_one_identity(small_db, rng):
+    """A person's faces made by the model (one identity, the neutral face at w3^ne) are
+    recovered exactly; the neutral face fixes the bilinear scale."""
+    m = MultilinearModel.from_database(small_db, identity_components=5, expression_components=5)
+    w2 = m.identity_coefficients[2] + 0.3 * m.identity_std * rng.standard_normal(5)
+    w3 = m.expression_coefficients[[0, 3, 5, 6]] + 0.2 * m.expression_std * \
+        rng.standard_normal((4, 5))
+    w3[1] = m.neutral_expression
+    faces = m.reconstruct(w2, w3)
+    p2, p3 = m.project_person(faces, neutral=1)
+    np.testing.assert_allclose(p2, w2, atol=1e-6)
+    np.testing.assert_allclose(p3, w3, atol=1e-6)
+    np.testing.assert_array_equal(p3[1], m.neutral_expression)
+    # a face off the model: its own expression absorbs what one identity allows
+    noisy = faces + rng.normal(0, 0.5, faces.shape)
+    q2, q3 = m.project_person(noisy, neutral=1)
+    err = np.square(m.reconstruct(q2, q3) - noisy).sum()            # the least-squares energy
+    assert err <= np.square(faces - noisy).sum()                     # no worse than the truth
+    with pytest.raises(FacespaceError, match="neutral index"):
+        m.project_person(faces, neutral=4)
+    with pytest.raises(FacespaceError, match="project_person needs"):
+        m.project_person(faces[:, :10])
+
+
 def test_truncation_by_variance_and_counts(small_db):
     m = MultilinearModel.from_database(small_db, identity_variance=0.9, expression_variance=0.95)
     c2 = np.cumsum(m.identity_eigenvalues) / m.identity_eigenvalues.sum()

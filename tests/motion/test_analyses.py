@@ -22,6 +22,7 @@ from facespace.motion import (
     frame_coefficients,
     load_registered_sequence,
     morph,
+    model_space_database,
     recognize_registrations,
     select_by_expression,
     sequence_apex,
@@ -429,6 +430,11 @@ def test_cli_recognize(regs, train_db):
                 "--full-covariance", "--shrinkage", "0.3"]) == 0
     lda = json.loads(js.read_text())
     assert lda["classifier"]["full_covariance"] is True and lda["accuracy"] >= 70.0
+    assert cli(["recognize", d / "mm.npz", d / "db.npz", *r.values(), "--json", js,
+                "--no-pooled-variance", "--neutral", "first-frame", "--intensities",
+                "apex", "--training", "model"]) == 0
+    proj = json.loads(js.read_text())
+    assert proj["training"] == "model" and proj["accuracy"] >= 90.0
     bad = write_registration(d / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "X")
     with pytest.raises(FacespaceError, match="another model"):
         cli(["recognize", d / "mm.npz", d / "db.npz", bad, "--json", js])
@@ -530,6 +536,32 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     with pytest.raises(FacespaceError, match="another model"):
         recognize_registrations(model, train_db, [write_registration(
             tmp_path / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "B")])
+
+
+def test_model_space_training(regs, model, train_db):
+    """The classifier trained on the training faces' projections onto the model: each person's
+    faces are the model's faces of one identity (idempotent), the neutral at w3^ne."""
+    proj = model_space_database(model, train_db)
+    assert proj.shapes.shape == train_db.shapes.shape
+    np.testing.assert_array_equal(proj.present, train_db.present)
+    ne = train_db.neutral_index
+    for i in (0, 7):
+        w2, w3 = model.project_person(proj.shapes[i], ne)
+        np.testing.assert_allclose(model.reconstruct(w2, w3), proj.shapes[i], atol=2e-3)
+        np.testing.assert_allclose(w3[ne], model.neutral_expression)
+        # closer to the faces than the model's mean face, further than nothing
+        d = np.linalg.norm(proj.shapes[i] - train_db.shapes[i], axis=2).mean()
+        assert 0 < d < np.linalg.norm(model.mean - train_db.shapes[i], axis=2).mean()
+    folders = list(regs[1].values())
+    res = recognize_registrations(model, train_db, folders, training="model",
+                                  pooled_variance=False, per_landmark_variance=False,
+                                  neutral="first-frame")      # as test_recognize_registrations
+    assert res["training"] == "model" and res["accuracy"] >= 90.0
+    assert recognize_registrations(model, train_db, folders)["training"] == "faces"
+    with pytest.raises(FacespaceError, match="training must be one of faces, model"):
+        recognize_registrations(model, train_db, folders, training="scans")
+    with pytest.raises(FacespaceError, match="needs its neutral expression"):
+        model_space_database(model, train_db.subset(range(3), [1, 2]))
 
 
 def test_variance_per_class_and_landmark(model, rng):

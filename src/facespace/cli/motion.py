@@ -17,7 +17,7 @@ from ..errors import FacespaceError
 from ..fitting.static import FitOptions
 from ..models import load_model
 from ..motion import expression_name, load_registered_sequence, select_by_expression
-from ..motion.recognition import APEX_RULES, NEUTRAL_RULES
+from ..motion.recognition import APEX_RULES, NEUTRAL_RULES, TRAINING_RULES
 from ..reports.motion import (
     Pictures,
     write_animation,
@@ -131,6 +131,9 @@ def add_parser(sub) -> None:
                    "variance by --shrinkage")
     r.add_argument("--shrinkage", type=float, default=0.1,
                    help="shrinkage of --full-covariance, 0-1 (default 0.1)")
+    r.add_argument("--training", choices=TRAINING_RULES, default="faces",
+                   help="train on the database's faces (default, thesis) or on their "
+                   "projections onto the model, where registered sequences' faces lie (model)")
     r.add_argument("--json", required=True, help="report")
     r.set_defaults(func=run_recognize)
 
@@ -210,7 +213,7 @@ def run_recognize(a: argparse.Namespace) -> int:
                           intensities=a.intensities, pooled_variance=a.pooled_variance,
                           per_landmark_variance=a.per_landmark_variance, neutral=a.neutral,
                           apex=a.apex, full_covariance=a.full_covariance,
-                          shrinkage=a.shrinkage)
+                          shrinkage=a.shrinkage, training=a.training)
     for note in r["notes"]:
         kind, text = note.split(": ", 1)
         console.print(f"[yellow]{kind}[/yellow]: {text}")

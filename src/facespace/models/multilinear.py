@@ -296,6 +296,57 @@ class MultilinearModel:
                                       starts=self.expression_coefficients
                                       if self.has_training_coefficients else None)
 
+    def project_person(self, shapes: np.ndarray, neutral: int = 0, iterations: int = 100,
+                       tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+        """Least-squares coefficients of one person's registered faces with a shared identity.
+
+        Minimises ``Σ_e ‖f(w2, w3,e) − x_e‖²`` over one identity ``w2`` and an expression
+        ``w3,e`` per face, with the face ``neutral`` held at the model's neutral expression
+        ``w3^ne`` — the structure of a sequence registration (thesis §4.3.1: one identity, an
+        expression per frame, the neutral frames at ``w3^ne``), which also fixes the bilinear
+        scale ``(αw2) ⊗ (w3/α)``. Alternating least squares in the model's reduced span
+        (:attr:`projection_basis`), started from the neutral face's identity.
+
+        Parameters
+        ----------
+        shapes : ndarray, shape (E, n, 3)
+            The person's faces in template topology, in the model frame (mm).
+        neutral : int
+            Index of the neutral face among ``shapes``.
+        iterations : int
+            Alternations at most.
+        tol : float
+            Relative decrease of the squared error that ends them.
+
+        Returns
+        -------
+        w2 : ndarray, shape (m2,)
+        w3 : ndarray, shape (E, m3)
+            ``w3[neutral]`` is :attr:`neutral_expression`.
+        """
+        x = np.asarray(shapes, float)
+        if x.ndim != 3 or x.shape[1:] != self.mean.shape or not 0 <= neutral < len(x):
+            raise FacespaceError(f"project_person needs (E, {len(self.mean)}, 3) shapes and a "
+                                 f"neutral index among them, got {x.shape} and {neutral}")
+        q, r = self.projection_basis
+        m2, m3 = self.n_identity_components, self.n_expression_components
+        r3 = r.reshape(len(r), m2, m3)
+        t = (x.reshape(len(x), -1) - self.mean.reshape(1, -1)) @ q        # (E, K)
+        w3 = np.tile(np.asarray(self.neutral_expression, float), (len(x), 1))
+        w2 = _lsq(r3 @ w3[neutral], t[neutral])
+        free = np.arange(len(x)) != neutral
+        prev = np.inf
+        for _ in range(max(1, iterations)):
+            if free.any():
+                w3[free] = np.linalg.lstsq(w2 @ r3, t[free].T, rcond=None)[0].T
+            design = np.einsum("kij,ej->eki", r3, w3).reshape(-1, m2)   # (E K, m2)
+            w2 = _lsq(design, t.reshape(-1))
+            err = float(((design @ w2 - t.reshape(-1)) ** 2).sum())
+            if prev - err <= tol * max(prev, 1e-300):
+                break
+            prev = err
+        return w2, w3
+
     @cached_property
     def projection_basis(self) -> tuple[np.ndarray, np.ndarray]:
         """``(Q, R)`` with ``Q`` (3n, m2·m3) orthonormal and ``M_(1)ᵀ = Q R``: projections onto

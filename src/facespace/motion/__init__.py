@@ -9,6 +9,7 @@ from .recognition import (
                           confusion_matrix,
                           default_landmarks,
                           landmarks_from_vertices,
+                          model_space_database,
                           recognize_registrations,
                           sequence_apex,
 )
@@ -35,5 +36,5 @@ __all__ = ["AnimationResult", "CombinedPCA", "DEFAULT_CLASSES", "LandmarkExpress
            "RegisteredSequence", "animate_scan", "apex_expression", "confusion_matrix",
            "default_landmarks", "expression_name", "frame_coefficients", "identity_distance",
            "identity_weights", "landmarks_from_vertices", "load_registered_sequence", "morph",
-           "morph_coefficients", "recognize_registrations",
+           "model_space_database", "morph_coefficients", "recognize_registrations",
            "select_by_expression", "sequence_apex", "temporally_register"]

@@ -38,7 +38,7 @@ from .synthesis import _check_coefficients, apex_expression
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
            "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES",
-           "APEX_RULES", "NEUTRAL_RULES"]
+           "APEX_RULES", "NEUTRAL_RULES", "TRAINING_RULES", "model_space_database"]
 
 #: The expression subset of thesis Table 4.1.
 DEFAULT_CLASSES = ("anger", "happiness", "surprise")
@@ -421,6 +421,52 @@ def _procrustes_mean(x: np.ndarray, a: np.ndarray, iterations: int = 5) -> np.nd
     return ref
 
 
+#: What :func:`recognize_registrations` trains the classifier on: the registered training
+#: ``faces`` themselves (thesis) or their projections onto the ``model`` (the space in which the
+#: registered sequences' faces lie).
+TRAINING_RULES = ("faces", "model")
+
+
+def model_space_database(model: MultilinearModel, db: FaceDatabase) -> FaceDatabase:
+    """The training faces as the model represents them, as a registered sequence's are.
+
+    A sequence registration gives faces ``f(w2, w3,t)`` of the model: one identity, an
+    expression per frame, its neutral face ``f(w2, w3^ne)``. A classifier trained on the raw
+    training faces sees variation those faces cannot have (detail beyond the model's span,
+    other expression directions than its ``m3``). Here each person's faces are projected jointly
+    (:meth:`MultilinearModel.project_person`: one identity, the neutral face at ``w3^ne``) and
+    replaced by their reconstructions, the neutral face by ``f(w2, w3^ne)``; a person without a
+    neutral face is left out.
+
+    Parameters
+    ----------
+    model : MultilinearModel
+        The model the sequences are registered with (same template as ``db``).
+    db : FaceDatabase
+        Registered training faces in the model frame, with a neutral expression.
+
+    Returns
+    -------
+    FaceDatabase
+        Same layout; ``present`` false for the people left out.
+    """
+    ne = db.neutral_index
+    if ne is None:
+        raise FacespaceError("projecting a training database onto the model needs its "
+                             "neutral expression")
+    if db.n_vertices != model.template.n_vertices:
+        raise FacespaceError(f"the database has {db.n_vertices} vertices, the model "
+                             f"{model.template.n_vertices}")
+    shapes = np.zeros(db.shapes.shape, np.float32)
+    present = db.present & db.present[:, ne:ne + 1]
+    for i in np.flatnonzero(present[:, ne]):
+        cols = np.flatnonzero(present[i])
+        w2, w3 = model.project_person(db.shapes[i, cols], int(np.flatnonzero(cols == ne)[0]))
+        shapes[i, cols] = model.reconstruct(w2, w3)
+    return FaceDatabase(shapes, present, db.identity_ids, db.expression_names,
+                        db.expression_intensities, db.template)
+
+
 #: How :func:`sequence_apex` picks a sequence's apex frame and its neutral face.
 APEX_RULES = ("arc-length", "farthest")
 NEUTRAL_RULES = ("model", "first-frame", "endpoints")
@@ -510,7 +556,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             intensities: Sequence[int] | str | None = "all",
                             pooled_variance: bool = True, per_landmark_variance: bool = False,
                             neutral: str = "model", apex: str = "arc-length",
-                            full_covariance: bool = False, shrinkage: float = 0.1) -> dict:
+                            full_covariance: bool = False, shrinkage: float = 0.1,
+                            training: str = "faces") -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
     Trains a :class:`LandmarkExpressionClassifier` on the registered static database ``db``,
@@ -537,6 +584,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         model's neutral expression (validation: see :meth:`LandmarkExpressionClassifier.fit`).
     apex : {'arc-length', 'farthest'}
         How a sequence's apex frame is picked (see :func:`sequence_apex`).
+    training : {'faces', 'model'}
+        Train on the registered training faces (thesis) or on their projections onto
+        ``model`` (:func:`model_space_database`), where the registered sequences' faces lie.
 
     Returns
     -------
@@ -554,7 +604,15 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     db_path = None
     if not isinstance(db, FaceDatabase):
         db_path, db = db, FaceDatabase.load(db)
+    if training not in TRAINING_RULES:
+        raise FacespaceError(f"training must be one of {', '.join(TRAINING_RULES)}, got "
+                             f"{training!r}")
     classes = [expression_name(c) for c in classes]
+    tpl = model.template
+    if tpl.n_vertices != db.n_vertices:
+        raise FacespaceError("the model and the database have different templates", db_path)
+    if training == "model":
+        db = model_space_database(model, db)
     clf = LandmarkExpressionClassifier.fit(db, classes, landmarks,
                                            relative_to_neutral=relative_to_neutral,
                                            intensities=intensities,
@@ -562,8 +620,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                                            per_landmark_variance=per_landmark_variance,
                                            full_covariance=full_covariance,
                                            shrinkage=shrinkage)
-    tpl = model.template
-    if tpl.n_vertices != db.n_vertices or not np.array_equal(
+    if not np.array_equal(
             tpl.landmark_indices(clf.landmark_names),
             db.template.landmark_indices(clf.landmark_names)):
         raise FacespaceError("the model and the database have different templates", db_path)
@@ -594,6 +651,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         notes.append(f"note: {int((~used).sum())} sequence(s) with other labels are classified "
                      "but left out of the confusion matrix")
     return {"classes": classes, "classifier": clf.report(), "neutral": neutral, "apex": apex,
+            "training": training,
             "sequences": rows,
             "confusion_matrix": [[None if np.isnan(x) else float(x) for x in row]
                                  for row in cm],

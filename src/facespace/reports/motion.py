@@ -256,7 +256,7 @@ def write_recognition(model: MultilinearModel, database, registrations: Sequence
         Passed to :func:`facespace.motion.recognition.recognize_registrations`
         (``landmarks``, ``relative_to_neutral``, ``intensities``, ``pooled_variance``,
         ``per_landmark_variance``, ``neutral``, ``apex``, ``full_covariance``,
-        ``shrinkage``).
+        ``shrinkage``, ``training``).
 
     Returns
     -------
