@@ -45,6 +45,9 @@ default 30 × 7 model, errors against the ground truth in template topology.
   annotations and with the tracker's landmarks, and the sequence registration from tracked
   and given landmarks, each as a ratio to the sequence's per-frame vertex oracle (where the
   issue's 1.5 × stands against what a surface fit can reach).
+  ``tracked-landmark-sets``: the sequence registration of the ``sequence`` sequences from the
+  tracker's 18 landmarks, from 86 (its point-distribution model trained with the 68
+  Multi-PIE points as landmark rows too) and from the simulated annotations.
   ``alignment``: the first frame's spin-image alignment (restarts, sequential RANSAC
   hypotheses) on the first frames of ``--sequences`` validation sequences (``--frames 3``
   suffices: only frame 0 is used).
@@ -65,7 +68,7 @@ default 30 × 7 model, errors against the ground truth in template topology.
   correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|static-landmarks|sequence|sequence-floor|landmarks|landmark-bias|pdm-surface|alignment|
+[static|static-landmarks|sequence|sequence-floor|tracked-landmark-sets|landmarks|landmark-bias|pdm-surface|alignment|
 recognition|
 drift-correction|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
@@ -93,10 +96,12 @@ from facespace.io.sequences import SequenceFrame  # noqa: E402
 from facespace.landmarks import LandmarkModel, predict_sequence_landmarks  # noqa: E402
 from facespace.geometry.mesh import vertex_normals  # noqa: E402
 from facespace.landmarks.alignment import align_first_frame, mean_face_points  # noqa: E402
+from facespace.landmarks.graph import LANDMARK_GRAPH_NODES  # noqa: E402
 from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import (LandmarkExpressionClassifier, model_space_database,  # noqa: E402
+                              temporally_register,
                               sequence_apex)
 from facespace.motion.recognition import APEX_RULES, NEUTRAL_RULES  # noqa: E402
 from facespace.groupwise import (  # noqa: E402
@@ -770,6 +775,66 @@ def sequence_floor(count: int, frames: int, step: int = 5, processes: int = 2) -
               f"| {ratio.min():.2f}–{ratio.max():.2f} × | {100 * np.mean(ratio <= 1.5):.0f} % |")
 
 
+def _landmark_sets_job(k):
+    """Worker (forked): sequence k's per-frame vertex oracle (mm), the 18 named landmarks'
+    errors (F, 18) of the two trackers, and the median vertex error (mm) of the sequence
+    registration (defaults) from each landmark set."""
+    model, seqs, sets = _JOB
+    s = seqs[k]
+    truths = np.stack([f.ground_truth for f in s.scans])
+    proj = oracle_projections(model, truths)[0]
+    out = {"oracle": float(np.median(np.linalg.norm(proj - truths, axis=2))), "errors": {}}
+    for name, lms in sets.items():
+        lms = lms[k]
+        if name.startswith("tracked"):
+            out["errors"][name] = np.array([[np.linalg.norm(p[n] - f.true_landmarks[n])
+                                             for n in LANDMARK_GRAPH_NODES if n in p]
+                                            for p, f in zip(lms, s.scans)])
+        fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
+              for j, (f, p) in enumerate(zip(s.scans, lms))]
+        reg = fs.register_sequence(model, fr)
+        out[name] = float(np.median(np.linalg.norm(reg.vertices - truths, axis=2)))
+    return out
+
+
+def tracked_landmark_sets(count: int, frames: int, processes: int = 2) -> None:
+    """The sequence registration from more tracked landmarks: the tracker's point-distribution
+    model trained with the 68 Multi-PIE points as landmark rows as well (annotated, like the
+    18 named, at the true correspondence), so that it returns 86 landmarks, against the
+    default 18, and the simulated annotations (the named 18)."""
+    model = fs.default_model()
+    lmk, seqs = validation_sequences(count, frames)
+    train_db = training_database()
+    names86 = tuple(lmk.names) + tuple(f"mp68_{i:02d}" for i in range(68))
+    lmk86 = cached("lmk_model_86.pkl", lambda: LandmarkModel.train(train_db, names=names86))
+    tracker = source_key(facespace.landmarks)
+    track86 = [cached(f"val_lmk86_{SEED}_{s.identity_id}_{s.expression}_{frames}_{tracker}.pkl",
+                      lambda s=s: predict_sequence_landmarks(
+                          [(f.vertices, f.triangles) for f in s.scans], lmk86)) for s in seqs]
+    sets = {"tracked, 18 named (default)": predicted_landmarks(lmk, seqs, frames),
+            "tracked, 18 named + 68 Multi-PIE": track86,
+            "given (the simulated annotations, 18 named)": [[f.landmarks for f in s.scans]
+                                                            for s in seqs]}
+    global _JOB
+    _JOB = (model, seqs, sets)
+    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+        res = list(ex.map(_landmark_sets_job, range(len(seqs))))
+    print(f"\nSequence registration from tracked landmark sets, validation ({len(seqs)} "
+          f"sequences × {frames} frames, seed {SEED}; defaults):")
+    print(f"per-frame vertex oracle: median over sequences "
+          f"{np.median([r['oracle'] for r in res]):.3f} mm\n")
+    print("| landmarks | median vertex error mm | ratio to the oracle (median) | within 1.5 × | "
+          "tracking: all 18 named within 5 mm |\n|---|---:|---:|---:|---:|")
+    for name in sets:
+        ratio = np.array([r[name] / r["oracle"] for r in res])
+        track = ""
+        if name in res[0]["errors"]:
+            err = np.concatenate([r["errors"][name] for r in res])
+            track = f"{100 * (err <= 5.0).all(axis=1).mean():.1f} %"
+        print(f"| {name} | {np.median([r[name] for r in res]):.3f} | {np.median(ratio):.2f} × | "
+              f"{100 * np.mean(ratio <= 1.5):.0f} % | {track} |", flush=True)
+
+
 def _recognition_job(k):
     """Worker (forked): sequence k registered with the defaults from its predicted landmarks;
     its identity and expression curve."""
@@ -801,6 +866,16 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     count = len(seqs)
     faces = {(nb, ap): [sequence_apex(model, w2, c, neutral=nb, apex=ap) for w2, c in regs]
              for nb in NEUTRAL_RULES for ap in APEX_RULES}
+    # the log-likelihoods summed over a window of the arc-length-resampled curve around its
+    # midpoint (2h + 1 of 21 samples) instead of the midpoint alone
+    for h in (1, 2, 3):
+        faces[("model", f"window {h}")] = [
+            (model.reconstruct(w2, temporally_register([c], 21)[0, 10 - h:11 + h]),
+             model.reconstruct(w2, model.neutral_expression)) for w2, c in regs]
+    # references without registration: the true surface of the simulated apex frame, the
+    # sequence's true first (neutral) frame as its neutral face
+    faces[("truth", "truth")] = [(s.scans[s.apex_frame].ground_truth, s.scans[0].ground_truth)
+                                 for s in seqs]
     # the defaults before pooling: per-class variance, one for all landmarks, apex only
     old = {"pooled_variance": False, "intensities": None, "per_landmark_variance": False}
     pooled = {"pooled_variance": True, "intensities": None, "per_landmark_variance": False}
@@ -856,6 +931,14 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [(f"defaults, trained on the model's projections, full covariance, shrinkage {lam:g}",
               {**defaults, "full_covariance": True, "shrinkage": lam, "_db": "model"}, "model")
              for lam in (0.03, 0.1, 0.3)]
+    grid += [(f"defaults, log-likelihoods summed over {2 * h + 1} of 21 resampled frames "
+              "around the apex", defaults, ("model", f"window {h}")) for h in (1, 2, 3)]
+    grid += [("defaults, trained on the model's projections, log-likelihoods summed over 5 of "
+              "21 resampled frames", {**defaults, "_db": "model"}, ("model", "window 2"))]
+    grid += [("defaults, the true apex frame and neutral (no registration: the reference)",
+              defaults, ("truth", "truth")),
+             ("defaults, trained on the model's projections, the true apex frame and neutral",
+              {**defaults, "_db": "model"}, ("truth", "truth"))]
     dbs = {"faces": train_db, "model": model_space_database(model, train_db)}
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
@@ -869,11 +952,14 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
                                                    **fit_opts)
             pick = [k for k in range(count) if truth[k] in classes]
             key = nb if isinstance(nb, tuple) else (nb, "arc-length")
-            apex = np.stack([faces[key][k][0] for k in pick])
-            neutral = np.stack([faces[key][k][1] for k in pick])
-            pred = clf.predict(clf.landmarks_of(model.template, apex),
-                               clf.landmarks_of(model.template, neutral))
-            accs.append(np.mean([p == truth[k] for p, k in zip(pred, pick)]))
+            right = []
+            for k in pick:
+                apex, neutral = faces[key][k]
+                apex = apex[None] if apex.ndim == 2 else apex        # (frames, n, 3)
+                ll = clf.log_likelihoods(clf.landmarks_of(model.template, apex),
+                                         clf.landmarks_of(model.template, neutral[None]))
+                right.append(clf.classes[int(ll.sum(0).argmax())] == truth[k])
+            accs.append(np.mean(right))
         print(f"| {name} | {100 * accs[0]:.1f} % | {100 * accs[1]:.1f} % |", flush=True)
 
 
@@ -917,6 +1003,7 @@ def main() -> None:
     ap.add_argument("what", nargs="?", default="all",
                     choices=["static", "static-landmarks", "sequence", "landmarks",
                              "landmark-bias", "pdm-surface", "sequence-floor",
+                             "tracked-landmark-sets",
                              "alignment", "recognition", "drift-correction", "groupwise",
                              "all"])
     ap.add_argument("--scans", type=int, default=20)
@@ -970,6 +1057,8 @@ def main() -> None:
         sequence_floor(a.sequences, a.frames, processes=a.processes)
     if a.what == "pdm-surface":
         pdm_surface(a.sequences, a.frames)
+    if a.what == "tracked-landmark-sets":
+        tracked_landmark_sets(a.sequences, a.frames, a.processes)
     if a.what == "drift-correction":
         drift_correction(a.grid, a.scans)
     if a.what == "groupwise":
