@@ -64,11 +64,14 @@ from facespace.fitting.sequence import (  # noqa: E402
     register_sequence,
 )
 from facespace.models import load_model  # noqa: E402
-from facespace.motion import LandmarkExpressionClassifier, sequence_apex  # noqa: E402
+import facespace  # noqa: E402
+from facespace.motion import (LandmarkExpressionClassifier, model_space_database,  # noqa: E402
+                              sequence_apex)
 from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
-from _cache import cached, training_database  # noqa: E402
+from _cache import cached, model_key, source_key, training_database  # noqa: E402
+from validate_defaults import NOISE_AWARE, validation_feature_noise  # noqa: E402
 
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
 ORACLE_FACTOR = 1.5       # registered: median vertex error ≤ 1.5 × the per-frame oracle's
@@ -211,6 +214,9 @@ def _recognition_job(k):
     for setting in ("default", "thesis (preset thesis)"):
         r = register_sequence(model, frames_of(seq, lms), options_for(model, setting))
         out[setting] = (r.identity, r.expression)
+    # the reference without registration: the simulated apex frame's true surface, the true
+    # first (neutral) frame as its neutral face
+    out["truth"] = (seq.scans[seq.apex_frame].ground_truth, seq.scans[0].ground_truth)
     return out
 
 
@@ -243,22 +249,53 @@ def recognition_rows(model, people: int, frames: int, processes: int) -> None:
     global _JOB
     _JOB = (model, lmk, test_db, cases, frames)
     t = time.perf_counter()
-    with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
-        regs = list(ex.map(_recognition_job, range(len(cases))))
+    key = source_key(facespace.fitting) + source_key(facespace.landmarks) + model_key()
+
+    def register_all() -> list:
+        with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
+            return list(ex.map(_recognition_job, range(len(cases))))
+
+    regs = cached(f"recog_regs_{people}_{frames}_{key}.pkl", register_all)
     seconds = time.perf_counter() - t
+    projected = model_space_database(model, train_db)
     print(f"\nfacespace expression recognition (thesis §4.5.7): {people} test people (seed 777) "
           f"× {len(RECOGNITION_EXPRESSIONS)} expressions, di3d sequences of {frames} frames, "
           f"tracked landmarks, default 30 × 7 model, classifier trained on the static training "
-          f"population with its defaults; {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, {processes} processes, {seconds:.0f} s\n")
+          f"population with its defaults (other classifiers named); "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"{processes} processes, {seconds:.0f} s (registrations cached: their time is the "
+          f"first run's)\n")
     print("| triplet | registrations | sequences | recognised | 95 % interval |\n"
           "|---|---|---:|---:|---|")
     confusions = {}
     for classes in TRIPLETS:
         clf = LandmarkExpressionClassifier.fit(train_db, classes)
         pick = [k for k, (_, e) in enumerate(cases) if e in classes]
-        for setting in ("thesis (preset thesis)", "default"):
-            pred = classify_at_apex(clf, model, [regs[k][setting] for k in pick])
+        # the noise-aware classifier: trained on the model's projections of the training
+        # faces, its full covariance plus the registration's feature noise estimated on the
+        # *validation* registrations (validate_defaults.py recognition, seed 555)
+        base = LandmarkExpressionClassifier.fit(projected, classes, **NOISE_AWARE)
+        aware = LandmarkExpressionClassifier.fit(projected, classes, **NOISE_AWARE,
+                                                 noise_covariance=validation_feature_noise(
+                                                     base, processes=processes))
+        classifiers = {
+            "thesis (preset thesis)": (clf, "thesis (preset thesis)"),
+            "default": (clf, "default"),
+            "default, classifier trained on the model's projections": (
+                LandmarkExpressionClassifier.fit(projected, classes), "default"),
+            "default, noise-aware classifier (noise from the validation registrations)": (
+                aware, "default"),
+            "none: the true apex frame (reference)": (clf, "truth"),
+            "none: the true apex frame, noise-aware classifier": (aware, "truth")}
+        for setting, (c, source) in classifiers.items():
+            if source == "truth":
+                tpl = model.template
+                pred = c.predict(c.landmarks_of(tpl, np.stack([regs[k]["truth"][0]
+                                                                for k in pick])),
+                                 c.landmarks_of(tpl, np.stack([regs[k]["truth"][1]
+                                                                for k in pick])))
+            else:
+                pred = classify_at_apex(c, model, [regs[k][source] for k in pick])
             truth = [cases[k][1] for k in pick]
             hits = int(sum(p == t for p, t in zip(pred, truth)))
             lo, hi = wilson(hits, len(pick))

@@ -101,7 +101,7 @@ from facespace.landmarks.tracking import tracking_options  # noqa: E402
 from facespace.landmarks.shape_prior import PDMState, fit_shape_prior  # noqa: E402
 from facespace.geometry.rigid import similarity_from_points  # noqa: E402
 from facespace.motion import (LandmarkExpressionClassifier, model_space_database,  # noqa: E402
-                              temporally_register,
+                              feature_noise_covariance, temporally_register,
                               sequence_apex)
 from facespace.motion.recognition import APEX_RULES, NEUTRAL_RULES  # noqa: E402
 from facespace.groupwise import (  # noqa: E402
@@ -845,10 +845,10 @@ def _recognition_job(k):
     return reg.identity, reg.expression
 
 
-def recognition(count: int, frames: int, processes: int = 2) -> None:
-    """The expression classifier's settings (thesis §4.4.4), on validation sequences registered
-    with the defaults from predicted landmarks, classified at the apex of their curves, trained
-    on the default model's training population (as ``bench_sequences.py``)."""
+def validation_registrations(count: int, frames: int, processes: int = 2):
+    """The default model, the validation sequences of the recognition expressions and their
+    registrations (identity, expression curve) with the defaults from predicted landmarks
+    (cached per fitting and tracking code and model)."""
     model = fs.default_model()
     lmk, seqs = validation_sequences(count, frames, processes, RECOGNITION_EXPRESSIONS)
     predicted = predicted_landmarks(lmk, seqs, frames, processes)
@@ -861,6 +861,48 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
             return list(ex.map(_recognition_job, range(len(seqs))))
 
     regs = cached(f"val_regs4_{SEED}_{count}_{frames}_{key}.pkl", register_all)
+    return model, lmk, seqs, regs
+
+
+#: The noise-aware classifier (recognize_registrations with noise_covariance): trained on the
+#: model's projections, the full covariance without shrinkage plus the registration's feature
+#: noise, that shrunk by 0.3 towards its diagonal (chosen by cross-validation over the
+#: validation people, ``recognition``'s last table).
+NOISE_AWARE = {"full_covariance": True, "shrinkage": 0.0}
+NOISE_SHRINKAGE = 0.3
+
+
+def noise_pairs(model, clf, seqs, regs, picks) -> tuple[np.ndarray, ...]:
+    """Registered and true apex and neutral landmarks of the sequences ``picks`` (the
+    registration at its arc-length apex with the model's neutral, the truth at the simulated
+    apex frame with the true first frame)."""
+    tpl = model.template
+    reg = [sequence_apex(model, *regs[k]) for k in picks]
+    true = [(seqs[k].scans[seqs[k].apex_frame].ground_truth, seqs[k].scans[0].ground_truth)
+            for k in picks]
+    return tuple(clf.landmarks_of(tpl, np.stack([x[i] for x in pairs]))
+                 for pairs in (reg, true) for i in (0, 1))
+
+
+_NOISE_PAIRS: dict = {}
+
+
+def validation_feature_noise(clf, count: int = 180, frames: int = 20,
+                             processes: int = 2) -> np.ndarray:
+    """The registration's feature noise covariance for classifier ``clf``, estimated on every
+    validation registration of ``recognition`` (seed 555): for the test benchmark."""
+    key = (clf.landmark_names, count, frames)
+    if key not in _NOISE_PAIRS:                # the validation data are read once
+        model, _, seqs, regs = validation_registrations(count, frames, processes)
+        _NOISE_PAIRS[key] = noise_pairs(model, clf, seqs, regs, range(len(seqs)))
+    return feature_noise_covariance(clf, *_NOISE_PAIRS[key], NOISE_SHRINKAGE)
+
+
+def recognition(count: int, frames: int, processes: int = 2) -> None:
+    """The expression classifier's settings (thesis §4.4.4), on validation sequences registered
+    with the defaults from predicted landmarks, classified at the apex of their curves, trained
+    on the default model's training population (as ``bench_sequences.py``)."""
+    model, lmk, seqs, regs = validation_registrations(count, frames, processes)
     train_db = training_database()
     truth = [s.expression for s in seqs]
     count = len(seqs)
@@ -961,6 +1003,33 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
                 right.append(clf.classes[int(ll.sum(0).argmax())] == truth[k])
             accs.append(np.mean(right))
         print(f"| {name} | {100 * accs[0]:.1f} % | {100 * accs[1]:.1f} % |", flush=True)
+    # the full covariance with the registration's feature noise added, the noise estimated on
+    # the other validation people's sequences (k-fold over people: person i in fold i mod k)
+    people = np.array([int(s.identity) for s in seqs])
+    print(f"\nThe noise-aware classifier (full covariance + the registration's feature noise), "
+          f"cross-validated over the {len(set(people))} validation people:")
+    print("| training | noise shrinkage | folds | anger/happiness/surprise | "
+          "happiness/sadness/surprise |\n|---|---:|---:|---:|---:|")
+    for db_name, lam, folds in itertools.product(("model", "faces"), (0.1, 0.3), (2, 5)):
+        accs = []
+        for classes in (("anger", "happiness", "surprise"),
+                        ("happiness", "sadness", "surprise")):
+            base = LandmarkExpressionClassifier.fit(dbs[db_name], classes, **NOISE_AWARE)
+            right = total = 0
+            for fold in range(folds):
+                est = [k for k in range(count) if people[k] % folds != fold]
+                tst = [k for k in range(count) if people[k] % folds == fold
+                       and truth[k] in classes]
+                noise = feature_noise_covariance(base, *noise_pairs(model, base, seqs, regs,
+                                                                    est), lam)
+                clf = LandmarkExpressionClassifier.fit(dbs[db_name], classes, **NOISE_AWARE,
+                                                       noise_covariance=noise)
+                x, n = noise_pairs(model, clf, seqs, regs, tst)[:2]
+                right += int(sum(p == truth[k] for p, k in zip(clf.predict(x, n), tst)))
+                total += len(tst)
+            accs.append(100 * right / total)
+        print(f"| {db_name} | {lam:g} | {folds} | {accs[0]:.1f} % | {accs[1]:.1f} % |",
+              flush=True)
 
 
 GROUPWISE_SEED = 11                    # neither the groupwise benchmark's test seed (21) nor 555

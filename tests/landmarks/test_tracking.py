@@ -151,8 +151,18 @@ def test_model_file_errors(tmp_path, small_db):
         LandmarkModel.load(tmp_path / "db.npz")
     with pytest.raises(FacespaceError, match="at least 3 faces"):
         LandmarkModel.train(small_db.subset([0], [0, 1]))
-    with pytest.raises(FacespaceError, match="unknown landmark"):
+    with pytest.raises(FacespaceError, match="unknown landmark 'pinky'.*mp68_00..mp68_67"):
         LandmarkModel.train(small_db, names=("nose_tip", "pinky"))
+
+
+def test_multipie_landmarks_in_the_model(small_db):
+    """Multi-PIE points train like the named ones: PDM landmark rows at the template's
+    vertices (the graph's edges join named landmarks only)."""
+    names = ("nose_tip", "chin", "right_eye_outer", "left_eye_outer", "mp68_08", "mp68_48")
+    m = LandmarkModel.train(small_db, names=names)
+    assert m.names == names and (np.asarray(m.edges).reshape(-1, 2) < 4).all()
+    np.testing.assert_array_equal(m.pdm_vertices[:6], small_db.template.landmark_indices(names))
+    assert np.isfinite(m.descriptor_mean).all()
 
 
 def test_annotations_from_the_true_correspondence():

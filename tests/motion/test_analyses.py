@@ -19,6 +19,7 @@ from facespace.motion import (
     apex_expression,
     confusion_matrix,
     expression_name,
+    feature_noise_covariance,
     frame_coefficients,
     load_registered_sequence,
     morph,
@@ -536,6 +537,49 @@ def test_recognize_registrations(regs, model, train_db, tmp_path):
     with pytest.raises(FacespaceError, match="another model"):
         recognize_registrations(model, train_db, [write_registration(
             tmp_path / "bad", np.zeros(3), np.zeros((4, 5)), "anger", "B")])
+
+
+def test_feature_noise_covariance(train_db, held_out, regs, model):
+    """Registration noise along one direction (the mouth corners moving together): the plain
+    full covariance (λ = 0) trusts that direction and fails, the covariance with the noise
+    estimated on other faces added does not; enormous isotropic noise is the isotropic rule."""
+    rng = np.random.default_rng(3)
+    iso = LandmarkExpressionClassifier.fit(train_db, CLASSES)
+    d = np.zeros((68, 3))
+    d[48], d[54] = (-1, 1, 0), (1, 1, 0)
+    d /= np.linalg.norm(d)
+
+    def corrupt(x, sd):
+        return x + rng.normal(0, sd, (len(x), 1, 1)) * d[None]
+
+    xc, nc, _ = _grid(iso, train_db)
+    noise = feature_noise_covariance(iso, corrupt(xc, 6.0), nc, xc, nc)
+    assert noise.shape == (204, 204)
+    np.testing.assert_allclose(noise, noise.T)
+    assert np.linalg.eigvalsh(noise).min() > -1e-9
+    x, n, y = _grid(iso, held_out)
+    xs, ns, ys = corrupt(np.tile(x, (10, 1, 1)), 10.0), np.tile(n, (10, 1, 1)), np.tile(y, 10)
+    raw = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True, shrinkage=0)
+    aware = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True,
+                                             shrinkage=0, noise_covariance=noise)
+    assert (raw.predict(xs, ns) == ys).mean() < 0.8 <= 0.9 <= (aware.predict(xs, ns) == ys).mean()
+    flat = LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True,
+                                            noise_covariance=1e6 * np.eye(204))
+    np.testing.assert_array_equal(flat.predict(xs, ns), iso.predict(xs, ns))
+    # the diagonal alone at shrinkage 1
+    diag = feature_noise_covariance(iso, corrupt(xc, 6.0), nc, xc, nc, shrinkage=1.0)
+    np.testing.assert_array_equal(diag, np.diag(np.diag(diag)))
+    folders = list(regs[1].values())
+    res = recognize_registrations(model, train_db, folders, full_covariance=True,
+                                  noise_covariance=noise)
+    assert res["noise_covariance"] is True and res["classifier"]["full_covariance"] is True
+    with pytest.raises(FacespaceError, match="needs full_covariance"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, noise_covariance=noise)
+    with pytest.raises(FacespaceError, match="finite \\(204, 204\\) array"):
+        LandmarkExpressionClassifier.fit(train_db, CLASSES, full_covariance=True,
+                                         noise_covariance=np.eye(3))
+    with pytest.raises(FacespaceError, match="at least two registered faces"):
+        feature_noise_covariance(iso, xc[:1], nc[:1], xc[:1], nc[:1])
 
 
 def test_model_space_training(regs, model, train_db):

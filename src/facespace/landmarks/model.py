@@ -321,9 +321,11 @@ class LandmarkModel:
             names = tuple(k for k in names if k in tpl.landmarks)
         names = tuple(names)
         for k in names:
-            if k not in tpl.landmarks:
+            if k not in tpl.landmark_names:
                 raise FacespaceError(f"unknown landmark {k!r} for this template (known: "
-                                     f"{', '.join(tpl.landmarks)})")
+                                     f"{', '.join(tpl.landmarks)}"
+                                     + (", mp68_00..mp68_67)" if len(tpl.multipie68)
+                                        else ")"))
         e_idx = edge_index_array(names, tuple(edges))
         present = np.argwhere(db.present)
         if len(present) < 3:

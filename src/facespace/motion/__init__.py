@@ -8,6 +8,7 @@ from .recognition import (
                           LandmarkExpressionClassifier,
                           confusion_matrix,
                           default_landmarks,
+                          feature_noise_covariance,
                           landmarks_from_vertices,
                           model_space_database,
                           recognize_registrations,
@@ -34,7 +35,8 @@ from .synthesis import (
 
 __all__ = ["AnimationResult", "CombinedPCA", "DEFAULT_CLASSES", "LandmarkExpressionClassifier",
            "RegisteredSequence", "animate_scan", "apex_expression", "confusion_matrix",
-           "default_landmarks", "expression_name", "frame_coefficients", "identity_distance",
+           "default_landmarks", "expression_name", "feature_noise_covariance",
+           "frame_coefficients", "identity_distance",
            "identity_weights", "landmarks_from_vertices", "load_registered_sequence", "morph",
            "model_space_database", "morph_coefficients", "recognize_registrations",
            "select_by_expression", "sequence_apex", "temporally_register"]

@@ -38,7 +38,8 @@ from .synthesis import _check_coefficients, apex_expression
 __all__ = ["DEFAULT_CLASSES", "LandmarkExpressionClassifier", "MP68_STABLE", "confusion_matrix",
            "default_landmarks", "landmarks_from_vertices",
            "recognition_tables", "recognize_registrations", "sequence_apex", "TABLE_4_1_CLASSES",
-           "APEX_RULES", "NEUTRAL_RULES", "TRAINING_RULES", "model_space_database"]
+           "APEX_RULES", "NEUTRAL_RULES", "TRAINING_RULES", "feature_noise_covariance",
+           "model_space_database"]
 
 #: The expression subset of thesis Table 4.1.
 DEFAULT_CLASSES = ("anger", "happiness", "surprise")
@@ -149,6 +150,7 @@ class LandmarkExpressionClassifier:
             intensities: Sequence[int] | str | None = "all",
             pooled_variance: bool = True, per_landmark_variance: bool = False,
             full_covariance: bool = False, shrinkage: float = 0.1,
+            noise_covariance: np.ndarray | None = None,
             min_variance: float = 1e-8) -> "LandmarkExpressionClassifier":
         """Train on a registered static database (thesis: BU-3DFE).
 
@@ -196,6 +198,14 @@ class LandmarkExpressionClassifier:
             every intensity level, is mostly how strongly the expression is performed.
         shrinkage : float
             ``λ`` in [0, 1] of ``full_covariance``.
+        noise_covariance : ndarray, shape (3L, 3L), optional
+            With ``full_covariance``: the covariance (mm²) of the errors that registration adds
+            to the features (:func:`feature_noise_covariance`), added to the within-class
+            covariance, so that directions in which registered faces scatter count less
+            (facespace). On the true apex faces of the validation sequences the full
+            covariance separates the classes completely, on their registrations it lost 13–20
+            points: the training faces' within-class covariance is small exactly where
+            registration errors are large.
         min_variance : float
             Floor of ``σ_cl²`` in mm².
 
@@ -216,6 +226,9 @@ class LandmarkExpressionClassifier:
                                  "pooled_variance")
         if not 0.0 <= shrinkage <= 1.0:
             raise FacespaceError(f"shrinkage must be in [0, 1], got {shrinkage}")
+        if noise_covariance is not None and not full_covariance:
+            raise FacespaceError("noise_covariance is added to the full covariance: it needs "
+                                 "full_covariance")
         if len(classes) < 2 or len(set(classes)) != len(classes):
             raise FacespaceError(f"need at least two distinct classes, got {list(classes)}")
         unknown = [c for c in classes if c not in db.expression_names]
@@ -286,6 +299,13 @@ class LandmarkExpressionClassifier:
             cov = r.T @ r / len(r)
             target = np.repeat(var[0], 3)                              # σ² per coordinate
             cov = (1 - shrinkage) * cov + shrinkage * np.diag(target)
+            if noise_covariance is not None:
+                noise = np.asarray(noise_covariance, float)
+                if noise.shape != cov.shape or not np.isfinite(noise).all():
+                    raise FacespaceError(f"noise_covariance must be a finite {cov.shape} "
+                                         f"array for {len(names)} landmarks, got shape "
+                                         f"{noise.shape}")
+                cov = cov + 0.5 * (noise + noise.T)
             precision = np.linalg.inv(cov + min_variance * np.eye(len(cov)))
         return cls(classes, names, align, bool(relative_to_neutral), tuple(levels_used),
                    reference, means, var, counts, precision)
@@ -419,6 +439,50 @@ def _procrustes_mean(x: np.ndarray, a: np.ndarray, iterations: int = 5) -> np.nd
         r, t, _ = kabsch(x[:, a], ref[a])
         ref = _apply(r, t, x).mean(0)
     return ref
+
+
+def feature_noise_covariance(classifier: "LandmarkExpressionClassifier",
+                             landmarks: np.ndarray, neutral_landmarks: np.ndarray | None,
+                             true_landmarks: np.ndarray,
+                             true_neutral_landmarks: np.ndarray | None,
+                             shrinkage: float = 0.3) -> np.ndarray:
+    """Covariance of the feature errors that registration makes, from sequences with a known
+    truth (e.g. simulated validation sequences), for ``noise_covariance``.
+
+    The errors ``e_k = x(registered apex k) − x(true apex k)`` of the classifier's features
+    (:meth:`LandmarkExpressionClassifier.features`), centred, their covariance shrunk towards
+    its diagonal: ``(1 − shrinkage) C + shrinkage diag(C)`` (a few hundred sequences estimate
+    a 3L × 3L matrix).
+
+    Parameters
+    ----------
+    classifier : LandmarkExpressionClassifier
+        Gives the features (landmarks, alignment).
+    landmarks, neutral_landmarks : ndarray, shape (N, L, 3)
+        The registered apex faces' landmarks and their neutral faces' (mm; neutrals needed
+        when the classifier is ``relative_to_neutral``).
+    true_landmarks, true_neutral_landmarks : ndarray, shape (N, L, 3)
+        The same sequences' true apex and neutral landmarks (mm).
+    shrinkage : float
+        In [0, 1]; on the validation sequences 0.1 and 0.3 tied (five-fold and two-fold
+        cross-validation over people, ``benchmarks/validate_defaults.py recognition``).
+
+    Returns
+    -------
+    ndarray, shape (3L, 3L)
+        mm².
+    """
+    if not 0.0 <= shrinkage <= 1.0:
+        raise FacespaceError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    est = classifier.features(landmarks, neutral_landmarks)
+    true = classifier.features(true_landmarks, true_neutral_landmarks)
+    if len(est) != len(true) or len(est) < 2:
+        raise FacespaceError(f"need at least two registered faces with their truths, got "
+                             f"{len(est)} and {len(true)}")
+    e = (est - true).reshape(len(est), -1)
+    e = e - e.mean(0)
+    cov = e.T @ e / len(e)
+    return (1 - shrinkage) * cov + shrinkage * np.diag(np.diag(cov))
 
 
 #: What :func:`recognize_registrations` trains the classifier on: the registered training
@@ -557,7 +621,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                             pooled_variance: bool = True, per_landmark_variance: bool = False,
                             neutral: str = "model", apex: str = "arc-length",
                             full_covariance: bool = False, shrinkage: float = 0.1,
-                            training: str = "faces") -> dict:
+                            training: str = "faces",
+                            noise_covariance: np.ndarray | None = None) -> dict:
     """Classify registered sequences by expression at their apex frame (thesis §4.4.4, §4.5.7).
 
     Trains a :class:`LandmarkExpressionClassifier` on the registered static database ``db``,
@@ -587,6 +652,9 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
     training : {'faces', 'model'}
         Train on the registered training faces (thesis) or on their projections onto
         ``model`` (:func:`model_space_database`), where the registered sequences' faces lie.
+    noise_covariance : ndarray, shape (3L, 3L), optional
+        The registration's feature noise (:func:`feature_noise_covariance`), with
+        ``full_covariance`` (see :meth:`LandmarkExpressionClassifier.fit`).
 
     Returns
     -------
@@ -619,7 +687,8 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
                                            pooled_variance=pooled_variance,
                                            per_landmark_variance=per_landmark_variance,
                                            full_covariance=full_covariance,
-                                           shrinkage=shrinkage)
+                                           shrinkage=shrinkage,
+                                           noise_covariance=noise_covariance)
     if not np.array_equal(
             tpl.landmark_indices(clf.landmark_names),
             db.template.landmark_indices(clf.landmark_names)):
@@ -651,7 +720,7 @@ def recognize_registrations(model: MultilinearModel, db: FaceDatabase | str | os
         notes.append(f"note: {int((~used).sum())} sequence(s) with other labels are classified "
                      "but left out of the confusion matrix")
     return {"classes": classes, "classifier": clf.report(), "neutral": neutral, "apex": apex,
-            "training": training,
+            "training": training, "noise_covariance": noise_covariance is not None,
             "sequences": rows,
             "confusion_matrix": [[None if np.isnan(x) else float(x) for x in row]
                                  for row in cm],
