@@ -980,7 +980,13 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [("defaults, the true apex frame and neutral (no registration: the reference)",
               defaults, ("truth", "truth")),
              ("defaults, trained on the model's projections, the true apex frame and neutral",
-              {**defaults, "_db": "model"}, ("truth", "truth"))]
+              {**defaults, "_db": "model"}, ("truth", "truth")),
+             ("defaults, full covariance, shrinkage 0.1, the true apex frame and neutral",
+              {**defaults, "full_covariance": True, "shrinkage": 0.1}, ("truth", "truth")),
+             ("defaults, trained on the model's projections, full covariance, shrinkage 0.1, "
+              "the true apex frame and neutral",
+              {**defaults, "full_covariance": True, "shrinkage": 0.1, "_db": "model"},
+              ("truth", "truth"))]
     dbs = {"faces": train_db, "model": model_space_database(model, train_db)}
     print(f"\nExpression recognition, validation ({count} sequences × {frames} frames, seed "
           f"{SEED}; registered with the defaults from predicted landmarks):")
