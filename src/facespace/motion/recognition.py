@@ -202,10 +202,13 @@ class LandmarkExpressionClassifier:
             With ``full_covariance``: the covariance (mm²) of the errors that registration adds
             to the features (:func:`feature_noise_covariance`), added to the within-class
             covariance, so that directions in which registered faces scatter count less
-            (facespace). On the true apex faces of the validation sequences the full
-            covariance separates the classes completely, on their registrations it lost 13–20
-            points: the training faces' within-class covariance is small exactly where
-            registration errors are large.
+            (facespace). On the true apex faces of 180 validation sequences the full
+            covariance recognised every one, on their registrations 12–33 points fewer: the
+            training faces' within-class covariance is small exactly where registration errors
+            are large. With the noise added (estimated on other validation people, training on
+            :func:`model_space_database`) 93–98 % and 90–92 % on the two triplets of Table 4.1,
+            against the defaults' 93.3 / 86.7 % (``benchmarks/validate_defaults.py
+            recognition``; BENCHMARKS.md).
         min_variance : float
             Floor of ``σ_cl²`` in mm².
 
@@ -467,6 +470,14 @@ def feature_noise_covariance(classifier: "LandmarkExpressionClassifier",
         In [0, 1]; on the validation sequences 0.1 and 0.3 tied (five-fold and two-fold
         cross-validation over people, ``benchmarks/validate_defaults.py recognition``).
 
+    Examples
+    --------
+    >>> base = LandmarkExpressionClassifier.fit(db, full_covariance=True)  # doctest: +SKIP
+    >>> noise = feature_noise_covariance(base, reg_apex, reg_neutral,         # doctest: +SKIP
+    ...                                  true_apex, true_neutral)
+    >>> clf = LandmarkExpressionClassifier.fit(db, full_covariance=True,      # doctest: +SKIP
+    ...                                        shrinkage=0.0, noise_covariance=noise)
+
     Returns
     -------
     ndarray, shape (3L, 3L)
@@ -497,7 +508,10 @@ def model_space_database(model: MultilinearModel, db: FaceDatabase) -> FaceDatab
     A sequence registration gives faces ``f(w2, w3,t)`` of the model: one identity, an
     expression per frame, its neutral face ``f(w2, w3^ne)``. A classifier trained on the raw
     training faces sees variation those faces cannot have (detail beyond the model's span,
-    other expression directions than its ``m3``). Here each person's faces are projected jointly
+    other expression directions than its ``m3``). With the default isotropic rule this ties
+    with the raw faces on 180 validation sequences (93.3 / 87.8 % against 93.3 / 86.7 %); the
+    noise-aware full covariance needs it (``noise_covariance`` of
+    :meth:`LandmarkExpressionClassifier.fit`). Here each person's faces are projected jointly
     (:meth:`MultilinearModel.project_person`: one identity, the neutral face at ``w3^ne``) and
     replaced by their reconstructions, the neutral face by ``f(w2, w3^ne)``; a person without a
     neutral face is left out.
