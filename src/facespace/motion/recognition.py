@@ -208,7 +208,10 @@ class LandmarkExpressionClassifier:
             are large. With the noise added (estimated on other validation people, training on
             :func:`model_space_database`) 93–98 % and 90–92 % on the two triplets of Table 4.1,
             against the defaults' 93.3 / 86.7 % (``benchmarks/validate_defaults.py
-            recognition``; BENCHMARKS.md).
+            recognition``); on the test people, the noise from all validation registrations,
+            94.4 / 84.4 % against 88.9 / 86.7 % (``benchmarks/bench_sequences.py --only
+            recognition``; BENCHMARKS.md): better on one triplet, worse on the other, so it is
+            an option, not the default.
         min_variance : float
             Floor of ``σ_cl²`` in mm².
 
