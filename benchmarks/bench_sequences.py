@@ -34,7 +34,11 @@ leave a binomial standard error of ±8 points): ``--recognition-people`` test pe
 the two triplets (anger, happiness, sadness, surprise) in ``--recognition-frames``-frame di3d
 sequences (default 20, neutral → apex → neutral; sequence seeds 10 000 + k), landmarks
 tracked, registered with the defaults and with the thesis's preset, classified at the apex;
-rates with 95 % Wilson intervals and the confusion matrices.
+rates with 95 % Wilson intervals and the confusion matrices. Beside the default classifier:
+one trained on the model's projections of the training faces, the noise-aware one (its
+registration noise estimated on the *validation* registrations of ``validate_defaults.py
+recognition``, computed there if not cached), and the reference without registration (the
+true apex frame's surface). The registrations are cached per fitting and tracking code.
 
 Usage: ``python benchmarks/bench_sequences.py [--sequences 30] [--frames 60] [--only tracking]``
 (``--only tracking``: the landmark tracking rows alone; ``--only registration``: those, the
