@@ -68,8 +68,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   correspondence error after every one of ``--iterations`` iterations.
 
 Usage: ``python benchmarks/validate_defaults.py
-[static|static-landmarks|sequence|sequence-floor|tracked-landmark-sets|landmarks|landmark-bias|pdm-surface|alignment|
-recognition|
+[static|static-landmarks|sequence|sequence-floor|tracked-landmark-sets|landmarks|landmark-bias|
+pdm-surface|alignment|recognition|
 drift-correction|groupwise|all]``.
 Data are cached in ``benchmarks/.cache/``.
 """
@@ -909,10 +909,13 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     faces = {(nb, ap): [sequence_apex(model, w2, c, neutral=nb, apex=ap) for w2, c in regs]
              for nb in NEUTRAL_RULES for ap in APEX_RULES}
     # the log-likelihoods summed over a window of the arc-length-resampled curve around its
-    # midpoint (2h + 1 of 21 samples) instead of the midpoint alone
+    # midpoint (2h + 1 of the F + 1 samples apex_expression resamples an even F-frame curve
+    # to: 21 for 20 frames) instead of the midpoint alone
+    samples = max(3, frames + 1 - frames % 2)
+    mid = samples // 2
     for h in (1, 2, 3):
         faces[("model", f"window {h}")] = [
-            (model.reconstruct(w2, temporally_register([c], 21)[0, 10 - h:11 + h]),
+            (model.reconstruct(w2, temporally_register([c], samples)[0, mid - h:mid + h + 1]),
              model.reconstruct(w2, model.neutral_expression)) for w2, c in regs]
     # references without registration: the true surface of the simulated apex frame, the
     # sequence's true first (neutral) frame as its neutral face
@@ -973,10 +976,10 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
     grid += [(f"defaults, trained on the model's projections, full covariance, shrinkage {lam:g}",
               {**defaults, "full_covariance": True, "shrinkage": lam, "_db": "model"}, "model")
              for lam in (0.03, 0.1, 0.3)]
-    grid += [(f"defaults, log-likelihoods summed over {2 * h + 1} of 21 resampled frames "
+    grid += [(f"defaults, log-likelihoods summed over {2 * h + 1} of {samples} resampled frames "
               "around the apex", defaults, ("model", f"window {h}")) for h in (1, 2, 3)]
     grid += [("defaults, trained on the model's projections, log-likelihoods summed over 5 of "
-              "21 resampled frames", {**defaults, "_db": "model"}, ("model", "window 2"))]
+              f"{samples} resampled frames", {**defaults, "_db": "model"}, ("model", "window 2"))]
     grid += [("defaults, the true apex frame and neutral (no registration: the reference)",
               defaults, ("truth", "truth")),
              ("defaults, trained on the model's projections, the true apex frame and neutral",
