@@ -75,7 +75,7 @@ from facespace.synth import synthesize_population  # noqa: E402
 from facespace.synth.sequence import synthesize_sequence  # noqa: E402
 
 from _cache import cached, model_key, source_key, training_database  # noqa: E402
-from validate_defaults import NOISE_AWARE, validation_feature_noise  # noqa: E402
+from validate_defaults import NOISE_AWARE, true_apex, validation_feature_noise  # noqa: E402
 
 EXPRESSIONS = ("anger", "disgust", "fear", "happiness", "sadness", "surprise")
 ORACLE_FACTOR = 1.5       # registered: median vertex error ≤ 1.5 × the per-frame oracle's
@@ -220,7 +220,7 @@ def _recognition_job(k):
         out[setting] = (r.identity, r.expression)
     # the reference without registration: the simulated apex frame's true surface, the true
     # first (neutral) frame as its neutral face
-    out["truth"] = (seq.scans[seq.apex_frame].ground_truth, seq.scans[0].ground_truth)
+    out["truth"] = true_apex(seq)
     return out
 
 

@@ -872,14 +872,19 @@ NOISE_AWARE = {"full_covariance": True, "shrinkage": 0.0}
 NOISE_SHRINKAGE = 0.3
 
 
+def true_apex(seq) -> tuple[np.ndarray, np.ndarray]:
+    """A simulated sequence's true apex face and neutral face (the simulated apex frame's and
+    the first frame's true surfaces, template topology, mm)."""
+    return seq.scans[seq.apex_frame].ground_truth, seq.scans[0].ground_truth
+
+
 def noise_pairs(model, clf, seqs, regs, picks) -> tuple[np.ndarray, ...]:
     """Registered and true apex and neutral landmarks of the sequences ``picks`` (the
     registration at its arc-length apex with the model's neutral, the truth at the simulated
     apex frame with the true first frame)."""
     tpl = model.template
     reg = [sequence_apex(model, *regs[k]) for k in picks]
-    true = [(seqs[k].scans[seqs[k].apex_frame].ground_truth, seqs[k].scans[0].ground_truth)
-            for k in picks]
+    true = [true_apex(seqs[k]) for k in picks]
     return tuple(clf.landmarks_of(tpl, np.stack([x[i] for x in pairs]))
                  for pairs in (reg, true) for i in (0, 1))
 
@@ -919,8 +924,7 @@ def recognition(count: int, frames: int, processes: int = 2) -> None:
              model.reconstruct(w2, model.neutral_expression)) for w2, c in regs]
     # references without registration: the true surface of the simulated apex frame, the
     # sequence's true first (neutral) frame as its neutral face
-    faces[("truth", "truth")] = [(s.scans[s.apex_frame].ground_truth, s.scans[0].ground_truth)
-                                 for s in seqs]
+    faces[("truth", "truth")] = [true_apex(s) for s in seqs]
     # the defaults before pooling: per-class variance, one for all landmarks, apex only
     old = {"pooled_variance": False, "intensities": None, "per_landmark_variance": False}
     pooled = {"pooled_variance": True, "intensities": None, "per_landmark_variance": False}

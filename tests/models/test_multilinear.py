@@ -46,6 +46,10 @@ def test_project_person_shares_one_identity(small_db, rng):
         m.project_person(faces, neutral=4)
     with pytest.raises(FacespaceError, match="project_person needs"):
         m.project_person(faces[:, :10])
+    bad = faces.copy()
+    bad[2, 7, 1] = np.nan
+    with pytest.raises(FacespaceError, match="NaN or infinite"):
+        m.project_person(bad)
 
 
 def test_truncation_by_variance_and_counts(small_db):

@@ -328,6 +328,8 @@ class MultilinearModel:
         if x.ndim != 3 or x.shape[1:] != self.mean.shape or not 0 <= neutral < len(x):
             raise FacespaceError(f"project_person needs (E, {len(self.mean)}, 3) shapes and a "
                                  f"neutral index among them, got {x.shape} and {neutral}")
+        if not np.isfinite(x).all():
+            raise FacespaceError("project_person: the shapes have NaN or infinite coordinates")
         q, r = self.projection_basis
         m2, m3 = self.n_identity_components, self.n_expression_components
         r3 = r.reshape(len(r), m2, m3)
