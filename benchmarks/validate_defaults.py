@@ -36,7 +36,9 @@ default 30 × 7 model, errors against the ground truth in template topology.
   point-distribution model's noise level (its data-vs-prior balance), the prior's width and its
   iterations. Ranked by the success rate (frames with all 18 landmarks within 5 mm of the true
   ones), then the median landmark error. ``landmark-bias``: the error and per-sequence bias of
-  the tracker's landmarks and of the simulated annotations on the ``sequence`` sequences.
+  the tracker's landmarks and of the simulated annotations on the ``sequence`` sequences
+  (``--expressions``: of those expressions only), and per landmark the tracker's population
+  offset and the part of its bias that is shrinkage towards the mean configuration.
   ``pdm-surface``: the landmark PDM fitted (as the tracker fits it) to the first frame's scan
   and to the complete true surface, against the least-squares projection of the true vertices
   onto the PDM, per validation person: whether a landmark error is the scan's or the PDM's.
@@ -647,13 +649,18 @@ def _alignment_job(job):
                             for j, n in enumerate(lmk.names)])), sec
 
 
-def landmark_bias(count: int, frames: int) -> None:
+def landmark_bias(count: int, frames: int, expressions: tuple[str, ...] = EXPRESSIONS) -> None:
     """Error and per-sequence bias of the tracker's landmarks and of the simulated annotations
     (``frame.landmarks``), against the true landmarks, on the validation sequences of
-    ``sequence`` (the same cached predictions)."""
-    lmk, seqs = validation_sequences(count, frames)
+    ``sequence`` (the same cached predictions; only those of ``expressions``); then, per
+    landmark, what of the tracker's bias a correction could know without the truth: the
+    population's mean offset, and the part that is shrinkage towards the population's mean
+    landmark configuration (the slope and R² of each person's mean offset regressed on that
+    person's true deviation from the mean configuration, all in the face's own frame)."""
+    lmk, seqs = validation_sequences(count, frames, expressions=expressions)
     predicted = predicted_landmarks(lmk, seqs, frames)
     out: dict = {"tracker": ([], []), "annotations": ([], [])}
+    offsets, truths = [], []                      # tracker, per frame: (L, 3) in the face frame
     for s, pred in zip(seqs, predicted):
         for name, lms in (("tracker", pred), ("annotations", [f.landmarks for f in s.scans])):
             # offsets in the face's own frame (head pose removed), NaN where not annotated
@@ -662,8 +669,12 @@ def landmark_bias(count: int, frames: int) -> None:
                           for lm, f in zip(lms, s.scans)])
             out[name][0].append(np.linalg.norm(d, axis=2))
             out[name][1].append(np.linalg.norm(np.nanmean(d, axis=0), axis=1))
-    print(f"\nLandmark error and bias, validation ({count} sequences × {frames} frames, seed "
-          f"{SEED}):")
+            if name == "tracker":
+                offsets.append(d)
+                truths.append(np.array([[f.pose.inverse().apply(f.true_landmarks[n][None])[0]
+                                         for n in lmk.names] for f in s.scans]))
+    print(f"\nLandmark error and bias, validation ({len(seqs)} sequences × {frames} frames, "
+          f"seed {SEED}):")
     print("| landmarks | median error mm | median per-sequence bias mm | frames with all within "
           "5 mm |\n|---|---:|---:|---:|")
     for name, (err, bias) in out.items():
@@ -671,6 +682,36 @@ def landmark_bias(count: int, frames: int) -> None:
         ok = np.where(np.isnan(e), 0.0, e) <= 5.0
         print(f"| {name} | {np.nanmedian(e):.2f} | {np.nanmedian(np.array(bias)):.2f} | "
               f"{100 * ok.all(axis=1).mean():.1f} % |")
+    people = np.array([s.identity_id for s in seqs])
+    frame_people = np.repeat(people, [len(d) for d in offsets])
+    d_all, t_all = np.concatenate(offsets), np.concatenate(truths)      # (frames, L, 3)
+    ids = sorted(set(people))
+    person_bias = np.array([d_all[frame_people == i].mean(0) for i in ids])
+    person_dev = np.array([t_all[frame_people == i].mean(0) for i in ids])
+    person_dev -= person_dev.mean(0)
+    person_bias_c = person_bias - person_bias.mean(0)
+    print(f"\nThe tracker's bias, per landmark ({len(ids)} validation people): the population's "
+          "mean offset, the median per-sequence offset, and each person's mean offset regressed "
+          "on the person's true deviation from the mean configuration (shrinkage: slope < 0)")
+    print("| landmark | population offset mm | per-sequence offset mm | slope | R² |")
+    print("|---|---:|---:|---:|---:|")
+    seq_bias = np.array(out["tracker"][1])                             # (sequences, L)
+    for j, n in enumerate(lmk.names):
+        x, y = person_dev[:, j].ravel(), person_bias_c[:, j].ravel()
+        slope = float(x @ y / (x @ x))
+        r2 = 1.0 - float(((y - slope * x) ** 2).sum() / (y ** 2).sum())
+        print(f"| {n} | {np.linalg.norm(d_all[:, j].mean(0)):.2f} | "
+              f"{np.median(seq_bias[:, j]):.2f} | {slope:+.2f} | {r2:.2f} |")
+    # the population's mean offset removed, estimated on the other half of the people
+    corrected = d_all.copy()
+    for half in (0, 1):
+        rest = np.isin(frame_people, ids[half::2])
+        corrected[rest] = d_all[rest] - d_all[~rest].mean(0)
+    for name, d in (("as tracked", d_all), ("population offset removed (2-fold over people)",
+                                            corrected)):
+        e = np.linalg.norm(d, axis=2)
+        print(f"tracker, {name}: frames with all within 5 mm "
+              f"{100 * (e <= 5.0).all(axis=1).mean():.1f} %, median {np.median(e):.2f} mm")
 
 
 def pdm_surface(count: int, frames: int) -> None:
@@ -1089,6 +1130,8 @@ def main() -> None:
                              "alignment", "recognition", "drift-correction", "groupwise",
                              "all"])
     ap.add_argument("--scans", type=int, default=20)
+    ap.add_argument("--expressions", nargs="+", choices=EXPRESSIONS, default=list(EXPRESSIONS),
+                    help="landmark-bias: the sequences of these expressions only")
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
@@ -1134,7 +1177,7 @@ def main() -> None:
     if a.what == "recognition":
         recognition(a.sequences, a.frames, a.processes)
     if a.what == "landmark-bias":
-        landmark_bias(a.sequences, a.frames)
+        landmark_bias(a.sequences, a.frames, tuple(a.expressions))
     if a.what == "sequence-floor":
         sequence_floor(a.sequences, a.frames, processes=a.processes)
     if a.what == "pdm-surface":
