@@ -28,7 +28,8 @@ default 30 × 7 model, errors against the ground truth in template topology.
   the per-frame initial fits; ``--grid init-covariance``: their landmark term weighted by
   the annotation uncertainty; ``--grid landmark-covariance``: the predicted landmarks in
   the optimisation and pose updates so weighted; ``landmark-covariance-more``: heavier
-  weights). Ranked by
+  weights; ``--grid landmark-subsets``: only some of the tracked landmarks,
+  ``LANDMARK_SUBSETS``). Ranked by
   the fraction registered (median vertex error ≤ 1.5 × the sequence's per-frame vertex oracle,
   issue #11), then the median vertex error.
 * ``landmarks``: the landmark tracker's settings on ``--sequences`` di3d sequences of the same
@@ -357,12 +358,27 @@ def _sequence_job(job):
     setting = dict(setting)
     if setting.pop("given landmarks", 0):     # the simulated annotations instead of predictions
         lm = [f.landmarks for f in s.scans]
+    subset = setting.pop("landmarks", None)   # only these of the landmarks (LANDMARK_SUBSETS)
+    if subset is not None:
+        lm = [{n: p for n, p in d.items() if n in LANDMARK_SUBSETS[subset]} for d in lm]
     fr = [SequenceFrame(f.vertices, f.triangles, p, f"frame_{j:04d}")
           for j, (f, p) in enumerate(zip(s.scans, lm))]
     reg = fs.register_sequence(model, fr, **setting)
     err = np.linalg.norm(reg.vertices - truths, axis=2)
     mv = np.linalg.norm(np.diff(reg.registration.model_vertices, axis=0), axis=2)
     return float(np.median(err)), float((mv < 1).mean()), reg.seconds
+
+
+#: subsets of the tracked landmarks for the sequence registration (``--grid landmark-subsets``):
+#: without the chin and outer brows (the least reliable, per-person offsets 1.9-2.3 mm),
+#: and the core of eyes, nose and upper lip (offsets 0.85-1.9 mm)
+_CORE = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer", "nasion",
+         "nose_tip", "right_alar", "left_alar", "subnasale", "upper_lip_center")
+LANDMARK_SUBSETS = {
+    "no-chin-outer-brows": _CORE + ("right_brow_inner", "left_brow_inner", "right_mouth_corner",
+                                    "left_mouth_corner", "lower_lip_center"),
+    "core": _CORE,
+    "core-mouth": _CORE + ("right_mouth_corner", "left_mouth_corner", "lower_lip_center")}
 
 
 def _validation_sequence(k):
@@ -424,9 +440,9 @@ def predicted_landmarks(lmk, seqs, frames: int, processes: int = 1) -> list:
 
 
 def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int = 2,
-             grid: str = "all") -> None:
+             grid: str = "all", expressions: tuple[str, ...] = EXPRESSIONS) -> None:
     model = fs.default_model()
-    lmk, seqs = validation_sequences(count, frames)
+    lmk, seqs = validation_sequences(count, frames, expressions=expressions)
     predicted = predicted_landmarks(lmk, seqs, frames)
     global _JOB
     _JOB = (model, seqs, predicted)
@@ -479,11 +495,16 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
     # around the best of those (w_L 1 with the annotation covariance): heavier weights
     landmark_cov_more = [lcov + (("landmark_weight", w),) for w in (1.0, 3.0, 10.0)] + [
         (("landmark_weight", 1.0),), lcov + cov + (("landmark_weight", 3.0),)]
+    # only some of the tracked landmarks in the registration (the initial alignment keeps its
+    # eye and nose landmarks), at the default weight and a heavier one
+    subset_rows = [()] + [(("landmarks", k),) for k in LANDMARK_SUBSETS] + [
+        (("landmarks", "core"), ("landmark_weight", 0.3))]
     settings = {"all": settings + prior_rows[1:] + around + landmark_rows[1:],
                 "prior": prior_rows, "around": around, "landmarks": landmark_rows,
                 "predicted-landmarks": predicted_rows, "init-landmarks": init_rows,
                 "init-covariance": init_cov_rows, "landmark-covariance": landmark_cov_rows,
-                "landmark-covariance-more": landmark_cov_more}[grid]
+                "landmark-covariance-more": landmark_cov_more,
+                "landmark-subsets": subset_rows}[grid]
     jobs = [(k, None) for k in range(len(seqs))] + [(k, st) for st in settings
                                                     for k in range(len(seqs))]
     with ProcessPoolExecutor(processes, mp_context=get_context("fork")) as ex:
@@ -500,7 +521,7 @@ def sequence(count: int, frames: int, weights: tuple[float, ...], processes: int
                      float(np.mean([o[1] for o in out])), float(np.median([o[2] for o in out]))))
         print(f"  {name}: registered {100 * np.mean(ok):.0f} %, median {np.median(med):.3f} mm",
               flush=True)
-    print(f"\nSequence registration, validation ({count} sequences × {frames} frames, seed "
+    print(f"\nSequence registration, validation ({len(seqs)} sequences × {frames} frames, seed "
           f"{SEED}):")
     print("| setting | registered (≤ 1.5 × oracle) | median vertex error mm | movements < 1 mm "
           "| s/seq |")
@@ -1131,7 +1152,7 @@ def main() -> None:
                              "all"])
     ap.add_argument("--scans", type=int, default=20)
     ap.add_argument("--expressions", nargs="+", choices=EXPRESSIONS, default=list(EXPRESSIONS),
-                    help="landmark-bias: the sequences of these expressions only")
+                    help="sequence, landmark-bias: the sequences of these expressions only")
     ap.add_argument("--sequences", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--weights", type=float, nargs="+", default=[300.0, 1000.0, 3000.0, 1e4])
@@ -1144,7 +1165,8 @@ def main() -> None:
     ap.add_argument("--grid", choices=["all", "prior", "around", "landmarks",
                                        "predicted-landmarks", "init-landmarks",
                                        "init-covariance", "landmark-covariance",
-                                       "landmark-covariance-more", "references", "count",
+                                       "landmark-covariance-more", "landmark-subsets",
+                                       "references", "count",
                                        "models",
                                        "short",
                                        "trim", "prior-only", "pdm", "prior-all",
@@ -1169,7 +1191,8 @@ def main() -> None:
     if a.what == "static-landmarks":
         static_landmarks(a.scans, a.grid)
     if a.what in ("sequence", "all"):
-        sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid)
+        sequence(a.sequences, a.frames, tuple(a.weights), a.processes, a.grid,
+                 tuple(a.expressions))
     if a.what == "landmarks":
         landmarks(a.sequences, a.frames, a.processes, a.grid)
     if a.what == "alignment":
