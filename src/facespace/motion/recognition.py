@@ -473,6 +473,11 @@ def feature_noise_covariance(classifier: "LandmarkExpressionClassifier",
         In [0, 1]; on the validation sequences 0.1 and 0.3 tied (five-fold and two-fold
         cross-validation over people, ``benchmarks/validate_defaults.py recognition``).
 
+    Returns
+    -------
+    ndarray, shape (3L, 3L)
+        mm².
+
     Examples
     --------
     >>> base = LandmarkExpressionClassifier.fit(db, full_covariance=True)  # doctest: +SKIP
@@ -480,11 +485,6 @@ def feature_noise_covariance(classifier: "LandmarkExpressionClassifier",
     ...                                  true_apex, true_neutral)
     >>> clf = LandmarkExpressionClassifier.fit(db, full_covariance=True,      # doctest: +SKIP
     ...                                        shrinkage=0.0, noise_covariance=noise)
-
-    Returns
-    -------
-    ndarray, shape (3L, 3L)
-        mm².
     """
     if not 0.0 <= shrinkage <= 1.0:
         raise FacespaceError(f"shrinkage must be in [0, 1], got {shrinkage}")
